@@ -1,0 +1,10 @@
+//! The audio stage: WAV decoding and resampling to 16 kHz, and the wav2vec 2.0 encoder that
+//! turns speech into one feature vector per animation frame.
+
+pub mod error;
+pub mod wav;
+pub mod wav2vec2;
+
+pub use error::{AudioError, Result};
+pub use wav::{MIN_SAMPLES_16K, WAV2VEC2_RATE, Waveform, decode_wav, load_wav_16k, resample};
+pub use wav2vec2::{FrameRate, Wav2Vec2, Wav2Vec2Config, WindowConfig};

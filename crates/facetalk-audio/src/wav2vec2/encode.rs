@@ -1,0 +1,306 @@
+//! Encoding whole utterances: exact chunked convolutions, resampling of the conv features to the
+//! animation frame rate (FaceFormer / FaceTalk), and windowed attention for long audio.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use facetalk_core::HostTensor;
+use serde::{Deserialize, Serialize};
+
+use super::config::Wav2Vec2Config;
+use super::loader;
+use super::model::{ChannelStats, Wav2Vec2Model, normalize_waveform};
+use crate::error::{AudioError, Result};
+use crate::wav::{WAV2VEC2_RATE, Waveform};
+
+/// Output frame rate of [`Wav2Vec2::encode`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrameRate {
+    /// The encoder's own rate (50 Hz: one frame per 320 samples, `floor((n - 400) / 320) + 1`).
+    Native,
+    /// `round(seconds * fps)` frames, seconds = samples / 16000 (FaceTalk: 24 fps).
+    Fps(f64),
+    /// Exactly this many frames (training: the motion sequence's length).
+    Frames(usize),
+}
+
+impl FrameRate {
+    /// Frame count for a clip of `samples` 16 kHz samples.
+    pub fn frames(self, config: &Wav2Vec2Config, samples: usize) -> usize {
+        match self {
+            Self::Native => config.num_frames(samples),
+            Self::Fps(fps) => (samples as f64 * fps / WAV2VEC2_RATE as f64).round() as usize,
+            Self::Frames(n) => n,
+        }
+    }
+}
+
+/// Long-audio policy. Attention cost and memory are quadratic in length, so clips longer than
+/// `window_s` are encoded in overlapping windows whose outputs are cross-faded.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct WindowConfig {
+    /// Longest clip encoded in one pass, seconds.
+    pub window_s: f64,
+    /// Overlap of consecutive windows, seconds (must be below half the window).
+    pub overlap_s: f64,
+}
+
+impl Default for WindowConfig {
+    fn default() -> Self {
+        Self {
+            window_s: 20.0,
+            overlap_s: 4.0,
+        }
+    }
+}
+
+impl WindowConfig {
+    /// A window long enough that nothing is split (for references and tests).
+    pub fn single_pass() -> Self {
+        Self {
+            window_s: f64::INFINITY,
+            overlap_s: 0.0,
+        }
+    }
+}
+
+/// A loaded encoder with the device it runs on.
+#[derive(Debug)]
+pub struct Wav2Vec2 {
+    pub config: Wav2Vec2Config,
+    pub model: Wav2Vec2Model,
+    pub device: Device,
+}
+
+impl Wav2Vec2 {
+    /// Loads a Hugging Face checkpoint folder (`config.json` + `model.safetensors`).
+    pub fn load(dir: impl AsRef<Path>, device: &Device) -> Result<Self> {
+        let (config, model) = loader::load(dir.as_ref(), device)?;
+        Ok(Self {
+            config,
+            model,
+            device: device.clone(),
+        })
+    }
+
+    pub fn new(config: Wav2Vec2Config, model: Wav2Vec2Model, device: &Device) -> Self {
+        Self {
+            config,
+            model,
+            device: device.clone(),
+        }
+    }
+
+    /// Conv features of a normalised waveform, [T, C] at the native rate (after the last GELU,
+    /// before `feature_projection`). The waveform is processed in chunks of `chunk_frames`
+    /// output frames; each chunk gets the samples its frames see, and the first layer's
+    /// GroupNorm uses statistics of the whole utterance, so any chunking gives the single-pass
+    /// result up to float rounding.
+    pub fn conv_features(&self, input_values: &[f32], chunk_frames: usize) -> Result<HostTensor> {
+        let c = &self.config;
+        let total = c.num_frames(input_values.len());
+        if total == 0 {
+            return Err(AudioError::Invalid(format!(
+                "{} samples give no wav2vec 2.0 frame (at least {} needed)",
+                input_values.len(),
+                c.receptive_field()
+            )));
+        }
+        let chunk_frames = chunk_frames.clamp(1, total);
+        let fe = &self.model.feature_extractor;
+        let stats = match fe.group_norm {
+            Some(_) if chunk_frames < total => {
+                Some(self.first_layer_stats(input_values, chunk_frames))
+            }
+            _ => None,
+        };
+        let (hop, field) = (c.hop_samples(), c.receptive_field());
+        let channels = *c.conv_dim.last().expect("validated non-empty");
+        let mut data = Vec::with_capacity(total * channels);
+        for start in (0..total).step_by(chunk_frames) {
+            let end = (start + chunk_frames).min(total);
+            // The last chunk takes the tail too: those samples make no frame, but in a single
+            // pass they enter the first layer's GroupNorm statistics.
+            let stop = if end == total {
+                input_values.len()
+            } else {
+                hop * (end - 1) + field
+            };
+            let samples = &input_values[hop * start..stop];
+            let h = fe.forward(self.wave_tensor(samples), stats.as_ref());
+            // [1, C, T] -> [T, C]
+            let chunk = HostTensor::from_tensor(h.squeeze_dim::<2>(0).transpose());
+            debug_assert_eq!(chunk.shape, [end - start, channels]);
+            data.extend_from_slice(&chunk.data);
+        }
+        Ok(HostTensor::new(vec![total, channels], data))
+    }
+
+    /// GroupNorm statistics of the first conv layer over the whole utterance, in chunks.
+    fn first_layer_stats(&self, input_values: &[f32], chunk_frames: usize) -> ChannelStats {
+        let c = &self.config;
+        let (k, s) = (c.conv_kernel[0], c.conv_stride[0]);
+        let positions = (input_values.len() - k) / s + 1;
+        // Same memory per chunk as the main pass: `hop / s` first-layer positions per frame.
+        let chunk = chunk_frames * (c.hop_samples() / s).max(1);
+        let mut stats: Option<ChannelStats> = None;
+        for p in (0..positions).step_by(chunk) {
+            let q = (p + chunk).min(positions);
+            let h = self
+                .model
+                .feature_extractor
+                .first_conv(self.wave_tensor(&input_values[s * p..s * (q - 1) + k]));
+            let part = ChannelStats::of(&h);
+            stats = Some(match stats {
+                Some(acc) => acc.merge(part),
+                None => part,
+            });
+        }
+        stats.expect("at least one position")
+    }
+
+    fn wave_tensor(&self, samples: &[f32]) -> Tensor<3> {
+        Tensor::from_data(
+            TensorData::new(samples.to_vec(), [1, 1, samples.len()]),
+            &self.device,
+        )
+    }
+
+    /// Feature projection + encoder on conv features [T, C] -> [T, H] in one pass.
+    pub fn encode_features(&self, features: &HostTensor) -> HostTensor {
+        let x = features
+            .to_tensor::<2>(&self.device)
+            .expect("features are [T, C]")
+            .unsqueeze_dim(0);
+        let (hidden, _) = self.model.feature_projection.forward(x);
+        HostTensor::from_tensor(self.model.encoder.forward(hidden).squeeze_dim::<2>(0))
+    }
+
+    /// Encodes a 16 kHz waveform to features [N, H] at `rate`.
+    ///
+    /// Pipeline (FaceFormer's placement of the resampling): per-utterance normalisation -> conv
+    /// features at 50 Hz -> linear interpolation (align_corners = true) to N frames -> feature
+    /// projection -> encoder. Clips longer than `window.window_s` are encoded in overlapping
+    /// windows (see [`WindowConfig`]); shorter ones in exactly one pass.
+    pub fn encode(
+        &self,
+        wav: &Waveform,
+        rate: FrameRate,
+        window: &WindowConfig,
+    ) -> Result<HostTensor> {
+        if wav.sample_rate != WAV2VEC2_RATE {
+            return Err(AudioError::Invalid(format!(
+                "wav2vec 2.0 needs 16 kHz audio, got {} Hz (resample first)",
+                wav.sample_rate
+            )));
+        }
+        let n_out = rate.frames(&self.config, wav.samples.len());
+        if n_out == 0 {
+            return Err(AudioError::Invalid(format!(
+                "{:.3} s of audio gives no output frame at {rate:?}",
+                wav.duration_s()
+            )));
+        }
+        let input_values = normalize_waveform(&wav.samples);
+        let native_fps = self.config.native_fps();
+        let chunk_frames = frames_in(window.window_s, native_fps);
+        let native = self.conv_features(&input_values, chunk_frames)?;
+        let features = match rate {
+            FrameRate::Native => native,
+            _ => interpolate_frames(&native, n_out),
+        };
+        let out_fps = n_out as f64 / wav.duration_s();
+        let win = frames_in(window.window_s, out_fps);
+        let overlap = frames_in(window.overlap_s, out_fps).min(win.saturating_sub(1) / 2);
+        Ok(self.encode_windowed(&features, win, overlap))
+    }
+
+    /// Encoder over windows of `win` frames overlapping by at least `overlap`, blended with
+    /// weights that ramp linearly from 0 over the `overlap` frames at each interior window edge.
+    fn encode_windowed(&self, features: &HostTensor, win: usize, overlap: usize) -> HostTensor {
+        let (n, c) = (features.shape[0], features.shape[1]);
+        if n <= win {
+            return self.encode_features(features);
+        }
+        let overlap = overlap.max(1);
+        let count = (n - overlap).div_ceil(win - overlap);
+        let starts: Vec<usize> = (0..count)
+            .map(|i| ((i * (n - win)) as f64 / (count - 1) as f64).round() as usize)
+            .collect();
+        tracing::debug!(
+            frames = n,
+            windows = count,
+            win,
+            overlap,
+            "windowed encoding"
+        );
+        let mut acc: Vec<f32> = Vec::new();
+        let mut weight_sum = vec![0.0f32; n];
+        for (i, &s) in starts.iter().enumerate() {
+            let slice = HostTensor::new(vec![win, c], features.data[s * c..(s + win) * c].to_vec());
+            let out = self.encode_features(&slice);
+            let h = out.shape[1];
+            if acc.is_empty() {
+                acc = vec![0.0; n * h];
+            }
+            for t in 0..win {
+                let from_left = if i == 0 {
+                    f32::INFINITY
+                } else {
+                    (t + 1) as f32
+                };
+                let from_right = if i + 1 == count {
+                    f32::INFINITY
+                } else {
+                    (win - t) as f32
+                };
+                let w = (from_left.min(from_right) / overlap as f32).min(1.0);
+                weight_sum[s + t] += w;
+                for (a, &y) in acc[(s + t) * h..(s + t + 1) * h]
+                    .iter_mut()
+                    .zip(&out.data[t * h..(t + 1) * h])
+                {
+                    *a += w * y;
+                }
+            }
+        }
+        let h = acc.len() / n;
+        for (t, w) in weight_sum.iter().enumerate() {
+            acc[t * h..(t + 1) * h].iter_mut().for_each(|a| *a /= w);
+        }
+        HostTensor::new(vec![n, h], acc)
+    }
+}
+
+fn frames_in(seconds: f64, fps: f64) -> usize {
+    let f = seconds * fps;
+    if f.is_finite() {
+        f.round().max(1.0) as usize
+    } else {
+        usize::MAX
+    }
+}
+
+/// Linear interpolation along time with `align_corners = true` (torch `F.interpolate`, mode
+/// "linear"): [T_in, C] -> [n_out, C]. Both end frames are kept.
+pub fn interpolate_frames(features: &HostTensor, n_out: usize) -> HostTensor {
+    let (t_in, c) = (features.shape[0], features.shape[1]);
+    let mut out = Vec::with_capacity(n_out * c);
+    for j in 0..n_out {
+        let pos = if n_out > 1 {
+            j as f64 * (t_in - 1) as f64 / (n_out - 1) as f64
+        } else {
+            0.0
+        };
+        let i0 = (pos.floor() as usize).min(t_in - 1);
+        let i1 = (i0 + 1).min(t_in - 1);
+        let a = (pos - i0 as f64) as f32;
+        let (r0, r1) = (
+            &features.data[i0 * c..(i0 + 1) * c],
+            &features.data[i1 * c..(i1 + 1) * c],
+        );
+        out.extend(r0.iter().zip(r1).map(|(&x0, &x1)| (1.0 - a) * x0 + a * x1));
+    }
+    HostTensor::new(vec![n_out, c], out)
+}

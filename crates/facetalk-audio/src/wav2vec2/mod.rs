@@ -1,0 +1,11 @@
+//! wav2vec 2.0: the Hugging Face `Wav2Vec2Model`, its loader, and utterance encoding at the
+//! animation frame rate.
+
+pub mod config;
+pub mod encode;
+pub mod loader;
+pub mod model;
+
+pub use config::{FeatExtractNorm, Wav2Vec2Config};
+pub use encode::{FrameRate, Wav2Vec2, WindowConfig, interpolate_frames};
+pub use model::{Wav2Vec2Model, normalize_waveform};

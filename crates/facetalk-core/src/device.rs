@@ -1,0 +1,47 @@
+use burn::prelude::Device;
+
+use crate::CoreError;
+
+/// Compute device selected at run time (`--device`).
+///
+/// `flex` is the CPU default: pure Rust, SIMD and rayon; measured fastest on CPU (docs/benchmarks.md).
+/// `wgpu` is compiled in only with the `wgpu` cargo feature.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeviceChoice {
+    #[default]
+    Flex,
+    #[cfg(feature = "wgpu")]
+    Wgpu,
+}
+
+impl DeviceChoice {
+    pub const NAMES: &'static [&'static str] = &[
+        "flex",
+        #[cfg(feature = "wgpu")]
+        "wgpu",
+    ];
+
+    pub fn device(self) -> Device {
+        match self {
+            Self::Flex => Device::flex(),
+            #[cfg(feature = "wgpu")]
+            Self::Wgpu => Device::wgpu(burn::prelude::DeviceKind::DefaultDevice),
+        }
+    }
+}
+
+impl std::str::FromStr for DeviceChoice {
+    type Err = CoreError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "flex" | "cpu" => Ok(Self::Flex),
+            #[cfg(feature = "wgpu")]
+            "wgpu" | "gpu" => Ok(Self::Wgpu),
+            other => Err(CoreError::UnknownDevice(
+                other.into(),
+                Self::NAMES.join(", "),
+            )),
+        }
+    }
+}

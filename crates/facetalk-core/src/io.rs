@@ -1,0 +1,255 @@
+//! Tensor files (safetensors) and atomic output.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use burn::prelude::*;
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+
+use crate::CoreError;
+
+/// A float32 tensor held on the host: what every file reader returns and every writer takes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostTensor {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+impl HostTensor {
+    pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Self {
+        debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+        Self { shape, data }
+    }
+
+    /// Copies a Burn tensor to the host.
+    pub fn from_tensor<const D: usize>(t: Tensor<D>) -> Self {
+        let shape = t.dims().to_vec();
+        let data = t
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("tensor converted to f32 just above");
+        Self { shape, data }
+    }
+
+    /// Uploads to `device` as a rank-`D` tensor; `None` when the rank differs.
+    pub fn to_tensor<const D: usize>(&self, device: &Device) -> Option<Tensor<D>> {
+        let shape: [usize; D] = self.shape.clone().try_into().ok()?;
+        Some(Tensor::from_data(
+            TensorData::new(self.data.clone(), shape),
+            device,
+        ))
+    }
+}
+
+/// Every tensor of a safetensors file, converted to f32, plus the file's metadata.
+#[derive(Debug)]
+pub struct TensorFile {
+    pub path: PathBuf,
+    pub tensors: HashMap<String, HostTensor>,
+    pub metadata: HashMap<String, String>,
+}
+
+impl TensorFile {
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, CoreError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Parses safetensors bytes; `path` names the source in errors.
+    pub fn from_bytes(bytes: &[u8], path: impl Into<PathBuf>) -> Result<Self, CoreError> {
+        let path = path.into();
+        let st_err = |e: safetensors::SafeTensorError| CoreError::Safetensors {
+            path: path.clone(),
+            message: e.to_string(),
+        };
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(st_err)?;
+        let metadata = header.metadata().clone().unwrap_or_default();
+        let st = SafeTensors::deserialize(bytes).map_err(st_err)?;
+        let mut tensors = HashMap::new();
+        for (name, view) in st.tensors() {
+            let data = decode_floats(&view).ok_or_else(|| CoreError::Dtype {
+                path: path.clone(),
+                key: name.clone(),
+                dtype: format!("{:?}", view.dtype()),
+            })?;
+            tensors.insert(name, HostTensor::new(view.shape().to_vec(), data));
+        }
+        Ok(Self {
+            path,
+            tensors,
+            metadata,
+        })
+    }
+
+    /// The tensor `key`, which must exist and have exactly `shape`.
+    pub fn get(&self, key: &str, shape: &[usize]) -> Result<&HostTensor, CoreError> {
+        let t = self
+            .tensors
+            .get(key)
+            .ok_or_else(|| CoreError::MissingTensor {
+                path: self.path.clone(),
+                key: key.into(),
+            })?;
+        if t.shape != shape {
+            return Err(CoreError::Shape {
+                path: self.path.clone(),
+                key: key.into(),
+                expected: format!("{shape:?}"),
+                found: t.shape.clone(),
+            });
+        }
+        Ok(t)
+    }
+}
+
+fn decode_floats(view: &TensorView<'_>) -> Option<Vec<f32>> {
+    let b = view.data();
+    let out = match view.dtype() {
+        Dtype::F32 => b
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+        Dtype::F64 => b
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("chunk of 8")) as f32)
+            .collect(),
+        Dtype::F16 => b
+            .chunks_exact(2)
+            .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
+        Dtype::BF16 => b
+            .chunks_exact(2)
+            .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+            .collect(),
+        _ => return None,
+    };
+    Some(out)
+}
+
+/// Writes `path` atomically: the content goes to a temporary file in the same folder, which is
+/// renamed over `path` only once complete. An interrupted or failed write leaves no partial file.
+pub fn atomic_write(
+    path: impl AsRef<Path>,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<(), CoreError> {
+    let path = path.as_ref();
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| {
+            CoreError::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file path"),
+            )
+        })?
+        .to_string_lossy();
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut w = BufWriter::new(File::create(&tmp)?);
+        write(&mut w)?;
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    result.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        CoreError::io(path, e)
+    })
+}
+
+/// Writes named f32 tensors and string metadata as one safetensors file, atomically.
+pub fn write_safetensors(
+    path: impl AsRef<Path>,
+    tensors: &[(&str, &HostTensor)],
+    metadata: BTreeMap<String, String>,
+) -> Result<(), CoreError> {
+    let path = path.as_ref();
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|(name, t)| {
+            let raw = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+            (name.to_string(), raw, t.shape.clone())
+        })
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(name, raw, shape)| {
+            TensorView::new(Dtype::F32, shape.clone(), raw).map(|v| (name.clone(), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| CoreError::Safetensors {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
+    let metadata: HashMap<String, String> = metadata.into_iter().collect();
+    let serialized =
+        safetensors::serialize(views, Some(metadata)).map_err(|e| CoreError::Safetensors {
+            path: path.into(),
+            message: e.to_string(),
+        })?;
+    atomic_write(path, |w| w.write_all(&serialized))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn safetensors_round_trip_keeps_values_and_metadata() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.safetensors");
+        let t = HostTensor::new(vec![2, 3], vec![1.0, -2.0, 3.5, 0.0, 1e-7, 6.0]);
+        let meta = BTreeMap::from([("fps".to_string(), "24".to_string())]);
+        write_safetensors(&path, &[("features", &t)], meta).unwrap();
+        let f = TensorFile::open(&path).unwrap();
+        assert_eq!(f.get("features", &[2, 3]).unwrap(), &t);
+        assert_eq!(f.metadata.get("fps").map(String::as_str), Some("24"));
+        // Only the final file is left behind.
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(names.len(), 1);
+    }
+
+    #[test]
+    fn wrong_shape_and_missing_key_name_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.safetensors");
+        let t = HostTensor::new(vec![4], vec![0.0; 4]);
+        write_safetensors(&path, &[("a", &t)], BTreeMap::new()).unwrap();
+        let f = TensorFile::open(&path).unwrap();
+        let e = f.get("a", &[2, 2]).unwrap_err().to_string();
+        assert!(
+            e.contains("`a`") && e.contains("[4]") && e.contains("[2, 2]"),
+            "{e}"
+        );
+        let e = f.get("b", &[4]).unwrap_err().to_string();
+        assert!(e.contains("no tensor `b`"), "{e}");
+    }
+
+    #[test]
+    fn failed_atomic_write_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.bin");
+        let r = atomic_write(&path, |w| {
+            w.write_all(b"partial")?;
+            Err(std::io::Error::other("interrupted"))
+        });
+        assert!(r.is_err());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn garbage_is_a_safetensors_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.safetensors");
+        std::fs::write(&path, b"definitely not safetensors").unwrap();
+        let e = TensorFile::open(&path).unwrap_err();
+        assert!(matches!(e, CoreError::Safetensors { .. }), "{e}");
+    }
+}

@@ -1,0 +1,14 @@
+//! Shared vocabulary of the facetalk pipeline: tensor files, atomic output, device choice.
+//!
+//! Every stage talks to the others through files; this crate owns how those files are read and
+//! written so that each stage can run alone.
+
+pub mod device;
+pub mod error;
+pub mod io;
+pub mod rng;
+
+pub use device::DeviceChoice;
+pub use error::CoreError;
+pub use io::{HostTensor, TensorFile, atomic_write, write_safetensors};
+pub use rng::SeededRng;
