@@ -7,4 +7,4 @@ pub mod wav2vec2;
 
 pub use error::{AudioError, Result};
 pub use wav::{MIN_SAMPLES_16K, WAV2VEC2_RATE, Waveform, decode_wav, load_wav_16k, resample};
-pub use wav2vec2::{FrameRate, Wav2Vec2, Wav2Vec2Config, WindowConfig};
+pub use wav2vec2::{AudioConfig, FrameRate, Wav2Vec2, Wav2Vec2Config, WindowConfig};

@@ -12,6 +12,9 @@ pub enum DeviceChoice {
     Flex,
     #[cfg(feature = "wgpu")]
     Wgpu,
+    /// The deprecated ndarray backend, kept only to re-measure the backend choice.
+    #[cfg(feature = "ndarray")]
+    NdArray,
 }
 
 impl DeviceChoice {
@@ -19,6 +22,8 @@ impl DeviceChoice {
         "flex",
         #[cfg(feature = "wgpu")]
         "wgpu",
+        #[cfg(feature = "ndarray")]
+        "ndarray",
     ];
 
     pub fn device(self) -> Device {
@@ -26,6 +31,9 @@ impl DeviceChoice {
             Self::Flex => Device::flex(),
             #[cfg(feature = "wgpu")]
             Self::Wgpu => Device::wgpu(burn::prelude::DeviceKind::DefaultDevice),
+            #[cfg(feature = "ndarray")]
+            #[allow(deprecated)]
+            Self::NdArray => Device::ndarray(),
         }
     }
 }
@@ -38,6 +46,8 @@ impl std::str::FromStr for DeviceChoice {
             "flex" | "cpu" => Ok(Self::Flex),
             #[cfg(feature = "wgpu")]
             "wgpu" | "gpu" => Ok(Self::Wgpu),
+            #[cfg(feature = "ndarray")]
+            "ndarray" => Ok(Self::NdArray),
             other => Err(CoreError::UnknownDevice(
                 other.into(),
                 Self::NAMES.join(", "),

@@ -28,6 +28,8 @@ pub enum CoreError {
         expected: String,
         found: Vec<usize>,
     },
+    #[error("{path}: invalid config: {message}")]
+    Config { path: PathBuf, message: String },
     #[error("unknown device `{0}` (available: {1})")]
     UnknownDevice(String, String),
 }

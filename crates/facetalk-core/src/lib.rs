@@ -3,11 +3,13 @@
 //! Every stage talks to the others through files; this crate owns how those files are read and
 //! written so that each stage can run alone.
 
+pub mod config;
 pub mod device;
 pub mod error;
 pub mod io;
 pub mod rng;
 
+pub use config::load_toml;
 pub use device::DeviceChoice;
 pub use error::CoreError;
 pub use io::{HostTensor, TensorFile, atomic_write, write_safetensors};

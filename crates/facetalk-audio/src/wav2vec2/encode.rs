@@ -38,7 +38,7 @@ impl FrameRate {
 /// Long-audio policy. Attention cost and memory are quadratic in length, so clips longer than
 /// `window_s` are encoded in overlapping windows whose outputs are cross-faded.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct WindowConfig {
     /// Longest clip encoded in one pass, seconds.
     pub window_s: f64,
@@ -61,6 +61,24 @@ impl WindowConfig {
         Self {
             window_s: f64::INFINITY,
             overlap_s: 0.0,
+        }
+    }
+}
+
+/// The audio stage's settings (`configs/audio.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AudioConfig {
+    /// Animation frame rate of the features (the paper's 24 fps).
+    pub fps: f64,
+    pub window: WindowConfig,
+}
+
+impl Default for AudioConfig {
+    fn default() -> Self {
+        Self {
+            fps: 24.0,
+            window: WindowConfig::default(),
         }
     }
 }

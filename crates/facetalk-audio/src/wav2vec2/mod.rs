@@ -7,5 +7,5 @@ pub mod loader;
 pub mod model;
 
 pub use config::{FeatExtractNorm, Wav2Vec2Config};
-pub use encode::{FrameRate, Wav2Vec2, WindowConfig, interpolate_frames};
+pub use encode::{AudioConfig, FrameRate, Wav2Vec2, WindowConfig, interpolate_frames};
 pub use model::{Wav2Vec2Model, normalize_waveform};

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use facetalk_audio::{FrameRate, Wav2Vec2, WindowConfig, load_wav_16k};
-use facetalk_core::{DeviceChoice, write_safetensors};
+use facetalk_audio::{AudioConfig, FrameRate, Wav2Vec2, load_wav_16k};
+use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
 
 use crate::demo;
 
@@ -18,21 +18,25 @@ pub struct Args {
     /// facebook/wav2vec2-base-960h. Default: the bundled demo encoder (random weights).
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
-    /// Output frame rate: N = round(seconds * fps) frames.
-    #[arg(long, default_value_t = 24.0, conflicts_with_all = ["frames", "native"])]
-    pub fps: f64,
+    /// Audio settings (TOML, see configs/audio.toml); the flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output frame rate: N = round(seconds * fps) frames [config default: 24].
+    #[arg(long, conflicts_with_all = ["frames", "native"])]
+    pub fps: Option<f64>,
     /// Exactly this many output frames (e.g. the length of a motion sequence).
     #[arg(long, conflicts_with = "native")]
     pub frames: Option<usize>,
     /// The encoder's native rate (50 Hz), no resampling of the features.
     #[arg(long)]
     pub native: bool,
-    /// Longest audio encoded in one attention pass; longer clips use overlapping windows.
-    #[arg(long, default_value_t = WindowConfig::default().window_s)]
-    pub window_s: f64,
-    /// Overlap of consecutive windows, seconds.
-    #[arg(long, default_value_t = WindowConfig::default().overlap_s)]
-    pub overlap_s: f64,
+    /// Longest audio encoded in one attention pass, seconds; longer clips use overlapping
+    /// windows [config default: 20].
+    #[arg(long)]
+    pub window_s: Option<f64>,
+    /// Overlap of consecutive windows, seconds [config default: 4].
+    #[arg(long)]
+    pub overlap_s: Option<f64>,
     /// Compute device.
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
@@ -41,13 +45,30 @@ pub struct Args {
     pub output: PathBuf,
 }
 
+/// The config file (or the defaults) with the command-line overrides applied.
+fn settings(args: &Args) -> Result<AudioConfig> {
+    let mut config: AudioConfig = match &args.config {
+        Some(path) => load_toml(path)?,
+        None => AudioConfig::default(),
+    };
+    config.fps = args.fps.unwrap_or(config.fps);
+    config.window.window_s = args.window_s.unwrap_or(config.window.window_s);
+    config.window.overlap_s = args.overlap_s.unwrap_or(config.window.overlap_s);
+    if !(config.fps.is_finite() && config.fps > 0.0) {
+        anyhow::bail!("fps must be a positive number, got {}", config.fps);
+    }
+    if !(config.window.window_s > 0.0 && config.window.overlap_s >= 0.0) {
+        anyhow::bail!(
+            "the window must be positive and the overlap non-negative, got {} s and {} s",
+            config.window.window_s,
+            config.window.overlap_s
+        );
+    }
+    Ok(config)
+}
+
 pub fn run(args: Args) -> Result<()> {
-    if !(args.fps.is_finite() && args.fps > 0.0) {
-        anyhow::bail!("--fps must be a positive number, got {}", args.fps);
-    }
-    if args.window_s <= 0.0 || args.overlap_s < 0.0 {
-        anyhow::bail!("--window-s must be positive and --overlap-s non-negative");
-    }
+    let config = settings(&args)?;
     let device = args.device.device();
     let (encoder, model_name) = match &args.wav2vec2 {
         Some(dir) => (
@@ -64,11 +85,7 @@ pub fn run(args: Args) -> Result<()> {
     let rate = match (args.native, args.frames) {
         (true, _) => FrameRate::Native,
         (false, Some(n)) => FrameRate::Frames(n),
-        (false, None) => FrameRate::Fps(args.fps),
-    };
-    let window = WindowConfig {
-        window_s: args.window_s,
-        overlap_s: args.overlap_s,
+        (false, None) => FrameRate::Fps(config.fps),
     };
     tracing::info!(
         input = %args.input.display(),
@@ -77,7 +94,7 @@ pub fn run(args: Args) -> Result<()> {
     );
     let started = Instant::now();
     let features = encoder
-        .encode(&wav, rate, &window)
+        .encode(&wav, rate, &config.window)
         .with_context(|| format!("encoding {}", args.input.display()))?;
     let n = features.shape[0];
     let fps = match rate {

@@ -1,0 +1,177 @@
+//! CPU cost of the audio encoder and of the dense layers the other stages are made of.
+//!
+//!   cargo bench -p facetalk-audio --bench wav2vec2 [-- --seconds 10 --repeats 3 --device flex]
+//!
+//! Reports seconds and achieved GFLOP/s for: a 1024^2 matmul (the machine's practical ceiling
+//! through Burn), a wav2vec2-base forward pass (random weights, base config) over a test signal,
+//! and a batched MLP of the NPHM deformation-network shape. `scripts/bench_wav2vec2.sh` runs this
+//! and the PyTorch reference alternately in one session and prints the ratios.
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use burn::tensor::activation::softplus;
+use facetalk_audio::wav2vec2::{Wav2Vec2Config, loader, normalize_waveform};
+use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
+use facetalk_core::{DeviceChoice, HostTensor};
+
+struct Options {
+    seconds: f64,
+    repeats: usize,
+    device: DeviceChoice,
+}
+
+fn options() -> Options {
+    let mut o = Options {
+        seconds: 10.0,
+        repeats: 3,
+        device: DeviceChoice::Flex,
+    };
+    let args: Vec<String> = std::env::args().collect();
+    let mut i = 1;
+    while i < args.len() {
+        let value = args.get(i + 1).cloned().unwrap_or_default();
+        match args[i].as_str() {
+            "--seconds" => o.seconds = value.parse().expect("--seconds takes a number"),
+            "--repeats" => o.repeats = value.parse().expect("--repeats takes a count"),
+            "--device" => o.device = value.parse().expect("unknown --device"),
+            _ => {
+                i += 1; // cargo bench passes `--bench`
+                continue;
+            }
+        }
+        i += 2;
+    }
+    o
+}
+
+/// Median wall time of `repeats` runs after one warm-up run.
+fn time(repeats: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t: Vec<f64> = (0..repeats)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+fn sync(t: Tensor<2>) {
+    let _ = t.slice([0..1, 0..1]).into_data();
+}
+
+fn matmul(dev: &Device, repeats: usize) {
+    let n = 1024;
+    let a = Tensor::<2>::random([n, n], Distribution::Default, dev);
+    let b = Tensor::<2>::random([n, n], Distribution::Default, dev);
+    let s = time(repeats, || sync(a.clone().matmul(b.clone())));
+    let flop = 2.0 * (n * n * n) as f64;
+    println!(
+        "matmul {n}x{n}:            {:8.4} s  {:6.1} GFLOP/s",
+        s,
+        flop / s / 1e9
+    );
+}
+
+fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
+    let config = Wav2Vec2Config::base();
+    let (model, _) = loader::random(&config, 0, dev);
+    let enc = Wav2Vec2::new(config.clone(), model, dev);
+    let n = (seconds * 16_000.0) as usize;
+    let wav = Waveform {
+        samples: (0..n)
+            .map(|i| {
+                let t = i as f32 / 16_000.0;
+                0.3 * (std::f32::consts::TAU * 220.0 * t).sin()
+                    + 0.1 * (std::f32::consts::TAU * 1700.0 * t).sin()
+            })
+            .collect(),
+        sample_rate: 16_000,
+    };
+    let frames = config.num_frames(n);
+    let flop = config.flops(n, frames);
+    let single = WindowConfig::single_pass();
+    let total = time(repeats, || {
+        enc.encode(&wav, FrameRate::Native, &single)
+            .expect("encode");
+    });
+    let x = normalize_waveform(&wav.samples);
+    let mut features = HostTensor::new(vec![0], vec![]);
+    let conv = time(repeats, || {
+        features = enc.conv_features(&x, usize::MAX).expect("conv")
+    });
+    let encoder = time(repeats, || {
+        enc.encode_features(&features);
+    });
+    println!(
+        "wav2vec2-base {seconds} s ({frames} frames, {:.0} GFLOP): {total:8.3} s  {:6.1} GFLOP/s  \
+         [conv features {conv:.3} s, projection + encoder {encoder:.3} s]",
+        flop / 1e9,
+        flop / total / 1e9
+    );
+    let fps24 = time(repeats, || {
+        enc.encode(&wav, FrameRate::Fps(24.0), &single)
+            .expect("encode");
+    });
+    println!("wav2vec2-base {seconds} s at 24 fps (interpolated path): {fps24:8.3} s");
+}
+
+/// The NPHM deformation MLP shape: 235 -> 512 x 5 -> 5 with Softplus(beta = 100).
+fn nphm_mlp(dev: &Device, repeats: usize) {
+    let points = 25_000;
+    let dims: [usize; 8] = [235, 512, 512, 512, 512, 512, 512, 5];
+    let weights: Vec<Tensor<2>> = dims
+        .windows(2)
+        .map(|w| {
+            Tensor::random(
+                [w[0], w[1]],
+                Distribution::Normal(0.0, 1.0 / (w[0] as f64).sqrt()),
+                dev,
+            )
+        })
+        .collect();
+    let x = Tensor::<2>::random([points, dims[0]], Distribution::Default, dev);
+    let flop: f64 = dims
+        .windows(2)
+        .map(|w| 2.0 * (points * w[0] * w[1]) as f64)
+        .sum();
+    for activation in [true, false] {
+        let s = time(repeats, || {
+            let mut h = x.clone();
+            for (i, w) in weights.iter().enumerate() {
+                h = h.matmul(w.clone());
+                if activation && i + 1 < weights.len() {
+                    h = softplus(h, 100.0);
+                }
+            }
+            sync(h);
+        });
+        println!(
+            "NPHM-shape MLP, {points} points, {}: {s:8.4} s  {:6.1} GFLOP/s  ({:.2} us/point)",
+            if activation {
+                "softplus"
+            } else {
+                "matmuls only"
+            },
+            flop / s / 1e9,
+            s / points as f64 * 1e6
+        );
+    }
+}
+
+fn main() {
+    let o = options();
+    let dev = o.device.device();
+    println!(
+        "device {:?}, {} threads available",
+        o.device,
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
+    matmul(&dev, o.repeats);
+    nphm_mlp(&dev, o.repeats);
+    wav2vec2_base(&dev, o.seconds, o.repeats);
+}

@@ -1,0 +1,116 @@
+//! `facetalk features` end to end, through the binary.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use facetalk_core::TensorFile;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn facetalk(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args(args)
+        .output()
+        .expect("run facetalk")
+}
+
+fn features(out: &Path) -> (Vec<usize>, TensorFile) {
+    let f = TensorFile::open(out).expect("output is a safetensors file");
+    let shape = f.tensors["features"].shape.clone();
+    (shape, f)
+}
+
+fn example() -> String {
+    root().join("examples/speech.wav").display().to_string()
+}
+
+#[test]
+fn bundled_demo_encodes_the_example_at_24_fps() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("f.safetensors");
+    let o = facetalk(&["features", &example(), "-o", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (shape, file) = features(&out);
+    // 79,882 samples = 4.993 s -> round(4.993 * 24) = 120 frames of the demo's 64 channels.
+    assert_eq!(shape, [120, 64]);
+    assert_eq!(file.metadata["fps"], "24");
+    assert_eq!(file.metadata["frames"], "120");
+    assert!(file.tensors["features"].data.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn frame_count_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("f.safetensors");
+    let model = root().join("tests/fixtures/wav2vec2/tiny");
+    let model = model.to_str().unwrap();
+    let example = example();
+    for (flag, frames) in [
+        (vec!["--frames", "77"], 77),
+        (vec!["--native"], 249),
+        (vec!["--fps", "30"], 150),
+    ] {
+        let mut args = vec![
+            "features",
+            &example,
+            "--wav2vec2",
+            model,
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        args.extend(flag.iter().copied());
+        let o = facetalk(&args);
+        assert!(
+            o.status.success(),
+            "{flag:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert_eq!(features(&out).0, [frames, 32], "{flag:?}");
+    }
+}
+
+#[test]
+fn bad_input_names_the_file_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("not-audio.wav");
+    std::fs::write(&bad, "plain text").unwrap();
+    let out = dir.path().join("f.safetensors");
+    let o = facetalk(&[
+        "features",
+        bad.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("not-audio.wav") && stderr.contains("not a readable WAV"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "no output, no temp file"
+    );
+}
+
+#[test]
+fn bad_model_folder_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("f.safetensors");
+    let o = facetalk(&[
+        "features",
+        &example(),
+        "--wav2vec2",
+        dir.path().to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("config.json"), "{stderr}");
+    assert!(!out.exists());
+}
