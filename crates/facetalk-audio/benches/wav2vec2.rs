@@ -1,6 +1,7 @@
 //! CPU cost of the audio encoder and of the dense layers the other stages are made of.
 //!
-//!   cargo bench -p facetalk-audio --bench wav2vec2 [-- --seconds 10 --repeats 3 --device flex]
+//!   cargo bench -p facetalk-audio --bench wav2vec2 [-- --seconds 10 --repeats 3 --device flex
+//!                                                     --window-check 60]
 //!
 //! Reports seconds and achieved GFLOP/s for: a 1024^2 matmul (the machine's practical ceiling
 //! through Burn), a wav2vec2-base forward pass (random weights, base config) over a test signal,
@@ -12,12 +13,14 @@ use std::time::Instant;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::softplus;
-use facetalk_audio::wav2vec2::{Wav2Vec2Config, loader, normalize_waveform};
+use facetalk_audio::wav2vec2::{Wav2Vec2Config, frames_in, loader, normalize_waveform, window_starts};
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use facetalk_core::{DeviceChoice, HostTensor};
 
 struct Options {
     seconds: f64,
+    /// Length of the clip for the windowed-vs-single-pass comparison (0: skip).
+    window_check_s: f64,
     repeats: usize,
     device: DeviceChoice,
 }
@@ -25,6 +28,7 @@ struct Options {
 fn options() -> Options {
     let mut o = Options {
         seconds: 10.0,
+        window_check_s: 0.0,
         repeats: 3,
         device: DeviceChoice::Flex,
     };
@@ -34,6 +38,7 @@ fn options() -> Options {
         let value = args.get(i + 1).cloned().unwrap_or_default();
         match args[i].as_str() {
             "--seconds" => o.seconds = value.parse().expect("--seconds takes a number"),
+            "--window-check" => o.window_check_s = value.parse().expect("--window-check takes seconds"),
             "--repeats" => o.repeats = value.parse().expect("--repeats takes a count"),
             "--device" => o.device = value.parse().expect("unknown --device"),
             _ => {
@@ -120,6 +125,60 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
     println!("wav2vec2-base {seconds} s at 24 fps (interpolated path): {fps24:8.3} s");
 }
 
+/// Windowed against single-pass encoding of a long clip: relative RMS difference on the frames
+/// where windows overlap and on the rest.
+fn window_difference(dev: &Device, seconds: f64) {
+    let config = Wav2Vec2Config::base();
+    let (model, _) = loader::random(&config, 0, dev);
+    let enc = Wav2Vec2::new(config, model, dev);
+    let n = (seconds * 16_000.0) as usize;
+    let wav = Waveform {
+        samples: (0..n)
+            .map(|i| {
+                let t = i as f64 / 16_000.0;
+                let syllables = 0.5 + 0.5 * (std::f64::consts::TAU * 4.0 * t).sin();
+                (syllables * 0.3 * (std::f64::consts::TAU * (140.0 + 30.0 * (0.7 * t).sin()) * t).sin()
+                    + 0.05 * (std::f64::consts::TAU * 2300.0 * t).sin()) as f32
+            })
+            .collect(),
+        sample_rate: 16_000,
+    };
+    let window = WindowConfig::default();
+    let rate = FrameRate::Fps(24.0);
+    let started = Instant::now();
+    let windowed = enc.encode(&wav, rate, &window).expect("encode");
+    let t_windowed = started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let single = enc.encode(&wav, rate, &WindowConfig::single_pass()).expect("encode");
+    let t_single = started.elapsed().as_secs_f64();
+    let (frames, h) = (single.shape[0], single.shape[1]);
+    let win = frames_in(window.window_s, 24.0);
+    let overlap = frames_in(window.overlap_s, 24.0);
+    let starts = window_starts(frames, win, overlap);
+    let mut in_overlap = vec![false; frames];
+    for pair in starts.windows(2) {
+        (pair[1]..pair[0] + win).for_each(|t| in_overlap[t] = true);
+    }
+    let (mut diff, mut norm) = ([0.0f64; 2], [0.0f64; 2]);
+    for t in 0..frames {
+        let k = in_overlap[t] as usize;
+        for c in 0..h {
+            let (a, b) = (windowed.data[t * h + c] as f64, single.data[t * h + c] as f64);
+            diff[k] += (a - b).powi(2);
+            norm[k] += b * b;
+        }
+    }
+    println!(
+        "windowed vs single pass, {seconds} s, {} windows of {} s / {} s overlap: relative RMS \
+         difference {:.4} on overlap frames, {:.4} elsewhere (windowed {t_windowed:.1} s, single {t_single:.1} s)",
+        starts.len(),
+        window.window_s,
+        window.overlap_s,
+        (diff[1] / norm[1]).sqrt(),
+        (diff[0] / norm[0]).sqrt(),
+    );
+}
+
 /// The NPHM deformation MLP shape: 235 -> 512 x 5 -> 5 with Softplus(beta = 100).
 fn nphm_mlp(dev: &Device, repeats: usize) {
     let points = 25_000;
@@ -174,4 +233,7 @@ fn main() {
     matmul(&dev, o.repeats);
     nphm_mlp(&dev, o.repeats);
     wav2vec2_base(&dev, o.seconds, o.repeats);
+    if o.window_check_s > 0.0 {
+        window_difference(&dev, o.window_check_s);
+    }
 }

@@ -30,6 +30,10 @@ pub enum CoreError {
     },
     #[error("{path}: invalid config: {message}")]
     Config { path: PathBuf, message: String },
+    #[error("{path}: bad .npy file: {message}")]
+    Npy { path: PathBuf, message: String },
+    #[error("{path}: bad latent code: {message}")]
+    Code { path: PathBuf, message: String },
     #[error("unknown device `{0}` (available: {1})")]
     UnknownDevice(String, String),
 }

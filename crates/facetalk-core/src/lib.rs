@@ -3,14 +3,20 @@
 //! Every stage talks to the others through files; this crate owns how those files are read and
 //! written so that each stage can run alone.
 
+pub mod codes;
 pub mod config;
 pub mod device;
 pub mod error;
 pub mod io;
+pub mod npy;
+pub mod params;
 pub mod rng;
 
+pub use codes::{CodeKind, read_code};
 pub use config::load_toml;
 pub use device::DeviceChoice;
 pub use error::CoreError;
 pub use io::{HostTensor, TensorFile, atomic_write, write_safetensors};
+pub use npy::{read_npy, write_npy};
+pub use params::{Init, ParamSource};
 pub use rng::SeededRng;

@@ -242,10 +242,8 @@ impl Wav2Vec2 {
             return self.encode_features(features);
         }
         let overlap = overlap.max(1);
-        let count = (n - overlap).div_ceil(win - overlap);
-        let starts: Vec<usize> = (0..count)
-            .map(|i| ((i * (n - win)) as f64 / (count - 1) as f64).round() as usize)
-            .collect();
+        let starts = window_starts(n, win, overlap);
+        let count = starts.len();
         tracing::debug!(
             frames = n,
             windows = count,
@@ -291,7 +289,20 @@ impl Wav2Vec2 {
     }
 }
 
-fn frames_in(seconds: f64, fps: f64) -> usize {
+/// Start frames of the windows that cover `n` frames with windows of `win` frames overlapping by
+/// at least `overlap`: the fewest windows, spread evenly, the last one ending at frame `n`.
+pub fn window_starts(n: usize, win: usize, overlap: usize) -> Vec<usize> {
+    if n <= win {
+        return vec![0];
+    }
+    let count = (n - overlap).div_ceil(win - overlap);
+    (0..count)
+        .map(|i| ((i * (n - win)) as f64 / (count - 1) as f64).round() as usize)
+        .collect()
+}
+
+/// Frames in `seconds` at `fps` (at least one; infinite windows stay unbounded).
+pub fn frames_in(seconds: f64, fps: f64) -> usize {
     let f = seconds * fps;
     if f.is_finite() {
         f.round().max(1.0) as usize

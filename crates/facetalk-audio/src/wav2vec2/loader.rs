@@ -11,14 +11,14 @@
 //!
 //! Every missing, mis-shaped or unexpected model key is collected and reported in one error.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, PaddingConfig1d};
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng, TensorFile, write_safetensors};
+use facetalk_core::{HostTensor, Init, ParamSource, TensorFile, write_safetensors};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
 use super::model::*;
@@ -27,103 +27,21 @@ use crate::error::{AudioError, Result};
 const MODEL_PREFIXES: [&str; 3] = ["feature_extractor.", "feature_projection.", "encoder."];
 const POS_CONV: &str = "encoder.pos_conv_embed.conv";
 
-/// How a random parameter is initialised (only the random source uses it).
-#[derive(Clone, Copy)]
-enum Init {
-    Ones,
-    Zeros,
-    /// N(0, 1/fan_in): keeps activations of order one through the stack.
-    FanIn(usize),
-}
-
-enum Source<'a> {
-    File {
-        file: &'a TensorFile,
-        prefix: &'static str,
-        used: BTreeSet<String>,
-        problems: Vec<String>,
-    },
-    Random {
-        rng: SeededRng,
-        /// Every generated tensor under its HF key, so the model can be saved in HF layout.
-        record: BTreeMap<String, HostTensor>,
-    },
-}
-
 struct Builder<'a> {
-    source: Source<'a>,
-    device: Device,
+    params: ParamSource<'a>,
 }
 
 impl Builder<'_> {
-    /// The parameter `key` in torch layout with `shape`; on a problem, records it and returns
-    /// zeros so the build can go on and report every problem at once.
-    fn host(&mut self, key: &str, shape: &[usize], init: Init) -> HostTensor {
-        let numel = shape.iter().product();
-        match &mut self.source {
-            Source::File {
-                file,
-                prefix,
-                used,
-                problems,
-            } => {
-                let full = format!("{prefix}{key}");
-                match file.tensors.get(&full) {
-                    Some(t) if t.shape == shape => {
-                        used.insert(full);
-                        return t.clone();
-                    }
-                    Some(t) => {
-                        used.insert(full.clone());
-                        problems.push(format!(
-                            "  {full}: expected shape {shape:?}, found {:?}",
-                            t.shape
-                        ));
-                    }
-                    None => problems.push(format!("  {full}: missing (expected shape {shape:?})")),
-                }
-                HostTensor::new(shape.to_vec(), vec![0.0; numel])
-            }
-            Source::Random { rng, record } => {
-                let data = match init {
-                    Init::Ones => vec![1.0; numel],
-                    Init::Zeros => vec![0.0; numel],
-                    Init::FanIn(fan_in) => rng.normal_vec(numel, 1.0 / (fan_in as f64).sqrt()),
-                };
-                let t = HostTensor::new(shape.to_vec(), data);
-                record.insert(key.to_string(), t.clone());
-                t
-            }
-        }
-    }
-
     fn tensor<const D: usize>(&mut self, key: &str, shape: [usize; D], init: Init) -> Tensor<D> {
-        let t = self.host(key, &shape, init);
-        Tensor::from_data(TensorData::new(t.data, shape), &self.device)
+        self.params.tensor(key, shape, init)
     }
 
     fn linear(&mut self, prefix: &str, d_in: usize, d_out: usize) -> Linear {
-        let w = self.host(
-            &format!("{prefix}.weight"),
-            &[d_out, d_in],
-            Init::FanIn(d_in),
-        );
-        let mut transposed = vec![0.0; d_in * d_out];
-        for o in 0..d_out {
-            for i in 0..d_in {
-                transposed[i * d_out + o] = w.data[o * d_in + i];
-            }
-        }
-        let weight = Tensor::from_data(TensorData::new(transposed, [d_in, d_out]), &self.device);
-        let bias = self.tensor(&format!("{prefix}.bias"), [d_out], Init::Zeros);
-        Linear {
-            weight: Param::from_tensor(weight),
-            bias: Some(Param::from_tensor(bias)),
-        }
+        self.params.linear(prefix, d_in, d_out)
     }
 
     fn layer_norm(&mut self, prefix: &str, d: usize, eps: f64) -> LayerNorm {
-        let mut ln = LayerNormConfig::new(d).with_epsilon(eps).init(&self.device);
+        let mut ln = LayerNormConfig::new(d).with_epsilon(eps).init(&self.params.device);
         ln.gamma = Param::from_tensor(self.tensor(&format!("{prefix}.weight"), [d], Init::Ones));
         ln.beta = Some(Param::from_tensor(self.tensor(
             &format!("{prefix}.bias"),
@@ -137,7 +55,7 @@ impl Builder<'_> {
         let (cin, cout, k) = (config.channels_in, config.channels_out, config.kernel_size);
         let cin_g = cin / config.groups;
         let bias = config.bias;
-        let mut conv = config.init(&self.device);
+        let mut conv = config.init(&self.params.device);
         conv.weight = Param::from_tensor(weight.unwrap_or_else(|| {
             self.tensor(
                 &format!("{prefix}.weight"),
@@ -162,53 +80,33 @@ impl Builder<'_> {
             ),
             ("weight_g", "weight_v"),
         ];
-        let (g_key, v_key) = match &mut self.source {
-            Source::File {
-                file, prefix, used, ..
-            } => {
-                let present = |s: &str| {
-                    file.tensors
-                        .contains_key(&format!("{prefix}{POS_CONV}.{s}"))
-                };
-                let chosen = spellings
-                    .into_iter()
-                    .find(|(g, v)| present(g) && present(v))
-                    .unwrap_or(spellings[0]);
-                // A file carrying both spellings is fine: the other pair is not "unexpected".
-                for (g, v) in spellings {
-                    if (g, v) != chosen {
-                        used.insert(format!("{prefix}{POS_CONV}.{g}"));
-                        used.insert(format!("{prefix}{POS_CONV}.{v}"));
-                    }
-                }
-                chosen
+        // A file may carry either spelling, or both: the pair not read is not "unexpected".
+        let key = |s: &str| format!("{POS_CONV}.{s}");
+        let chosen = spellings
+            .into_iter()
+            .find(|(g, v)| self.params.file_has(&key(g)) == Some(true) && self.params.file_has(&key(v)) == Some(true))
+            .unwrap_or(spellings[0]);
+        for (g, v) in spellings {
+            if (g, v) != chosen {
+                self.params.mark_used(&key(g));
+                self.params.mark_used(&key(v));
             }
-            Source::Random { .. } => spellings[0],
-        };
-        let v = self.host(
-            &format!("{POS_CONV}.{v_key}"),
-            &[cout, cin_g, k],
-            Init::FanIn(1),
-        );
+        }
+        let (g_key, v_key) = chosen;
+        let v = self.params.host(&key(v_key), &[cout, cin_g, k], Init::FanIn(1));
         let mut norms = vec![0.0f64; k];
         for (i, x) in v.data.iter().enumerate() {
             norms[i % k] += (*x as f64).powi(2);
         }
         let norms: Vec<f64> = norms.into_iter().map(f64::sqrt).collect();
-        let g = match &mut self.source {
+        let g = if self.params.file_has(&key(g_key)).is_some() {
+            self.params.host(&key(g_key), &[1, 1, k], Init::Ones)
+        } else {
             // Random: g = |v| / sqrt(fan_in), so the folded weight is N(0, 1/fan_in).
-            Source::Random { record, .. } => {
-                let fan_in = (cin_g * k) as f64;
-                let g = HostTensor::new(
-                    vec![1, 1, k],
-                    norms.iter().map(|n| (n / fan_in.sqrt()) as f32).collect(),
-                );
-                record.insert(format!("{POS_CONV}.{g_key}"), g.clone());
-                g
-            }
-            Source::File { .. } => {
-                self.host(&format!("{POS_CONV}.{g_key}"), &[1, 1, k], Init::Ones)
-            }
+            let fan_in = (cin_g * k) as f64;
+            let g = HostTensor::new(vec![1, 1, k], norms.iter().map(|n| (n / fan_in.sqrt()) as f32).collect());
+            self.params.record(&key(g_key), g.clone());
+            g
         };
         let folded: Vec<f32> = v
             .data
@@ -220,7 +118,7 @@ impl Builder<'_> {
                 (g.data[tap] as f64 * x as f64 / n) as f32
             })
             .collect();
-        Tensor::from_data(TensorData::new(folded, shape), &self.device)
+        Tensor::from_data(TensorData::new(folded, shape), &self.params.device)
     }
 
     fn build(&mut self, c: &Wav2Vec2Config) -> Wav2Vec2Model {
@@ -351,37 +249,10 @@ pub fn from_tensor_file(
         ""
     };
     let mut builder = Builder {
-        source: Source::File {
-            file,
-            prefix,
-            used: BTreeSet::new(),
-            problems: Vec::new(),
-        },
-        device: device.clone(),
+        params: ParamSource::file(file, prefix, device),
     };
     let model = builder.build(config);
-    let Source::File {
-        used, mut problems, ..
-    } = builder.source
-    else {
-        unreachable!("built from a file source")
-    };
-    let mut unexpected: Vec<&String> = file
-        .tensors
-        .keys()
-        .filter(|k| {
-            k.strip_prefix(prefix)
-                .is_some_and(|rest| MODEL_PREFIXES.iter().any(|p| rest.starts_with(p)))
-                && !used.contains(*k)
-        })
-        .collect();
-    unexpected.sort();
-    problems.extend(unexpected.into_iter().map(|k| {
-        format!(
-            "  {k}: unexpected (shape {:?}); does config.json match these weights?",
-            file.tensors[k].shape
-        )
-    }));
+    let problems = builder.params.finish(&MODEL_PREFIXES);
     if problems.is_empty() {
         Ok(model)
     } else {
@@ -400,17 +271,10 @@ pub fn random(
     device: &Device,
 ) -> (Wav2Vec2Model, BTreeMap<String, HostTensor>) {
     let mut builder = Builder {
-        source: Source::Random {
-            rng: SeededRng::new(seed),
-            record: BTreeMap::new(),
-        },
-        device: device.clone(),
+        params: ParamSource::random(seed, device),
     };
     let model = builder.build(config);
-    let Source::Random { record, .. } = builder.source else {
-        unreachable!("built from a random source")
-    };
-    (model, record)
+    (model, builder.params.into_record())
 }
 
 /// Writes a checkpoint folder in the Hub layout (`config.json`, `model.safetensors`).

@@ -7,5 +7,7 @@ pub mod loader;
 pub mod model;
 
 pub use config::{FeatExtractNorm, Wav2Vec2Config};
-pub use encode::{AudioConfig, FrameRate, Wav2Vec2, WindowConfig, interpolate_frames};
+pub use encode::{
+    AudioConfig, FrameRate, Wav2Vec2, WindowConfig, frames_in, interpolate_frames, window_starts,
+};
 pub use model::{Wav2Vec2Model, normalize_waveform};

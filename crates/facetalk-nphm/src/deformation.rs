@@ -1,0 +1,49 @@
+//! The expression (deformation) network: compressor + DeepSDF MLP (paper's E, Sec. 3).
+
+use burn::nn::Linear;
+use burn::prelude::*;
+
+use crate::deep_sdf::DeepSdf;
+
+#[derive(Module, Debug)]
+pub struct DeformationNetwork {
+    /// [z_id, flattened predicted anchors] -> compressed identity (no activation).
+    pub compressor: Linear,
+    pub mlp: DeepSdf,
+}
+
+impl DeformationNetwork {
+    pub fn compressed_dim(&self) -> usize {
+        self.compressor.weight.dims()[1]
+    }
+
+    pub fn expression_dim(&self) -> usize {
+        self.mlp.d_in() - 3 - self.compressed_dim()
+    }
+
+    /// Offset (3) plus hyper coordinates (n_hyper).
+    pub fn out_dim(&self) -> usize {
+        self.mlp.d_out()
+    }
+
+    /// Conditioning of one (identity, frame): [compressor([z_id, anchors]), z_exp].
+    pub fn condition(&self, id_code: Tensor<1>, anchors: Tensor<2>, expression: Tensor<1>) -> Tensor<1> {
+        let [n, _] = anchors.dims();
+        let input = Tensor::cat(vec![id_code, anchors.reshape([n * 3])], 0).unsqueeze_dim::<2>(0);
+        let compressed = self.compressor.forward(input).squeeze_dim::<1>(0);
+        Tensor::cat(vec![compressed, expression], 0)
+    }
+
+    /// points [P, 3], condition [C] -> [P, out_dim].
+    pub fn forward(&self, points: Tensor<2>, condition: Tensor<1>) -> Tensor<2> {
+        let [p, _] = points.dims();
+        let c = condition.dims()[0];
+        let cond = condition.unsqueeze_dim::<2>(0).expand([p, c]);
+        self.mlp.forward(Tensor::cat(vec![points, cond], 1))
+    }
+
+    pub fn num_params(&self) -> usize {
+        let [i, o] = self.compressor.weight.dims();
+        i * o + o + self.mlp.num_params()
+    }
+}

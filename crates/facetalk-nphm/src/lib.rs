@@ -1,0 +1,24 @@
+//! Neural parametric head models (NPHM): the identity network that gives a canonical signed
+//! distance field and the expression network that deforms it, in both published variants.
+//!
+//! - [`BackwardNphm`]: DPHM style, posed -> canonical deformation with hyper coordinates and a
+//!   kNN ensemble identity network; FaceTalk's head model. Defines a posed SDF.
+//! - [`ForwardNphm`]: the released NPHM (CVPR'23), canonical -> posed deformation and a dense
+//!   mirrored ensemble; meshes are extracted once in canonical space, vertices moved per frame.
+//!
+//! Fitting and meshing use the [`HeadModel`] trait and do not need to know which it is.
+
+pub mod anchors;
+pub mod deep_sdf;
+pub mod deformation;
+pub mod ensemble;
+pub mod error;
+pub mod loader;
+pub mod model;
+
+pub use error::{NphmError, Result};
+pub use loader::{Architecture, load};
+pub use model::{
+    BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState, ModelInfo,
+    NphmModel, Variant,
+};

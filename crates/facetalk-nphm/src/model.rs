@@ -1,0 +1,344 @@
+//! The head-model abstraction and the two NPHM variants.
+//!
+//! Notation of the paper (Sec. 3): the identity network F_id(x; theta_id) gives the canonical SDF,
+//! the expression network E(x; theta_id, theta_exp) a deformation. Backward (DPHM style, what
+//! FaceTalk used): posed -> canonical, sdf(x) = F_id(x + E(x)). Forward (released NPHM):
+//! canonical -> posed, meshes are extracted in canonical space and their vertices moved by E.
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::anchors::AnchorMlp;
+use crate::deformation::DeformationNetwork;
+use crate::ensemble::{DenseEnsemble, KnnEnsemble};
+use crate::error::{NphmError, Result};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    Forward,
+    Backward,
+}
+
+impl Variant {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Forward => "forward",
+            Self::Backward => "backward",
+        }
+    }
+}
+
+/// Evaluation settings that change cost, never results beyond the stated bound.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalOptions {
+    /// Points per network call (bounds memory).
+    pub chunk_points: usize,
+    /// Forward identity net: skip ensemble members whose normalised blend weight at a point is
+    /// below this. The SDF changes by at most (sum of the skipped weights) x max |member SDF|;
+    /// 0 evaluates every member everywhere, as the original.
+    pub member_weight_threshold: f32,
+    /// Forward identity net: reproduce the original eval-mode bug that forces the last point of
+    /// every chunk of `chunk_points` to SDF = sum of its blend weights (~ +1, "outside").
+    pub forward_eval_quirk: bool,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            chunk_points: 16_384,
+            member_weight_threshold: 1e-7,
+            forward_eval_quirk: false,
+        }
+    }
+}
+
+/// Everything that depends on the identity code alone, computed once per identity.
+#[derive(Debug, Clone)]
+pub struct IdentityState {
+    pub code: Tensor<1>,
+    /// Predicted anchors [n_anchors, 3].
+    pub anchors: Tensor<2>,
+}
+
+/// The deformation network's conditioning for one (identity, frame): computed once per frame.
+#[derive(Debug, Clone)]
+pub struct ExpressionState {
+    pub condition: Tensor<1>,
+}
+
+/// Output of the expression network at a batch of points.
+#[derive(Debug, Clone)]
+pub struct Deformation {
+    /// [P, 3]: backward: posed -> canonical; forward: canonical -> posed.
+    pub offsets: Tensor<2>,
+    /// [P, n_hyper] hyper coordinates (backward only).
+    pub hyper: Option<Tensor<2>>,
+}
+
+/// Sizes of a head model, all read from its weights (nothing is assumed to be 1344 / 200).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    pub variant: Variant,
+    pub identity_dim: usize,
+    pub expression_dim: usize,
+    pub n_anchors: usize,
+    pub n_symm: usize,
+    pub lat_glob: usize,
+    pub lat_loc: usize,
+    pub id_hidden: usize,
+    pub pos_mlp_dim: usize,
+    pub compressed_dim: usize,
+    pub ex_hidden: usize,
+    pub n_hyper: usize,
+    /// Backward only: nearest anchors per query and the blend's sigma divisor.
+    pub neighbours: Option<usize>,
+    pub blend_std: Option<f64>,
+    pub identity_params: usize,
+    pub expression_params: usize,
+    /// Multiply-adds per query: canonical SDF, deformation.
+    pub identity_macs: usize,
+    pub expression_macs: usize,
+}
+
+/// What fitting and meshing need of a head model, whatever its variant. Inputs may live on an
+/// autodiff device: every output is differentiable w.r.t. the codes (and the points).
+pub trait HeadModel {
+    fn info(&self) -> &ModelInfo;
+
+    /// Anchors and code of an identity; errors when the code has the wrong length.
+    fn identity(&self, code: Tensor<1>) -> Result<IdentityState>;
+
+    /// Conditioning of the deformation network for one frame.
+    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState>;
+
+    /// Deformation at `points` [P, 3].
+    fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation>;
+
+    /// Canonical SDF at `queries` [P, 3 + n_hyper] (negative inside).
+    fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>>;
+
+    /// SDF of the posed head at `points` [P, 3], where the variant defines it (backward:
+    /// F_id(x + E(x)); the forward variant would need an iterative inverse).
+    fn posed_sdf(&self, points: Tensor<2>, identity: &IdentityState, expression: &ExpressionState) -> Result<Tensor<1>>;
+}
+
+fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
+    let found = code.dims()[0];
+    if found != expected {
+        return Err(NphmError::CodeLength { what, expected, found });
+    }
+    Ok(())
+}
+
+fn check_points(points: &Tensor<2>, expected: usize) -> Result<usize> {
+    let [p, d] = points.dims();
+    if d != expected {
+        return Err(NphmError::PointShape {
+            expected,
+            found: vec![p, d],
+        });
+    }
+    Ok(p)
+}
+
+/// Applies `f` to chunks of `chunk` rows and concatenates the results.
+fn chunked<const D: usize>(points: Tensor<2>, chunk: usize, f: impl Fn(Tensor<2>) -> Tensor<D>) -> Tensor<D> {
+    let [p, d] = points.dims();
+    let chunk = chunk.max(1);
+    if p <= chunk {
+        return f(points);
+    }
+    let parts: Vec<Tensor<D>> = (0..p)
+        .step_by(chunk)
+        .map(|s| f(points.clone().slice([s..(s + chunk).min(p), 0..d])))
+        .collect();
+    Tensor::cat(parts, 0)
+}
+
+/// The released NPHM (CVPR'23): dense mirrored ensemble + forward deformation.
+#[derive(Module, Debug)]
+pub struct ForwardNphm {
+    pub anchor_mlp: AnchorMlp,
+    pub identity_net: DenseEnsemble,
+    pub expression_net: DeformationNetwork,
+    #[module(skip)]
+    pub info: ModelInfo,
+    #[module(skip)]
+    pub options: EvalOptions,
+}
+
+/// DPHM-style NPHM with backward deformations and hyper coordinates (FaceTalk's head model).
+#[derive(Module, Debug)]
+pub struct BackwardNphm {
+    pub anchor_mlp: AnchorMlp,
+    pub identity_net: KnnEnsemble,
+    pub expression_net: DeformationNetwork,
+    #[module(skip)]
+    pub info: ModelInfo,
+    #[module(skip)]
+    pub options: EvalOptions,
+}
+
+fn identity_state(info: &ModelInfo, anchor_mlp: &AnchorMlp, code: Tensor<1>) -> Result<IdentityState> {
+    check_code("identity", &code, info.identity_dim)?;
+    let anchors = anchor_mlp.forward(code.clone().slice([0..info.lat_glob]));
+    Ok(IdentityState { code, anchors })
+}
+
+fn expression_state(info: &ModelInfo, net: &DeformationNetwork, id: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+    check_code("expression", &code, info.expression_dim)?;
+    Ok(ExpressionState {
+        condition: net.condition(id.code.clone(), id.anchors.clone(), code),
+    })
+}
+
+fn deformation(info: &ModelInfo, options: &EvalOptions, net: &DeformationNetwork, points: Tensor<2>, e: &ExpressionState) -> Result<Deformation> {
+    let p = check_points(&points, 3)?;
+    let out = chunked(points, options.chunk_points, |x| net.forward(x, e.condition.clone()));
+    let width = 3 + info.n_hyper;
+    Ok(Deformation {
+        offsets: out.clone().slice([0..p, 0..3]),
+        hyper: (info.n_hyper > 0).then(|| out.slice([0..p, 3..width])),
+    })
+}
+
+impl ForwardNphm {
+    /// The dense ensemble's SDF at canonical points, chunk by chunk (with the optional quirk).
+    fn ensemble_sdf(&self, x: Tensor<2>, id: &IdentityState) -> Tensor<1> {
+        chunked(x, self.options.chunk_points, |chunk| {
+            let (sdf, weights) = self.identity_net.sdf(
+                chunk,
+                &id.code,
+                &id.anchors,
+                self.options.member_weight_threshold,
+            );
+            if !self.options.forward_eval_quirk {
+                return sdf;
+            }
+            let [p] = sdf.dims();
+            let forced = weights.slice([p - 1..p]).sum_dim(1).reshape([1]);
+            sdf.slice_assign([p - 1..p], forced)
+        })
+    }
+}
+
+impl HeadModel for ForwardNphm {
+    fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
+        identity_state(&self.info, &self.anchor_mlp, code)
+    }
+
+    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+        expression_state(&self.info, &self.expression_net, identity, code)
+    }
+
+    fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
+        deformation(&self.info, &self.options, &self.expression_net, points, expression)
+    }
+
+    fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
+        check_points(&queries, 3)?;
+        Ok(self.ensemble_sdf(queries, identity))
+    }
+
+    fn posed_sdf(&self, _: Tensor<2>, _: &IdentityState, _: &ExpressionState) -> Result<Tensor<1>> {
+        Err(NphmError::Unsupported(
+            "forward",
+            "a posed SDF (its deformation maps canonical to posed points); use a backward model",
+        ))
+    }
+}
+
+impl HeadModel for BackwardNphm {
+    fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
+        identity_state(&self.info, &self.anchor_mlp, code)
+    }
+
+    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+        expression_state(&self.info, &self.expression_net, identity, code)
+    }
+
+    fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
+        deformation(&self.info, &self.options, &self.expression_net, points, expression)
+    }
+
+    fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
+        check_points(&queries, 3 + self.info.n_hyper)?;
+        Ok(chunked(queries, self.options.chunk_points, |q| {
+            self.identity_net.sdf(q, &identity.code, &identity.anchors)
+        }))
+    }
+
+    fn posed_sdf(&self, points: Tensor<2>, identity: &IdentityState, expression: &ExpressionState) -> Result<Tensor<1>> {
+        check_points(&points, 3)?;
+        // One chunk at a time through both networks keeps the memory bounded.
+        Ok(chunked(points, self.options.chunk_points, |x| {
+            let out = self.expression_net.forward(x.clone(), expression.condition.clone());
+            let [p, w] = out.dims();
+            let offsets = out.clone().slice([0..p, 0..3]);
+            let hyper = out.slice([0..p, 3..w]);
+            let canonical = Tensor::cat(vec![x + offsets, hyper], 1);
+            self.identity_net.sdf(canonical, &identity.code, &identity.anchors)
+        }))
+    }
+}
+
+/// A head model of either variant, as loaded from a file.
+#[derive(Debug)]
+pub enum NphmModel {
+    Forward(ForwardNphm),
+    Backward(BackwardNphm),
+}
+
+impl NphmModel {
+    fn inner(&self) -> &dyn HeadModel {
+        match self {
+            Self::Forward(m) => m,
+            Self::Backward(m) => m,
+        }
+    }
+
+    pub fn set_options(&mut self, options: EvalOptions) {
+        match self {
+            Self::Forward(m) => m.options = options,
+            Self::Backward(m) => m.options = options,
+        }
+    }
+
+    pub fn options(&self) -> EvalOptions {
+        match self {
+            Self::Forward(m) => m.options,
+            Self::Backward(m) => m.options,
+        }
+    }
+}
+
+impl HeadModel for NphmModel {
+    fn info(&self) -> &ModelInfo {
+        self.inner().info()
+    }
+    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
+        self.inner().identity(code)
+    }
+    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+        self.inner().expression(identity, code)
+    }
+    fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
+        self.inner().deform(points, expression)
+    }
+    fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
+        self.inner().canonical_sdf(queries, identity)
+    }
+    fn posed_sdf(&self, points: Tensor<2>, identity: &IdentityState, expression: &ExpressionState) -> Result<Tensor<1>> {
+        self.inner().posed_sdf(points, identity, expression)
+    }
+}
