@@ -13,7 +13,9 @@ use std::time::Instant;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::softplus;
-use facetalk_audio::wav2vec2::{Wav2Vec2Config, frames_in, loader, normalize_waveform, window_starts};
+use facetalk_audio::wav2vec2::{
+    Wav2Vec2Config, frames_in, loader, normalize_waveform, window_starts,
+};
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use facetalk_core::{DeviceChoice, HostTensor};
 
@@ -38,7 +40,9 @@ fn options() -> Options {
         let value = args.get(i + 1).cloned().unwrap_or_default();
         match args[i].as_str() {
             "--seconds" => o.seconds = value.parse().expect("--seconds takes a number"),
-            "--window-check" => o.window_check_s = value.parse().expect("--window-check takes seconds"),
+            "--window-check" => {
+                o.window_check_s = value.parse().expect("--window-check takes seconds")
+            }
             "--repeats" => o.repeats = value.parse().expect("--repeats takes a count"),
             "--device" => o.device = value.parse().expect("unknown --device"),
             _ => {
@@ -137,7 +141,9 @@ fn window_difference(dev: &Device, seconds: f64) {
             .map(|i| {
                 let t = i as f64 / 16_000.0;
                 let syllables = 0.5 + 0.5 * (std::f64::consts::TAU * 4.0 * t).sin();
-                (syllables * 0.3 * (std::f64::consts::TAU * (140.0 + 30.0 * (0.7 * t).sin()) * t).sin()
+                (syllables
+                    * 0.3
+                    * (std::f64::consts::TAU * (140.0 + 30.0 * (0.7 * t).sin()) * t).sin()
                     + 0.05 * (std::f64::consts::TAU * 2300.0 * t).sin()) as f32
             })
             .collect(),
@@ -149,7 +155,9 @@ fn window_difference(dev: &Device, seconds: f64) {
     let windowed = enc.encode(&wav, rate, &window).expect("encode");
     let t_windowed = started.elapsed().as_secs_f64();
     let started = Instant::now();
-    let single = enc.encode(&wav, rate, &WindowConfig::single_pass()).expect("encode");
+    let single = enc
+        .encode(&wav, rate, &WindowConfig::single_pass())
+        .expect("encode");
     let t_single = started.elapsed().as_secs_f64();
     let (frames, h) = (single.shape[0], single.shape[1]);
     let win = frames_in(window.window_s, 24.0);
@@ -163,7 +171,10 @@ fn window_difference(dev: &Device, seconds: f64) {
     for t in 0..frames {
         let k = in_overlap[t] as usize;
         for c in 0..h {
-            let (a, b) = (windowed.data[t * h + c] as f64, single.data[t * h + c] as f64);
+            let (a, b) = (
+                windowed.data[t * h + c] as f64,
+                single.data[t * h + c] as f64,
+            );
             diff[k] += (a - b).powi(2);
             norm[k] += b * b;
         }

@@ -18,6 +18,10 @@ struct Cli {
 enum Command {
     /// Encode speech with wav2vec 2.0 into one feature vector per animation frame.
     Features(commands::features::Args),
+    /// Evaluate a head model (anchors, deformation, SDF) at given points.
+    Query(commands::query::Args),
+    /// Describe a head model file: variant, dimensions, parameter counts, cost.
+    Info(commands::info::Args),
 }
 
 fn main() {
@@ -34,5 +38,7 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Features(args) => commands::features::run(args),
+        Command::Query(args) => commands::query::run(args),
+        Command::Info(args) => commands::info::run(args),
     }
 }

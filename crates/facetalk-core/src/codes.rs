@@ -22,7 +22,11 @@ impl CodeKind {
 }
 
 /// Reads one latent code of exactly `len` values. Shapes `[len]` and `[1, len]` are accepted.
-pub fn read_code(path: impl AsRef<Path>, kind: CodeKind, len: usize) -> Result<Vec<f32>, CoreError> {
+pub fn read_code(
+    path: impl AsRef<Path>,
+    kind: CodeKind,
+    len: usize,
+) -> Result<Vec<f32>, CoreError> {
     let path = path.as_ref();
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     let t = match ext {
@@ -54,7 +58,8 @@ pub fn read_code(path: impl AsRef<Path>, kind: CodeKind, len: usize) -> Result<V
         }
     };
     let found = t.data.len();
-    let shape_ok = matches!(t.shape.as_slice(), [n] if *n == len) || matches!(t.shape.as_slice(), [1, n] if *n == len);
+    let shape_ok = matches!(t.shape.as_slice(), [n] if *n == len)
+        || matches!(t.shape.as_slice(), [1, n] if *n == len);
     if !shape_ok {
         return Err(CoreError::Code {
             path: path.into(),
@@ -85,17 +90,35 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let code = vec![0.25f32, -1.0, 3.0];
         let bin = dir.path().join("c.bin");
-        std::fs::write(&bin, code.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>()).unwrap();
+        std::fs::write(
+            &bin,
+            code.iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect::<Vec<_>>(),
+        )
+        .unwrap();
         let npy = dir.path().join("c.npy");
         write_npy(&npy, &HostTensor::new(vec![1, 3], code.clone())).unwrap();
         let st = dir.path().join("c.safetensors");
-        write_safetensors(&st, &[("identity", &HostTensor::new(vec![3], code.clone()))], BTreeMap::new()).unwrap();
+        write_safetensors(
+            &st,
+            &[("identity", &HostTensor::new(vec![3], code.clone()))],
+            BTreeMap::new(),
+        )
+        .unwrap();
         for p in [&bin, &npy, &st] {
             assert_eq!(read_code(p, CodeKind::Identity, 3).unwrap(), code);
         }
-        let e = read_code(&bin, CodeKind::Identity, 1344).unwrap_err().to_string();
-        assert!(e.contains("c.bin") && e.contains("1344") && e.contains("3 values"), "{e}");
-        let e = read_code(&st, CodeKind::Expression, 3).unwrap_err().to_string();
+        let e = read_code(&bin, CodeKind::Identity, 1344)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c.bin") && e.contains("1344") && e.contains("3 values"),
+            "{e}"
+        );
+        let e = read_code(&st, CodeKind::Expression, 3)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("no tensor `expression`"), "{e}");
         std::fs::write(&bin, [0u8; 5]).unwrap();
         assert!(read_code(&bin, CodeKind::Identity, 1).is_err());

@@ -45,7 +45,10 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<HostTensor, CoreError> {
         .and_then(|s| s.split('\'').next())
         .ok_or_else(|| bad(path, "header has no descr"))?;
     if field("fortran_order").is_some_and(|s| s.starts_with("True")) {
-        return Err(bad(path, "Fortran-order arrays are not supported (save in C order)"));
+        return Err(bad(
+            path,
+            "Fortran-order arrays are not supported (save in C order)",
+        ));
     }
     let shape_text = field("shape")
         .and_then(|s| s.strip_prefix('('))
@@ -64,13 +67,19 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<HostTensor, CoreError> {
         "<f4" => 4,
         "<f8" => 8,
         other => {
-            return Err(bad(path, format!("dtype {other} is not supported (float32 or float64)")));
+            return Err(bad(
+                path,
+                format!("dtype {other} is not supported (float32 or float64)"),
+            ));
         }
     };
     if body.len() < numel * width {
         return Err(bad(
             path,
-            format!("truncated data: {} bytes for {numel} values of {width} bytes", body.len()),
+            format!(
+                "truncated data: {} bytes for {numel} values of {width} bytes",
+                body.len()
+            ),
         ));
     }
     let data = if width == 4 {
@@ -93,7 +102,10 @@ pub fn write_npy(path: impl AsRef<Path>, t: &HostTensor) -> Result<(), CoreError
         [n] => format!("({n},)"),
         dims => format!(
             "({})",
-            dims.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
+            dims.iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     };
     let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
@@ -135,9 +147,13 @@ mod tests {
         f64_file.extend(1.5f64.to_le_bytes());
         f64_file.extend((-2.0f64).to_le_bytes());
         assert_eq!(parse_npy(&f64_file, &p).unwrap().data, vec![1.5, -2.0]);
-        let e = parse_npy(&f64_file[..f64_file.len() - 3], &p).unwrap_err().to_string();
+        let e = parse_npy(&f64_file[..f64_file.len() - 3], &p)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("truncated"), "{e}");
-        let e = parse_npy(b"hello world, not numpy", &p).unwrap_err().to_string();
+        let e = parse_npy(b"hello world, not numpy", &p)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("a.npy") && e.contains("magic"), "{e}");
     }
 }

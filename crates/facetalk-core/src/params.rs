@@ -68,7 +68,9 @@ impl<'a> ParamSource<'a> {
     /// The file behind a file source (for spelling variants of a key).
     pub fn file_has(&self, key: &str) -> Option<bool> {
         match &self.source {
-            Source::File { file, prefix, .. } => Some(file.tensors.contains_key(&format!("{prefix}{key}"))),
+            Source::File { file, prefix, .. } => {
+                Some(file.tensors.contains_key(&format!("{prefix}{key}")))
+            }
             Source::Random { .. } => None,
         }
     }
@@ -99,7 +101,10 @@ impl<'a> ParamSource<'a> {
                     }
                     Some(t) => {
                         used.insert(full.clone());
-                        problems.push(format!("  {full}: expected shape {shape:?}, found {:?}", t.shape));
+                        problems.push(format!(
+                            "  {full}: expected shape {shape:?}, found {:?}",
+                            t.shape
+                        ));
                     }
                     None => problems.push(format!("  {full}: missing (expected shape {shape:?})")),
                 }
@@ -109,7 +114,9 @@ impl<'a> ParamSource<'a> {
                 let data = match init {
                     Init::Ones => vec![1.0; numel],
                     Init::Zeros => vec![0.0; numel],
-                    Init::FanIn(fan_in) => rng.normal_vec(numel, 1.0 / (fan_in.max(1) as f64).sqrt()),
+                    Init::FanIn(fan_in) => {
+                        rng.normal_vec(numel, 1.0 / (fan_in.max(1) as f64).sqrt())
+                    }
                 };
                 let t = HostTensor::new(shape.to_vec(), data);
                 record.insert(key.to_string(), t.clone());
@@ -126,7 +133,12 @@ impl<'a> ParamSource<'a> {
         }
     }
 
-    pub fn tensor<const D: usize>(&mut self, key: &str, shape: [usize; D], init: Init) -> Tensor<D> {
+    pub fn tensor<const D: usize>(
+        &mut self,
+        key: &str,
+        shape: [usize; D],
+        init: Init,
+    ) -> Tensor<D> {
         let t = self.host(key, &shape, init);
         Tensor::from_data(TensorData::new(t.data, shape), &self.device)
     }
@@ -134,7 +146,11 @@ impl<'a> ParamSource<'a> {
     /// A torch `nn.Linear` (`{prefix}.weight` [out, in], `{prefix}.bias` [out]) as Burn's
     /// `Linear` (weight [in, out]).
     pub fn linear(&mut self, prefix: &str, d_in: usize, d_out: usize) -> Linear {
-        let w = self.host(&format!("{prefix}.weight"), &[d_out, d_in], Init::FanIn(d_in));
+        let w = self.host(
+            &format!("{prefix}.weight"),
+            &[d_out, d_in],
+            Init::FanIn(d_in),
+        );
         let bias = self.host(&format!("{prefix}.bias"), &[d_out], Init::Zeros);
         linear_from_torch(&w.data, &bias.data, d_in, d_out, &self.device)
     }
@@ -179,7 +195,13 @@ impl<'a> ParamSource<'a> {
 }
 
 /// Burn `Linear` from torch-layout weight `[out, in]` (row-major) and bias `[out]`.
-pub fn linear_from_torch(weight: &[f32], bias: &[f32], d_in: usize, d_out: usize, device: &Device) -> Linear {
+pub fn linear_from_torch(
+    weight: &[f32],
+    bias: &[f32],
+    d_in: usize,
+    d_out: usize,
+    device: &Device,
+) -> Linear {
     let mut transposed = vec![0.0; d_in * d_out];
     for o in 0..d_out {
         for i in 0..d_in {
@@ -187,7 +209,13 @@ pub fn linear_from_torch(weight: &[f32], bias: &[f32], d_in: usize, d_out: usize
         }
     }
     Linear {
-        weight: Param::from_tensor(Tensor::from_data(TensorData::new(transposed, [d_in, d_out]), device)),
-        bias: Some(Param::from_tensor(Tensor::from_data(TensorData::new(bias.to_vec(), [d_out]), device))),
+        weight: Param::from_tensor(Tensor::from_data(
+            TensorData::new(transposed, [d_in, d_out]),
+            device,
+        )),
+        bias: Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(bias.to_vec(), [d_out]),
+            device,
+        ))),
     }
 }

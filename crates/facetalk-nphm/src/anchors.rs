@@ -33,7 +33,8 @@ impl AnchorMlp {
                 h = relu(h);
             }
         }
-        let mean = Tensor::<2>::from_data(TensorData::new(self.mean_anchors.clone(), [n, 3]), &device);
+        let mean =
+            Tensor::<2>::from_data(TensorData::new(self.mean_anchors.clone(), [n, 3]), &device);
         mean + h.reshape([n, 3])
     }
 

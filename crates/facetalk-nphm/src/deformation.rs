@@ -27,7 +27,12 @@ impl DeformationNetwork {
     }
 
     /// Conditioning of one (identity, frame): [compressor([z_id, anchors]), z_exp].
-    pub fn condition(&self, id_code: Tensor<1>, anchors: Tensor<2>, expression: Tensor<1>) -> Tensor<1> {
+    pub fn condition(
+        &self,
+        id_code: Tensor<1>,
+        anchors: Tensor<2>,
+        expression: Tensor<1>,
+    ) -> Tensor<1> {
         let [n, _] = anchors.dims();
         let input = Tensor::cat(vec![id_code, anchors.reshape([n * 3])], 0).unsqueeze_dim::<2>(0);
         let compressed = self.compressor.forward(input).squeeze_dim::<1>(0);

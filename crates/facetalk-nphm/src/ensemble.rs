@@ -34,7 +34,12 @@ fn int_tensor(v: &[i64], device: &Device) -> Tensor<1, Int> {
 }
 
 /// Member-local latent codes of an identity code: [z_glob], [n_anchors + 1, lat_loc].
-fn split_code(code: &Tensor<1>, lat_glob: usize, lat_loc: usize, members: usize) -> (Tensor<1>, Tensor<2>) {
+fn split_code(
+    code: &Tensor<1>,
+    lat_glob: usize,
+    lat_loc: usize,
+    members: usize,
+) -> (Tensor<1>, Tensor<2>) {
     let z_glob = code.clone().slice([0..lat_glob]);
     let z_loc = code
         .clone()
@@ -46,7 +51,15 @@ fn split_code(code: &Tensor<1>, lat_glob: usize, lat_loc: usize, members: usize)
 /// Per-member sign of the local coordinates (x mirrored for the second of each pair), [M, d].
 fn mirror_signs(members: usize, n_symm: usize, d: usize, device: &Device) -> Tensor<2> {
     let signs: Vec<f32> = (0..members)
-        .flat_map(|m| (0..d).map(move |a| if a == 0 && is_mirrored(m, n_symm) { -1.0 } else { 1.0 }))
+        .flat_map(|m| {
+            (0..d).map(move |a| {
+                if a == 0 && is_mirrored(m, n_symm) {
+                    -1.0
+                } else {
+                    1.0
+                }
+            })
+        })
         .collect();
     Tensor::from_data(TensorData::new(signs, [members, d]), device)
 }
@@ -68,7 +81,9 @@ fn blend(
         let point = int_tensor(&sp.point, &device);
         let member = int_tensor(&sp.member, &device);
         let entry = int_tensor(&sp.entry, &device);
-        let f = mlp.forward(input(&point, &member, &entry)).squeeze_dim::<1>(1);
+        let f = mlp
+            .forward(input(&point, &member, &entry))
+            .squeeze_dim::<1>(1);
         let w = weights.clone().select(0, entry);
         sdf = sdf.select_assign(0, point, f * w, IndexingUpdateOp::Add);
     }
@@ -99,7 +114,13 @@ pub struct DenseEnsemble {
 impl DenseEnsemble {
     /// Canonical SDF at `x` [P, 3]. Members whose normalised blend weight at a point is below
     /// `threshold` are not evaluated there (0: evaluate every member everywhere).
-    pub fn sdf(&self, x: Tensor<2>, code: &Tensor<1>, anchors: &Tensor<2>, threshold: f32) -> (Tensor<1>, Tensor<2>) {
+    pub fn sdf(
+        &self,
+        x: Tensor<2>,
+        code: &Tensor<1>,
+        anchors: &Tensor<2>,
+        threshold: f32,
+    ) -> (Tensor<1>, Tensor<2>) {
         let device = x.device();
         let [p, _] = x.dims();
         let [n, _] = anchors.dims();
@@ -122,7 +143,10 @@ impl DenseEnsemble {
         for m in 0..members {
             let sp = &mut pairs[slot_of(m, self.n_symm)];
             for q in 0..p {
-                if selected.as_ref().is_none_or(|w| w[q * members + m] >= threshold) {
+                if selected
+                    .as_ref()
+                    .is_none_or(|w| w[q * members + m] >= threshold)
+                {
                     sp.point.push(q as i64);
                     sp.member.push(m as i64);
                     sp.entry.push((q * members + m) as i64);
@@ -132,19 +156,29 @@ impl DenseEnsemble {
         let node_pos = Tensor::cat(vec![anchors.clone(), Tensor::zeros([1, 3], &device)], 0);
         let signs = mirror_signs(members, self.n_symm, 3, &device);
         let (z_glob, z_loc) = split_code(code, self.lat_glob, self.lat_loc, members);
-        let sdf = blend(&self.slots, &pairs, w.clone().reshape([p * members]), p, |point, member, _| {
-            let rows = point.dims()[0];
-            let local = (x.clone().select(0, point.clone()) - node_pos.clone().select(0, member.clone()))
-                * signs.clone().select(0, member.clone());
-            Tensor::cat(
-                vec![
-                    local,
-                    z_glob.clone().unsqueeze_dim::<2>(0).expand([rows, self.lat_glob]),
-                    z_loc.clone().select(0, member.clone()),
-                ],
-                1,
-            )
-        });
+        let sdf = blend(
+            &self.slots,
+            &pairs,
+            w.clone().reshape([p * members]),
+            p,
+            |point, member, _| {
+                let rows = point.dims()[0];
+                let local = (x.clone().select(0, point.clone())
+                    - node_pos.clone().select(0, member.clone()))
+                    * signs.clone().select(0, member.clone());
+                Tensor::cat(
+                    vec![
+                        local,
+                        z_glob
+                            .clone()
+                            .unsqueeze_dim::<2>(0)
+                            .expand([rows, self.lat_glob]),
+                        z_loc.clone().select(0, member.clone()),
+                    ],
+                    1,
+                )
+            },
+        );
         (sdf, w)
     }
 
@@ -182,7 +216,11 @@ impl KnnEnsemble {
         let [n, _] = anchors.dims();
         let k = self.neighbours.min(n);
         let entries = k + 1;
-        let nearest = nearest_anchors(&host(q.clone().slice([0..p, 0..3])), &host(anchors.clone()), k);
+        let nearest = nearest_anchors(
+            &host(q.clone().slice([0..p, 0..3])),
+            &host(anchors.clone()),
+            k,
+        );
 
         let mut point_all = Vec::with_capacity(p * entries);
         let mut node_all = Vec::with_capacity(p * entries);
@@ -201,7 +239,10 @@ impl KnnEnsemble {
         // delta = q - [anchor, 0...] (the extra node sits at the origin), mirrored per node.
         let node_pos = Tensor::cat(
             vec![
-                Tensor::cat(vec![anchors.clone(), Tensor::zeros([n, d_pos - 3], &device)], 1),
+                Tensor::cat(
+                    vec![anchors.clone(), Tensor::zeros([n, d_pos - 3], &device)],
+                    1,
+                ),
                 Tensor::zeros([1, d_pos], &device),
             ],
             0,
@@ -220,25 +261,41 @@ impl KnnEnsemble {
             .sqrt()
             .reshape([p, entries]);
         let dist = Tensor::cat(
-            vec![dist.slice([0..p, 0..k]), Tensor::full([p, 1], KNN_EXTRA_DISTANCE, &device)],
+            vec![
+                dist.slice([0..p, 0..k]),
+                Tensor::full([p, 1], KNN_EXTRA_DISTANCE, &device),
+            ],
             1,
         );
-        let sigma = dist.clone().slice([0..p, 0..k.min(KNN_SIGMA_ENTRIES)]).max_dim(1) / self.blend_std;
+        let sigma = dist
+            .clone()
+            .slice([0..p, 0..k.min(KNN_SIGMA_ENTRIES)])
+            .max_dim(1)
+            / self.blend_std;
         let w = (-(dist / sigma).powi_scalar(2) / 2.0).exp();
         let w = w.clone() / (w.sum_dim(1) + KNN_NORM_EPS);
 
         let (z_glob, z_loc) = split_code(code, self.lat_glob, self.lat_loc, n + 1);
-        blend(&self.types, &pairs, w.reshape([p * entries]), p, |point, member, entry| {
-            let rows = point.dims()[0];
-            Tensor::cat(
-                vec![
-                    z_glob.clone().unsqueeze_dim::<2>(0).expand([rows, self.lat_glob]),
-                    z_loc.clone().select(0, member.clone()),
-                    delta.clone().select(0, entry.clone()),
-                ],
-                1,
-            )
-        })
+        blend(
+            &self.types,
+            &pairs,
+            w.reshape([p * entries]),
+            p,
+            |point, member, entry| {
+                let rows = point.dims()[0];
+                Tensor::cat(
+                    vec![
+                        z_glob
+                            .clone()
+                            .unsqueeze_dim::<2>(0)
+                            .expand([rows, self.lat_glob]),
+                        z_loc.clone().select(0, member.clone()),
+                        delta.clone().select(0, entry.clone()),
+                    ],
+                    1,
+                )
+            },
+        )
     }
 
     pub fn num_params(&self) -> usize {
@@ -257,7 +314,11 @@ pub fn nearest_anchors(points_xyz: &[f32], anchors: &[f32], k: usize) -> Vec<usi
             for q in chunk.chunks_exact(3) {
                 d.clear();
                 d.extend((0..n).map(|a| {
-                    let (dx, dy, dz) = (q[0] - anchors[3 * a], q[1] - anchors[3 * a + 1], q[2] - anchors[3 * a + 2]);
+                    let (dx, dy, dz) = (
+                        q[0] - anchors[3 * a],
+                        q[1] - anchors[3 * a + 1],
+                        q[2] - anchors[3 * a + 2],
+                    );
                     (dx * dx + dy * dy + dz * dz, a)
                 }));
                 d.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));

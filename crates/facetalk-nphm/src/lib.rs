@@ -19,6 +19,6 @@ pub mod model;
 pub use error::{NphmError, Result};
 pub use loader::{Architecture, load};
 pub use model::{
-    BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState, ModelInfo,
-    NphmModel, Variant,
+    BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState,
+    ModelInfo, NphmModel, Variant,
 };

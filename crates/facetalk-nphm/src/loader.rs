@@ -8,8 +8,8 @@
 
 use std::path::Path;
 
-use facetalk_core::{HostTensor, Init, ParamSource, TensorFile};
 use burn::prelude::*;
+use facetalk_core::{HostTensor, Init, ParamSource, TensorFile};
 use serde::{Deserialize, Serialize};
 
 use crate::anchors::AnchorMlp;
@@ -106,7 +106,14 @@ impl Architecture {
 }
 
 /// `(in, out)` of each linear layer of a DeepSDF MLP with a skip before layer `skip`.
-fn layer_shapes(d_in: usize, hidden: usize, layers: usize, skip: Option<usize>, legacy: bool, d_out: usize) -> Vec<(usize, usize)> {
+fn layer_shapes(
+    d_in: usize,
+    hidden: usize,
+    layers: usize,
+    skip: Option<usize>,
+    legacy: bool,
+    d_out: usize,
+) -> Vec<(usize, usize)> {
     (0..layers)
         .map(|i| {
             let input = match (i, skip) {
@@ -143,7 +150,9 @@ fn shape<'f>(file: &'f TensorFile, key: &str) -> Result<&'f [usize]> {
 }
 
 fn count_layers(file: &TensorFile, key: impl Fn(usize) -> String) -> usize {
-    (0..).take_while(|&i| file.tensors.contains_key(&key(i))).count()
+    (0..)
+        .take_while(|&i| file.tensors.contains_key(&key(i)))
+        .count()
 }
 
 /// Reads the architecture from a file's key names and shapes (nphm.md §9.3).
@@ -152,9 +161,15 @@ pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
         path: file.path.clone(),
         message,
     };
-    let variant = if file.tensors.contains_key("id.ensembled_deep_sdf.lin0.weight") {
+    let variant = if file
+        .tensors
+        .contains_key("id.ensembled_deep_sdf.lin0.weight")
+    {
         Variant::Forward
-    } else if file.tensors.contains_key("id.deepSDFensemble.layers.0.layers.0.weight") {
+    } else if file
+        .tensors
+        .contains_key("id.deepSDFensemble.layers.0.layers.0.weight")
+    {
         Variant::Backward
     } else {
         return Err(not_a_model(
@@ -171,30 +186,56 @@ pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
     let anchors = shape(file, "mean_anchors")?;
     let n_anchors = match anchors {
         [n, 3] => *n,
-        other => return Err(not_a_model(format!("`mean_anchors` has shape {other:?}, expected [n_anchors, 3]"))),
+        other => {
+            return Err(not_a_model(format!(
+                "`mean_anchors` has shape {other:?}, expected [n_anchors, 3]"
+            )));
+        }
     };
     let pos0 = shape(file, "id.mlp_pos.0.weight")?;
-    let [pos_mlp_dim, lat_glob] = pos0.try_into().map_err(|_| not_a_model(format!("`id.mlp_pos.0.weight` has shape {pos0:?}")))?;
+    let [pos_mlp_dim, lat_glob] = pos0
+        .try_into()
+        .map_err(|_| not_a_model(format!("`id.mlp_pos.0.weight` has shape {pos0:?}")))?;
     let ex0 = shape(file, "ex.defDeepSDF.lin0.weight")?;
-    let [ex_hidden, ex_d_in] = ex0.try_into().map_err(|_| not_a_model(format!("`ex.defDeepSDF.lin0.weight` has shape {ex0:?}")))?;
+    let [ex_hidden, ex_d_in] = ex0
+        .try_into()
+        .map_err(|_| not_a_model(format!("`ex.defDeepSDF.lin0.weight` has shape {ex0:?}")))?;
     let ex_layers = count_layers(file, |i| format!("ex.defDeepSDF.lin{i}.weight"));
     let ex_skip = (ex_layers - 1) / 2;
-    let ex_legacy_skip = ex_skip > 0 && shape(file, &format!("ex.defDeepSDF.lin{}.weight", ex_skip - 1))?[0] != ex_hidden;
+    let ex_legacy_skip = ex_skip > 0
+        && shape(file, &format!("ex.defDeepSDF.lin{}.weight", ex_skip - 1))?[0] != ex_hidden;
     let ex_out = shape(file, &format!("ex.defDeepSDF.lin{}.weight", ex_layers - 1))?[0];
     let compressed_dim = shape(file, "ex.compressor.0.weight")?[0];
-    let n_hyper_weights = ex_out.checked_sub(3).ok_or_else(|| not_a_model(format!("deformation output width {ex_out} < 3")))?;
+    let n_hyper_weights = ex_out
+        .checked_sub(3)
+        .ok_or_else(|| not_a_model(format!("deformation output width {ex_out} < 3")))?;
     let n_hyper = meta.n_hyper.unwrap_or(n_hyper_weights);
     let (slots, id_hidden, member_d_in, id_layers) = match variant {
         Variant::Forward => {
             let s = shape(file, "id.ensembled_deep_sdf.lin0.weight")?;
-            let [slots, hidden, d_in] = s.try_into().map_err(|_| not_a_model(format!("`id.ensembled_deep_sdf.lin0.weight` has shape {s:?}")))?;
-            (slots, hidden, d_in, count_layers(file, |i| format!("id.ensembled_deep_sdf.lin{i}.weight")))
+            let [slots, hidden, d_in] = s.try_into().map_err(|_| {
+                not_a_model(format!(
+                    "`id.ensembled_deep_sdf.lin0.weight` has shape {s:?}"
+                ))
+            })?;
+            (
+                slots,
+                hidden,
+                d_in,
+                count_layers(file, |i| format!("id.ensembled_deep_sdf.lin{i}.weight")),
+            )
         }
         Variant::Backward => {
             let s = shape(file, "id.deepSDFensemble.layers.0.layers.0.weight")?;
-            let [hidden, d_in] = s.try_into().map_err(|_| not_a_model(format!("member layer 0 has shape {s:?}")))?;
-            let types = count_layers(file, |t| format!("id.deepSDFensemble.layers.{t}.layers.0.weight"));
-            let layers = count_layers(file, |i| format!("id.deepSDFensemble.layers.0.layers.{}.weight", 2 * i));
+            let [hidden, d_in] = s
+                .try_into()
+                .map_err(|_| not_a_model(format!("member layer 0 has shape {s:?}")))?;
+            let types = count_layers(file, |t| {
+                format!("id.deepSDFensemble.layers.{t}.layers.0.weight")
+            });
+            let layers = count_layers(file, |i| {
+                format!("id.deepSDFensemble.layers.0.layers.{}.weight", 2 * i)
+            });
             (types, hidden, d_in, layers)
         }
     };
@@ -231,7 +272,12 @@ pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
     })
 }
 
-fn deep_sdf(params: &mut ParamSource, key: impl Fn(usize) -> String, shapes: &[(usize, usize)], skip: Option<usize>) -> DeepSdf {
+fn deep_sdf(
+    params: &mut ParamSource,
+    key: impl Fn(usize) -> String,
+    shapes: &[(usize, usize)],
+    skip: Option<usize>,
+) -> DeepSdf {
     DeepSdf {
         layers: shapes
             .iter()
@@ -243,7 +289,11 @@ fn deep_sdf(params: &mut ParamSource, key: impl Fn(usize) -> String, shapes: &[(
 }
 
 /// The forward model's `EnsembledLinear` layers: `[slot, out, in]` tensors, split per slot.
-fn dense_slots(params: &mut ParamSource, a: &Architecture, shapes: &[(usize, usize)]) -> Vec<DeepSdf> {
+fn dense_slots(
+    params: &mut ParamSource,
+    a: &Architecture,
+    shapes: &[(usize, usize)],
+) -> Vec<DeepSdf> {
     let slots = a.slots();
     let layers: Vec<(HostTensor, HostTensor)> = shapes
         .iter()
@@ -251,7 +301,11 @@ fn dense_slots(params: &mut ParamSource, a: &Architecture, shapes: &[(usize, usi
         .map(|(i, &(d_in, d_out))| {
             let key = format!("id.ensembled_deep_sdf.lin{i}");
             (
-                params.host(&format!("{key}.weight"), &[slots, d_out, d_in], Init::FanIn(d_in)),
+                params.host(
+                    &format!("{key}.weight"),
+                    &[slots, d_out, d_in],
+                    Init::FanIn(d_in),
+                ),
                 params.host(&format!("{key}.bias"), &[slots, d_out], Init::Zeros),
             )
         })
@@ -289,12 +343,31 @@ fn build(params: &mut ParamSource, a: &Architecture, options: EvalOptions) -> Np
         ],
         mean_anchors: mean.data,
     };
-    let member_shapes = layer_shapes(a.member_d_in(), a.id_hidden, a.id_layers, a.member_skip(), true, 1);
+    let member_shapes = layer_shapes(
+        a.member_d_in(),
+        a.id_hidden,
+        a.id_layers,
+        a.member_skip(),
+        true,
+        1,
+    );
     let ex_skip = Some((a.ex_layers - 1) / 2);
-    let ex_shapes = layer_shapes(a.ex_d_in(), a.ex_hidden, a.ex_layers, ex_skip, a.ex_legacy_skip, 3 + a.n_hyper);
+    let ex_shapes = layer_shapes(
+        a.ex_d_in(),
+        a.ex_hidden,
+        a.ex_layers,
+        ex_skip,
+        a.ex_legacy_skip,
+        3 + a.n_hyper,
+    );
     let expression_net = DeformationNetwork {
         compressor: params.linear("ex.compressor.0", a.identity_dim() + n3, a.compressed_dim),
-        mlp: deep_sdf(params, |i| format!("ex.defDeepSDF.lin{i}"), &ex_shapes, ex_skip),
+        mlp: deep_sdf(
+            params,
+            |i| format!("ex.defDeepSDF.lin{i}"),
+            &ex_shapes,
+            ex_skip,
+        ),
     };
     let mut info = ModelInfo {
         variant: a.variant,
@@ -390,5 +463,9 @@ pub fn from_tensor_file(file: &TensorFile, device: &Device) -> Result<NphmModel>
 
 /// A model of architecture `a` with seeded random weights (benchmarks and size checks).
 pub fn random(a: &Architecture, seed: u64, device: &Device) -> NphmModel {
-    build(&mut ParamSource::random(seed, device), a, EvalOptions::default())
+    build(
+        &mut ParamSource::random(seed, device),
+        a,
+        EvalOptions::default(),
+    )
 }

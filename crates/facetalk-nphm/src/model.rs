@@ -121,13 +121,22 @@ pub trait HeadModel {
 
     /// SDF of the posed head at `points` [P, 3], where the variant defines it (backward:
     /// F_id(x + E(x)); the forward variant would need an iterative inverse).
-    fn posed_sdf(&self, points: Tensor<2>, identity: &IdentityState, expression: &ExpressionState) -> Result<Tensor<1>>;
+    fn posed_sdf(
+        &self,
+        points: Tensor<2>,
+        identity: &IdentityState,
+        expression: &ExpressionState,
+    ) -> Result<Tensor<1>>;
 }
 
 fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
     let found = code.dims()[0];
     if found != expected {
-        return Err(NphmError::CodeLength { what, expected, found });
+        return Err(NphmError::CodeLength {
+            what,
+            expected,
+            found,
+        });
     }
     Ok(())
 }
@@ -144,7 +153,11 @@ fn check_points(points: &Tensor<2>, expected: usize) -> Result<usize> {
 }
 
 /// Applies `f` to chunks of `chunk` rows and concatenates the results.
-fn chunked<const D: usize>(points: Tensor<2>, chunk: usize, f: impl Fn(Tensor<2>) -> Tensor<D>) -> Tensor<D> {
+fn chunked<const D: usize>(
+    points: Tensor<2>,
+    chunk: usize,
+    f: impl Fn(Tensor<2>) -> Tensor<D>,
+) -> Tensor<D> {
     let [p, d] = points.dims();
     let chunk = chunk.max(1);
     if p <= chunk {
@@ -181,22 +194,39 @@ pub struct BackwardNphm {
     pub options: EvalOptions,
 }
 
-fn identity_state(info: &ModelInfo, anchor_mlp: &AnchorMlp, code: Tensor<1>) -> Result<IdentityState> {
+fn identity_state(
+    info: &ModelInfo,
+    anchor_mlp: &AnchorMlp,
+    code: Tensor<1>,
+) -> Result<IdentityState> {
     check_code("identity", &code, info.identity_dim)?;
     let anchors = anchor_mlp.forward(code.clone().slice([0..info.lat_glob]));
     Ok(IdentityState { code, anchors })
 }
 
-fn expression_state(info: &ModelInfo, net: &DeformationNetwork, id: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+fn expression_state(
+    info: &ModelInfo,
+    net: &DeformationNetwork,
+    id: &IdentityState,
+    code: Tensor<1>,
+) -> Result<ExpressionState> {
     check_code("expression", &code, info.expression_dim)?;
     Ok(ExpressionState {
         condition: net.condition(id.code.clone(), id.anchors.clone(), code),
     })
 }
 
-fn deformation(info: &ModelInfo, options: &EvalOptions, net: &DeformationNetwork, points: Tensor<2>, e: &ExpressionState) -> Result<Deformation> {
+fn deformation(
+    info: &ModelInfo,
+    options: &EvalOptions,
+    net: &DeformationNetwork,
+    points: Tensor<2>,
+    e: &ExpressionState,
+) -> Result<Deformation> {
     let p = check_points(&points, 3)?;
-    let out = chunked(points, options.chunk_points, |x| net.forward(x, e.condition.clone()));
+    let out = chunked(points, options.chunk_points, |x| {
+        net.forward(x, e.condition.clone())
+    });
     let width = 3 + info.n_hyper;
     Ok(Deformation {
         offsets: out.clone().slice([0..p, 0..3]),
@@ -238,7 +268,13 @@ impl HeadModel for ForwardNphm {
     }
 
     fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
-        deformation(&self.info, &self.options, &self.expression_net, points, expression)
+        deformation(
+            &self.info,
+            &self.options,
+            &self.expression_net,
+            points,
+            expression,
+        )
     }
 
     fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
@@ -268,7 +304,13 @@ impl HeadModel for BackwardNphm {
     }
 
     fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
-        deformation(&self.info, &self.options, &self.expression_net, points, expression)
+        deformation(
+            &self.info,
+            &self.options,
+            &self.expression_net,
+            points,
+            expression,
+        )
     }
 
     fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
@@ -278,16 +320,24 @@ impl HeadModel for BackwardNphm {
         }))
     }
 
-    fn posed_sdf(&self, points: Tensor<2>, identity: &IdentityState, expression: &ExpressionState) -> Result<Tensor<1>> {
+    fn posed_sdf(
+        &self,
+        points: Tensor<2>,
+        identity: &IdentityState,
+        expression: &ExpressionState,
+    ) -> Result<Tensor<1>> {
         check_points(&points, 3)?;
         // One chunk at a time through both networks keeps the memory bounded.
         Ok(chunked(points, self.options.chunk_points, |x| {
-            let out = self.expression_net.forward(x.clone(), expression.condition.clone());
+            let out = self
+                .expression_net
+                .forward(x.clone(), expression.condition.clone());
             let [p, w] = out.dims();
             let offsets = out.clone().slice([0..p, 0..3]);
             let hyper = out.slice([0..p, 3..w]);
             let canonical = Tensor::cat(vec![x + offsets, hyper], 1);
-            self.identity_net.sdf(canonical, &identity.code, &identity.anchors)
+            self.identity_net
+                .sdf(canonical, &identity.code, &identity.anchors)
         }))
     }
 }
@@ -338,7 +388,12 @@ impl HeadModel for NphmModel {
     fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
         self.inner().canonical_sdf(queries, identity)
     }
-    fn posed_sdf(&self, points: Tensor<2>, identity: &IdentityState, expression: &ExpressionState) -> Result<Tensor<1>> {
+    fn posed_sdf(
+        &self,
+        points: Tensor<2>,
+        identity: &IdentityState,
+        expression: &ExpressionState,
+    ) -> Result<Tensor<1>> {
         self.inner().posed_sdf(points, identity, expression)
     }
 }

@@ -41,7 +41,9 @@ impl Builder<'_> {
     }
 
     fn layer_norm(&mut self, prefix: &str, d: usize, eps: f64) -> LayerNorm {
-        let mut ln = LayerNormConfig::new(d).with_epsilon(eps).init(&self.params.device);
+        let mut ln = LayerNormConfig::new(d)
+            .with_epsilon(eps)
+            .init(&self.params.device);
         ln.gamma = Param::from_tensor(self.tensor(&format!("{prefix}.weight"), [d], Init::Ones));
         ln.beta = Some(Param::from_tensor(self.tensor(
             &format!("{prefix}.bias"),
@@ -84,7 +86,10 @@ impl Builder<'_> {
         let key = |s: &str| format!("{POS_CONV}.{s}");
         let chosen = spellings
             .into_iter()
-            .find(|(g, v)| self.params.file_has(&key(g)) == Some(true) && self.params.file_has(&key(v)) == Some(true))
+            .find(|(g, v)| {
+                self.params.file_has(&key(g)) == Some(true)
+                    && self.params.file_has(&key(v)) == Some(true)
+            })
             .unwrap_or(spellings[0]);
         for (g, v) in spellings {
             if (g, v) != chosen {
@@ -93,7 +98,9 @@ impl Builder<'_> {
             }
         }
         let (g_key, v_key) = chosen;
-        let v = self.params.host(&key(v_key), &[cout, cin_g, k], Init::FanIn(1));
+        let v = self
+            .params
+            .host(&key(v_key), &[cout, cin_g, k], Init::FanIn(1));
         let mut norms = vec![0.0f64; k];
         for (i, x) in v.data.iter().enumerate() {
             norms[i % k] += (*x as f64).powi(2);
@@ -104,7 +111,10 @@ impl Builder<'_> {
         } else {
             // Random: g = |v| / sqrt(fan_in), so the folded weight is N(0, 1/fan_in).
             let fan_in = (cin_g * k) as f64;
-            let g = HostTensor::new(vec![1, 1, k], norms.iter().map(|n| (n / fan_in.sqrt()) as f32).collect());
+            let g = HostTensor::new(
+                vec![1, 1, k],
+                norms.iter().map(|n| (n / fan_in.sqrt()) as f32).collect(),
+            );
             self.params.record(&key(g_key), g.clone());
             g
         };

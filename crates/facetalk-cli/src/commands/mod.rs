@@ -1,1 +1,3 @@
 pub mod features;
+pub mod info;
+pub mod query;
