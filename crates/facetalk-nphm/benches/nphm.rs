@@ -1,1 +1,119 @@
-fn main() {}
+//! Cost of the full-size head models on this CPU (random weights, real mean anchors).
+//!
+//!   cargo bench -p facetalk-nphm --bench nphm [-- --points 25000 --repeats 3]
+//!
+//! Per-query times and achieved GFLOP/s (FLOPs of the original's computation, nphm.md §12) for
+//! the forward identity net (every member, and with negligible members skipped), the forward
+//! deformation net, and the full backward model; plus the kNN search alone and a dense matmul of
+//! the same width as a ceiling. `scripts/bench_nphm_torch.py` times the same in PyTorch.
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use facetalk_core::{SeededRng, TensorFile};
+use facetalk_nphm::ensemble::nearest_anchors;
+use facetalk_nphm::loader::random;
+use facetalk_nphm::{Architecture, EvalOptions, HeadModel, NphmModel};
+
+fn arg(name: &str, default: usize) -> usize {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .map_or(default, |v| v.parse().expect("a count"))
+}
+
+fn time(repeats: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t: Vec<f64> = (0..repeats)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+fn report(what: &str, seconds: f64, points: usize, flop_per_point: f64) {
+    println!(
+        "{what:<46} {:8.2} us/point  {:7.0} points/s  {:6.1} GFLOP/s",
+        seconds / points as f64 * 1e6,
+        points as f64 / seconds,
+        flop_per_point * points as f64 / seconds / 1e9
+    );
+}
+
+/// A full-size model with the real NPHM mean anchors (from the fixtures), so the blend weights
+/// have their real sparsity.
+fn model(arch: Architecture, dev: &Device) -> NphmModel {
+    let anchors = TensorFile::open(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/nphm/forward_small.safetensors"))
+        .expect("fixture")
+        .tensors["mean_anchors"]
+        .data
+        .clone();
+    let mut m = random(&arch, 1, dev);
+    match &mut m {
+        NphmModel::Forward(f) => f.anchor_mlp.mean_anchors = anchors,
+        NphmModel::Backward(b) => b.anchor_mlp.mean_anchors = anchors,
+    }
+    m
+}
+
+fn main() {
+    let points = arg("--points", 25_000);
+    let repeats = arg("--repeats", 3);
+    let dev = Device::flex();
+    let mut rng = SeededRng::new(3);
+    // Uniform in the NPHM mesh-extraction box: the points a grid evaluation queries.
+    let (lo, hi) = ([-0.55f64, -0.50, -0.95], [0.55f64, 0.75, 0.40]);
+    let xyz: Vec<f32> = (0..points * 3).map(|i| (lo[i % 3] + (hi[i % 3] - lo[i % 3]) * rng.uniform()) as f32).collect();
+    let x = Tensor::<2>::from_data(TensorData::new(xyz.clone(), [points, 3]), &dev);
+    let sync = |t: Tensor<1>| {
+        let _ = t.slice([0..1]).into_data();
+    };
+
+    let n = 512;
+    let a = Tensor::<2>::random([points, n], Distribution::Default, &dev);
+    let b = Tensor::<2>::random([n, n], Distribution::Default, &dev);
+    let s = time(repeats, || {
+        let _ = a.clone().matmul(b.clone()).slice([0..1, 0..1]).into_data();
+    });
+    report(&format!("dense matmul [{points}, {n}] x [{n}, {n}]"), s, points, 2.0 * (n * n) as f64);
+
+    let fwd = model(Architecture::nphm_forward(256), &dev);
+    let info = fwd.info().clone();
+    let id_code = Tensor::<1>::from_data(TensorData::new(rng.normal_vec(info.identity_dim, 0.02), [info.identity_dim]), &dev);
+    let ex_code = Tensor::<1>::from_data(TensorData::new(rng.normal_vec(info.expression_dim, 0.1), [info.expression_dim]), &dev);
+    let id = fwd.identity(id_code.clone()).unwrap();
+    let id_flop = 2.0 * info.identity_macs as f64;
+    for (label, threshold) in [("forward identity, every member", 0.0f32), ("forward identity, negligible members skipped", EvalOptions::default().member_weight_threshold)] {
+        let mut m = model(Architecture::nphm_forward(256), &dev);
+        m.set_options(EvalOptions {
+            member_weight_threshold: threshold,
+            ..EvalOptions::default()
+        });
+        let s = time(repeats, || sync(m.canonical_sdf(x.clone(), &id).unwrap()));
+        report(label, s, points, id_flop);
+    }
+    let ex = fwd.expression(&id, ex_code.clone()).unwrap();
+    let s = time(repeats, || {
+        let d = fwd.deform(x.clone(), &ex).unwrap();
+        let _ = d.offsets.slice([0..1, 0..1]).into_data();
+    });
+    report("forward deformation", s, points, 2.0 * info.expression_macs as f64);
+
+    let bwd = model(Architecture::dphm_backward(), &dev);
+    let binfo = bwd.info().clone();
+    let id = bwd.identity(id_code).unwrap();
+    let ex = bwd.expression(&id, ex_code).unwrap();
+    let s = time(repeats, || sync(bwd.posed_sdf(x.clone(), &id, &ex).unwrap()));
+    report("backward posed SDF (deformation + kNN identity)", s, points, 2.0 * (binfo.identity_macs + binfo.expression_macs) as f64);
+    let anchors: Vec<f32> = id.anchors.clone().into_data().try_to_vec().unwrap();
+    let s = time(repeats, || {
+        std::hint::black_box(nearest_anchors(&xyz, &anchors, 8));
+    });
+    report("  of which: kNN of 39 anchors", s, points, 0.0);
+}

@@ -2,15 +2,12 @@
 
 use burn::nn::Linear;
 use burn::prelude::*;
+use burn::tensor::activation::softplus;
 
-/// Softplus with beta = 100 and torch's threshold 20: x where 100x > 20, else
-/// log(1 + exp(100x)) / 100. The exponent is clamped so neither branch overflows (an inf in the
-/// unused branch would turn gradients into NaN).
+/// Softplus with beta = 100 and torch's threshold 20 (x where 100x > 20), the activation of
+/// every NPHM MLP. Burn's version clamps the unused branch, so gradients stay finite.
 pub fn softplus100<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    let z = x.clone() * 100.0;
-    let linear = z.clone().greater_elem(20.0);
-    let soft = z.clamp_max(20.0).exp().log1p() / 100.0;
-    soft.mask_where(linear, x)
+    softplus(x, 100.0)
 }
 
 /// Linear layers with Softplus(100) between them (none after the last) and an optional skip:
