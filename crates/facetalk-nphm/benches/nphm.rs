@@ -49,9 +49,12 @@ fn report(what: &str, seconds: f64, points: usize, flop_per_point: f64) {
 /// A full-size model with the real NPHM mean anchors (from the fixtures), so the blend weights
 /// have their real sparsity.
 fn model(arch: Architecture, dev: &Device) -> NphmModel {
-    let anchors = TensorFile::open(concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/nphm/forward_small.safetensors"))
-        .expect("fixture")
-        .tensors["mean_anchors"]
+    let anchors = TensorFile::open(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/fixtures/nphm/forward_small.safetensors"
+    ))
+    .expect("fixture")
+    .tensors["mean_anchors"]
         .data
         .clone();
     let mut m = random(&arch, 1, dev);
@@ -69,7 +72,9 @@ fn main() {
     let mut rng = SeededRng::new(3);
     // Uniform in the NPHM mesh-extraction box: the points a grid evaluation queries.
     let (lo, hi) = ([-0.55f64, -0.50, -0.95], [0.55f64, 0.75, 0.40]);
-    let xyz: Vec<f32> = (0..points * 3).map(|i| (lo[i % 3] + (hi[i % 3] - lo[i % 3]) * rng.uniform()) as f32).collect();
+    let xyz: Vec<f32> = (0..points * 3)
+        .map(|i| (lo[i % 3] + (hi[i % 3] - lo[i % 3]) * rng.uniform()) as f32)
+        .collect();
     let x = Tensor::<2>::from_data(TensorData::new(xyz.clone(), [points, 3]), &dev);
     let sync = |t: Tensor<1>| {
         let _ = t.slice([0..1]).into_data();
@@ -81,15 +86,35 @@ fn main() {
     let s = time(repeats, || {
         let _ = a.clone().matmul(b.clone()).slice([0..1, 0..1]).into_data();
     });
-    report(&format!("dense matmul [{points}, {n}] x [{n}, {n}]"), s, points, 2.0 * (n * n) as f64);
+    report(
+        &format!("dense matmul [{points}, {n}] x [{n}, {n}]"),
+        s,
+        points,
+        2.0 * (n * n) as f64,
+    );
 
     let fwd = model(Architecture::nphm_forward(256), &dev);
     let info = fwd.info().clone();
-    let id_code = Tensor::<1>::from_data(TensorData::new(rng.normal_vec(info.identity_dim, 0.02), [info.identity_dim]), &dev);
-    let ex_code = Tensor::<1>::from_data(TensorData::new(rng.normal_vec(info.expression_dim, 0.1), [info.expression_dim]), &dev);
+    let id_code = Tensor::<1>::from_data(
+        TensorData::new(rng.normal_vec(info.identity_dim, 0.02), [info.identity_dim]),
+        &dev,
+    );
+    let ex_code = Tensor::<1>::from_data(
+        TensorData::new(
+            rng.normal_vec(info.expression_dim, 0.1),
+            [info.expression_dim],
+        ),
+        &dev,
+    );
     let id = fwd.identity(id_code.clone()).unwrap();
     let id_flop = 2.0 * info.identity_macs as f64;
-    for (label, threshold) in [("forward identity, every member", 0.0f32), ("forward identity, negligible members skipped", EvalOptions::default().member_weight_threshold)] {
+    for (label, threshold) in [
+        ("forward identity, every member", 0.0f32),
+        (
+            "forward identity, negligible members skipped",
+            EvalOptions::default().member_weight_threshold,
+        ),
+    ] {
         let mut m = model(Architecture::nphm_forward(256), &dev);
         m.set_options(EvalOptions {
             member_weight_threshold: threshold,
@@ -103,14 +128,26 @@ fn main() {
         let d = fwd.deform(x.clone(), &ex).unwrap();
         let _ = d.offsets.slice([0..1, 0..1]).into_data();
     });
-    report("forward deformation", s, points, 2.0 * info.expression_macs as f64);
+    report(
+        "forward deformation",
+        s,
+        points,
+        2.0 * info.expression_macs as f64,
+    );
 
     let bwd = model(Architecture::dphm_backward(), &dev);
     let binfo = bwd.info().clone();
     let id = bwd.identity(id_code).unwrap();
     let ex = bwd.expression(&id, ex_code).unwrap();
-    let s = time(repeats, || sync(bwd.posed_sdf(x.clone(), &id, &ex).unwrap()));
-    report("backward posed SDF (deformation + kNN identity)", s, points, 2.0 * (binfo.identity_macs + binfo.expression_macs) as f64);
+    let s = time(repeats, || {
+        sync(bwd.posed_sdf(x.clone(), &id, &ex).unwrap())
+    });
+    report(
+        "backward posed SDF (deformation + kNN identity)",
+        s,
+        points,
+        2.0 * (binfo.identity_macs + binfo.expression_macs) as f64,
+    );
     let anchors: Vec<f32> = id.anchors.clone().into_data().try_to_vec().unwrap();
     let s = time(repeats, || {
         std::hint::black_box(nearest_anchors(&xyz, &anchors, 8));

@@ -3,11 +3,69 @@
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::softplus;
+use rayon::prelude::*;
 
 /// Softplus with beta = 100 and torch's threshold 20 (x where 100x > 20), the activation of
-/// every NPHM MLP. Burn's version clamps the unused branch, so gradients stay finite.
+/// every NPHM MLP.
+///
+/// On the CPU, when no gradient is being recorded, it runs as one fused parallel pass on the
+/// host: Burn's composition (7 element-wise passes, single-threaded transcendentals) cost three
+/// times the matmuls of the same MLP. Otherwise Burn's version, whose clamped unused branch keeps
+/// gradients finite.
 pub fn softplus100<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    softplus(x, 100.0)
+    if x.is_tracked() || x.device().inner() != Device::flex() {
+        return softplus(x, 100.0);
+    }
+    let device = x.device();
+    let shape = x.shape();
+    let mut values = x
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 after convert");
+    values.par_chunks_mut(1 << 14).for_each(|chunk| {
+        for v in chunk {
+            *v = softplus100_scalar(*v);
+        }
+    });
+    Tensor::from_data(TensorData::new(values, shape), &device)
+}
+
+/// Scalar Softplus(100). glibc's `log1pf` is slow (it was over half the run time of the
+/// identity networks), so log1p(e^z) is taken as e^z where e^z < 3e-7 (error below e^2z) and
+/// as ln(1 + e^z) elsewhere (absolute error ~6e-8 / 100).
+#[inline]
+pub fn softplus100_scalar(x: f32) -> f32 {
+    let z = 100.0 * x;
+    if z > 20.0 {
+        x
+    } else if z < -15.0 {
+        z.exp() / 100.0
+    } else {
+        (1.0 + z.exp()).ln() / 100.0
+    }
+}
+
+/// What [`DeepSdf::forward_factored`] needs of the latent part of the input.
+#[derive(Debug, Clone)]
+pub struct LatentConstants {
+    /// latent x W0_latent + b0: [rows, H] (or [1, H], broadcast).
+    pub first: Tensor<2>,
+    /// latent x W_skip_latent / sqrt(2) + b_skip, when the MLP has a skip.
+    pub skip: Option<Tensor<2>>,
+    /// Input order: `[coords, latent]` (NPHM forward, deformation) or `[latent, coords]` (kNN).
+    pub coords_first: bool,
+}
+
+impl LatentConstants {
+    /// The constants of each row's latent: `rows` indexes the latent rows.
+    pub fn gather(&self, rows: Tensor<1, Int>) -> Self {
+        Self {
+            first: self.first.clone().select(0, rows.clone()),
+            skip: self.skip.as_ref().map(|s| s.clone().select(0, rows)),
+            coords_first: self.coords_first,
+        }
+    }
 }
 
 /// Linear layers with Softplus(100) between them (none after the last) and an optional skip:
@@ -37,6 +95,98 @@ impl DeepSdf {
             }
         }
         h
+    }
+
+    /// The same MLP for inputs `[coords, latent]` (or `[latent, coords]`) whose latent part is
+    /// shared by many rows: the latent's share of the first layer and of the skip layer is
+    /// computed once per latent row (`latent_constants`) and gathered, so each row only pays for
+    /// its few coordinate columns there. Equal to `forward` up to float rounding.
+    pub fn forward_factored(&self, coords: Tensor<2>, constants: &LatentConstants) -> Tensor<2> {
+        let dc = coords.dims()[1];
+        let last = self.layers.len() - 1;
+        let (w0, _) = self.split_rows(0, 0, dc, constants.coords_first);
+        let mut h = softplus100(coords.clone().matmul(w0) + constants.first.clone());
+        for (i, layer) in self.layers.iter().enumerate().skip(1) {
+            h = match (&constants.skip, self.skip == Some(i)) {
+                (Some(skip), true) => {
+                    let h_in = h.dims()[1];
+                    let (wc, _) = self.split_rows(i, h_in, dc, constants.coords_first);
+                    let wh = layer.weight.val().slice([0..h_in]);
+                    (h.matmul(wh) + coords.clone().matmul(wc)) / std::f64::consts::SQRT_2
+                        + skip.clone()
+                }
+                _ => layer.forward(h),
+            };
+            if i < last {
+                h = softplus100(h);
+            }
+        }
+        h
+    }
+
+    /// Per-latent-row constants for [`Self::forward_factored`] from `latent` [R, d_latent]
+    /// (R rows, or one row shared by all).
+    pub fn latent_constants(&self, latent: Tensor<2>, coords_first: bool) -> LatentConstants {
+        let dl = latent.dims()[1];
+        let dc = self.d_in() - dl;
+        let bias = |i: usize| {
+            self.layers[i]
+                .bias
+                .as_ref()
+                .map(|b| b.val().unsqueeze_dim::<2>(0))
+                .expect("NPHM layers have biases")
+        };
+        let (_, w0l) = self.split_rows(0, 0, dc, coords_first);
+        let first = latent.clone().matmul(w0l) + bias(0);
+        let skip = self.skip.map(|s| {
+            let h_in = self.layers[s].weight.dims()[0] - self.d_in();
+            let (_, wl) = self.split_rows(s, h_in, dc, coords_first);
+            // Only the latent columns: split_rows returns (coordinate rows, the rest).
+            let [rows, _] = wl.dims();
+            let wl = wl.slice([rows - dl..rows]);
+            latent.matmul(wl) / std::f64::consts::SQRT_2 + bias(s)
+        });
+        LatentConstants {
+            first,
+            skip,
+            coords_first,
+        }
+    }
+
+    /// Rows of layer `i`'s weight [in, out] whose input is `[h (h_in), inp]`: returns the rows
+    /// of the `dc` coordinate columns of `inp`, and the remaining rows (h then latent, or latent).
+    fn split_rows(
+        &self,
+        i: usize,
+        h_in: usize,
+        dc: usize,
+        coords_first: bool,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let w = self.layers[i].weight.val();
+        let [rows, _] = w.dims();
+        let d_in = rows - h_in;
+        let (c0, c1) = if coords_first {
+            (h_in, h_in + dc)
+        } else {
+            (rows - dc, rows)
+        };
+        let coords = w.clone().slice([c0..c1]);
+        let rest = if h_in == 0 {
+            if coords_first {
+                w.slice([dc..rows])
+            } else {
+                w.slice([0..d_in - dc])
+            }
+        } else {
+            let h = w.clone().slice([0..h_in]);
+            let latent = if coords_first {
+                w.slice([h_in + dc..rows])
+            } else {
+                w.slice([h_in..rows - dc])
+            };
+            Tensor::cat(vec![h, latent], 0)
+        };
+        (coords, rest)
     }
 
     pub fn d_in(&self) -> usize {

@@ -39,12 +39,14 @@ impl DeformationNetwork {
         Tensor::cat(vec![compressed, expression], 0)
     }
 
-    /// points [P, 3], condition [C] -> [P, out_dim].
+    /// points [P, 3], condition [C] -> [P, out_dim]: the MLP on `[x, condition]`. The
+    /// condition is the same for every point, so its share of the first and the skip layer is
+    /// computed once ([`DeepSdf::forward_factored`]).
     pub fn forward(&self, points: Tensor<2>, condition: Tensor<1>) -> Tensor<2> {
-        let [p, _] = points.dims();
-        let c = condition.dims()[0];
-        let cond = condition.unsqueeze_dim::<2>(0).expand([p, c]);
-        self.mlp.forward(Tensor::cat(vec![points, cond], 1))
+        let constants = self
+            .mlp
+            .latent_constants(condition.unsqueeze_dim::<2>(0), true);
+        self.mlp.forward_factored(points, &constants)
     }
 
     pub fn num_params(&self) -> usize {

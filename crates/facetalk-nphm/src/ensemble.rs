@@ -33,19 +33,19 @@ fn int_tensor(v: &[i64], device: &Device) -> Tensor<1, Int> {
     Tensor::from_data(TensorData::new(v.to_vec(), [v.len()]), device)
 }
 
-/// Member-local latent codes of an identity code: [z_glob], [n_anchors + 1, lat_loc].
-fn split_code(
-    code: &Tensor<1>,
-    lat_glob: usize,
-    lat_loc: usize,
-    members: usize,
-) -> (Tensor<1>, Tensor<2>) {
-    let z_glob = code.clone().slice([0..lat_glob]);
+/// Each member's latent input `[z_glob, z_loc_m]` from an identity code laid out as
+/// `[z_glob, z_loc_0, ..., z_loc_{members-1}]`: [members, lat_glob + lat_loc].
+fn member_latents(code: &Tensor<1>, lat_glob: usize, lat_loc: usize, members: usize) -> Tensor<2> {
+    let z_glob = code
+        .clone()
+        .slice([0..lat_glob])
+        .unsqueeze_dim::<2>(0)
+        .expand([members, lat_glob]);
     let z_loc = code
         .clone()
         .slice([lat_glob..lat_glob + members * lat_loc])
         .reshape([members, lat_loc]);
-    (z_glob, z_loc)
+    Tensor::cat(vec![z_glob, z_loc], 1)
 }
 
 /// Per-member sign of the local coordinates (x mirrored for the second of each pair), [M, d].
@@ -64,13 +64,18 @@ fn mirror_signs(members: usize, n_symm: usize, d: usize, device: &Device) -> Ten
     Tensor::from_data(TensorData::new(signs, [members, d]), device)
 }
 
-/// sdf[p] = sum over pairs of weight[entry] * mlp_slot(input(point, member, entry)).
+/// sdf[p] = sum over pairs of weight[entry] * mlp_slot([coords, latent[member]]).
+///
+/// `latent` [members, d] is each member's latent input ([z_glob, z_loc]); `coords(point, member,
+/// entry)` the per-pair coordinate input, placed before (`coords_first`) or after the latent.
 fn blend(
     slots: &[DeepSdf],
     pairs: &[SlotPairs],
     weights: Tensor<1>,
     points: usize,
-    input: impl Fn(&Tensor<1, Int>, &Tensor<1, Int>, &Tensor<1, Int>) -> Tensor<2>,
+    latent: &Tensor<2>,
+    coords_first: bool,
+    coords: impl Fn(&Tensor<1, Int>, &Tensor<1, Int>, &Tensor<1, Int>) -> Tensor<2>,
 ) -> Tensor<1> {
     let device = weights.device();
     let mut sdf = Tensor::<1>::zeros([points], &device);
@@ -81,8 +86,11 @@ fn blend(
         let point = int_tensor(&sp.point, &device);
         let member = int_tensor(&sp.member, &device);
         let entry = int_tensor(&sp.entry, &device);
+        let constants = mlp
+            .latent_constants(latent.clone(), coords_first)
+            .gather(member.clone());
         let f = mlp
-            .forward(input(&point, &member, &entry))
+            .forward_factored(coords(&point, &member, &entry), &constants)
             .squeeze_dim::<1>(1);
         let w = weights.clone().select(0, entry);
         sdf = sdf.select_assign(0, point, f * w, IndexingUpdateOp::Add);
@@ -155,28 +163,17 @@ impl DenseEnsemble {
         }
         let node_pos = Tensor::cat(vec![anchors.clone(), Tensor::zeros([1, 3], &device)], 0);
         let signs = mirror_signs(members, self.n_symm, 3, &device);
-        let (z_glob, z_loc) = split_code(code, self.lat_glob, self.lat_loc, members);
+        let latent = member_latents(code, self.lat_glob, self.lat_loc, members);
         let sdf = blend(
             &self.slots,
             &pairs,
             w.clone().reshape([p * members]),
             p,
+            &latent,
+            true,
             |point, member, _| {
-                let rows = point.dims()[0];
-                let local = (x.clone().select(0, point.clone())
-                    - node_pos.clone().select(0, member.clone()))
-                    * signs.clone().select(0, member.clone());
-                Tensor::cat(
-                    vec![
-                        local,
-                        z_glob
-                            .clone()
-                            .unsqueeze_dim::<2>(0)
-                            .expand([rows, self.lat_glob]),
-                        z_loc.clone().select(0, member.clone()),
-                    ],
-                    1,
-                )
+                (x.clone().select(0, point.clone()) - node_pos.clone().select(0, member.clone()))
+                    * signs.clone().select(0, member.clone())
             },
         );
         (sdf, w)
@@ -275,26 +272,15 @@ impl KnnEnsemble {
         let w = (-(dist / sigma).powi_scalar(2) / 2.0).exp();
         let w = w.clone() / (w.sum_dim(1) + KNN_NORM_EPS);
 
-        let (z_glob, z_loc) = split_code(code, self.lat_glob, self.lat_loc, n + 1);
+        let latent = member_latents(code, self.lat_glob, self.lat_loc, n + 1);
         blend(
             &self.types,
             &pairs,
             w.reshape([p * entries]),
             p,
-            |point, member, entry| {
-                let rows = point.dims()[0];
-                Tensor::cat(
-                    vec![
-                        z_glob
-                            .clone()
-                            .unsqueeze_dim::<2>(0)
-                            .expand([rows, self.lat_glob]),
-                        z_loc.clone().select(0, member.clone()),
-                        delta.clone().select(0, entry.clone()),
-                    ],
-                    1,
-                )
-            },
+            &latent,
+            false,
+            |_, _, entry| delta.clone().select(0, entry.clone()),
         )
     }
 

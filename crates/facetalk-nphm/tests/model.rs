@@ -172,3 +172,57 @@ fn bad_files_name_the_key_with_expected_and_found_shapes() {
     let e = load(&no_anchors, &dev).unwrap_err().to_string();
     assert!(e.contains("mean_anchors"), "{e}");
 }
+
+#[test]
+fn fast_softplus_matches_the_reference_formula() {
+    use facetalk_nphm::deep_sdf::softplus100_scalar;
+    let mut max = 0.0f64;
+    for i in -40_000..=40_000 {
+        let x = i as f64 * 1e-5; // [-0.4, 0.4]: both thresholds and the smooth part
+        let reference = if 100.0 * x > 20.0 {
+            x
+        } else {
+            (100.0 * x).exp().ln_1p() / 100.0
+        };
+        max = max.max((softplus100_scalar(x as f32) as f64 - reference).abs());
+    }
+    // A few f32 ulps of the output (|x| <= 0.4 has an ulp of 3e-8).
+    assert!(max < 1e-7, "max abs error {max:e}");
+}
+
+#[test]
+fn factored_mlp_equals_the_plain_one() {
+    use facetalk_nphm::deep_sdf::DeepSdf;
+    let dev = Device::flex();
+    let mut params = facetalk_core::ParamSource::random(9, &dev);
+    // A legacy-skip member MLP: input [coords (3), latent (12)] -> 32 -> 17 -> [h, inp] -> 32 -> 1.
+    let mlp = DeepSdf {
+        layers: vec![
+            params.linear("l0", 15, 32),
+            params.linear("l1", 32, 17),
+            params.linear("l2", 32, 32),
+            params.linear("l3", 32, 1),
+        ],
+        skip: Some(2),
+    };
+    let mut rng = facetalk_core::SeededRng::new(4);
+    let coords =
+        Tensor::<2>::from_data(TensorData::new(rng.normal_vec(50 * 3, 0.1), [50, 3]), &dev);
+    let latent = Tensor::<2>::from_data(TensorData::new(rng.normal_vec(12, 0.3), [1, 12]), &dev);
+    let plain = mlp.forward(Tensor::cat(
+        vec![coords.clone(), latent.clone().expand([50, 12])],
+        1,
+    ));
+    let factored = mlp.forward_factored(coords, &mlp.latent_constants(latent, true));
+    let (a, b) = (
+        HostTensor::from_tensor(plain),
+        HostTensor::from_tensor(factored),
+    );
+    let max = a
+        .data
+        .iter()
+        .zip(&b.data)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(max < 1e-5, "max abs difference {max:e}");
+}
