@@ -22,6 +22,8 @@ enum Command {
     Query(commands::query::Args),
     /// Describe a head model file: variant, dimensions, parameter counts, cost.
     Info(commands::info::Args),
+    /// Mesh the zero level set of a signed-distance grid (.npy) with marching cubes.
+    Isosurface(commands::isosurface::Args),
 }
 
 fn main() {
@@ -40,5 +42,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Features(args) => commands::features::run(args),
         Command::Query(args) => commands::query::run(args),
         Command::Info(args) => commands::info::run(args),
+        Command::Isosurface(args) => commands::isosurface::run(args),
     }
 }

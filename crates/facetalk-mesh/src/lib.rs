@@ -1,1 +1,19 @@
+//! Meshes from signed distance fields: grids over the NPHM box, dense and coarse-to-fine
+//! evaluation, marching cubes, the paper's facial smoothing weights (Eq. 11-15), OBJ / PLY output.
+//!
+//! The SDF is any batched function of points (negative inside), so this crate knows nothing of
+//! the head models; the CLI connects them.
 
+pub mod error;
+pub mod extract;
+pub mod grid;
+pub mod mesh;
+pub mod sampling;
+pub mod smoothing;
+
+pub use error::MeshError;
+pub use extract::marching_cubes;
+pub use grid::Grid;
+pub use mesh::Mesh;
+pub use sampling::{NarrowBand, evaluate_dense, evaluate_narrow_band};
+pub use smoothing::FacialSmoothing;

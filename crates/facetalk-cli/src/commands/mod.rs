@@ -1,3 +1,4 @@
 pub mod features;
 pub mod info;
+pub mod isosurface;
 pub mod query;

@@ -1,0 +1,71 @@
+//! `facetalk isosurface`: a signed-distance grid to a mesh.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use facetalk_core::read_npy;
+use facetalk_mesh::{Grid, Mesh, MeshError, marching_cubes};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Signed distances `.npy` [R, R, R], C order (x slowest), negative inside.
+    pub grid: PathBuf,
+    /// Box corner of grid point (0, 0, 0) [default: the NPHM box, -0.55,-0.5,-0.95].
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    pub min: Option<[f32; 3]>,
+    /// Box corner of grid point (R-1, R-1, R-1) [default: 0.55,0.75,0.4].
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    pub max: Option<[f32; 3]>,
+    /// Output mesh: `.obj`, or `.ply` (binary).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+fn parse_point(s: &str) -> Result<[f32; 3], String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|c| c.trim().parse::<f32>().map_err(|e| format!("`{c}`: {e}")))
+        .collect::<Result<_, _>>()?;
+    v.try_into()
+        .map_err(|v: Vec<f32>| format!("expected x,y,z, got {} values", v.len()))
+}
+
+/// Writes `mesh` as OBJ or PLY by the file's extension.
+pub fn write_mesh(mesh: &Mesh, path: &Path) -> Result<()> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("ply") => mesh.write_ply(path)?,
+        Some("obj") => mesh.write_obj(path)?,
+        _ => bail!("{}: unknown mesh format (use .obj or .ply)", path.display()),
+    }
+    Ok(())
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let values = read_npy(&args.grid)?;
+    let r = match values.shape[..] {
+        [a, b, c] if a == b && b == c && a >= 2 => a,
+        _ => {
+            return Err(MeshError::GridShape {
+                path: args.grid.clone(),
+                found: values.shape.clone(),
+            }
+            .into());
+        }
+    };
+    let default = Grid::default();
+    let grid = Grid {
+        min: args.min.unwrap_or(default.min),
+        max: args.max.unwrap_or(default.max),
+        resolution: r,
+    };
+    let mesh = marching_cubes(&grid, &values.data)
+        .with_context(|| format!("meshing {}", args.grid.display()))?;
+    write_mesh(&mesh, &args.output)?;
+    tracing::info!(
+        vertices = mesh.positions.len(),
+        triangles = mesh.faces.len(),
+        output = %args.output.display(),
+        "wrote mesh"
+    );
+    Ok(())
+}

@@ -1,0 +1,19 @@
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum MeshError {
+    #[error(transparent)]
+    Core(#[from] facetalk_core::CoreError),
+    #[error("grid values: expected {expected} = {res}^3, found {found}")]
+    GridSize {
+        expected: usize,
+        res: usize,
+        found: usize,
+    },
+    #[error("{path}: grid must be a cube [R, R, R] with R >= 2, found {found:?}")]
+    GridShape { path: PathBuf, found: Vec<usize> },
+    #[error("invalid grid: {0}")]
+    InvalidGrid(String),
+    #[error("marching cubes failed: {0}")]
+    MarchingCubes(String),
+}

@@ -1,0 +1,60 @@
+//! Facial smoothing of the paper (Eq. 11-15): a Gaussian weight around a control centre C on
+//! the face, min-max normalised over the grid, that scales the expression deformation so that
+//! the neck and the back of the head do not wiggle.
+
+use serde::{Deserialize, Serialize};
+
+use crate::Grid;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FacialSmoothing {
+    /// Control centre C (canonical NPHM units).
+    pub center: [f32; 3],
+    /// Per-axis standard deviations Sigma.
+    pub sigma: [f32; 3],
+}
+
+impl FacialSmoothing {
+    /// Unnormalised weight exp(-d^2 / 2), d^2 = sum_a ((p_a - c_a) / sigma_a)^2 (Eq. 11-12; the
+    /// constant 1 / (2 pi sigma_x sigma_y sigma_z) cancels in the normalisation).
+    fn raw(&self, p: [f32; 3]) -> f64 {
+        let d2: f64 = (0..3)
+            .map(|a| ((p[a] - self.center[a]) as f64 / self.sigma[a] as f64).powi(2))
+            .sum();
+        (-d2 / 2.0).exp()
+    }
+
+    /// The min and max of the raw weight over all grid points, found analytically (the grid
+    /// point nearest C, the farthest box corner) so the weights do not depend on which points
+    /// are evaluated (Eq. 13-14).
+    fn range(&self, grid: &Grid) -> (f64, f64) {
+        let h = grid.spacing();
+        let r = grid.resolution;
+        let idx = |a: usize| {
+            (((self.center[a] - grid.min[a]) / h[a]).round().max(0.0) as usize).min(r - 1)
+        };
+        let nearest = grid.point(idx(0), idx(1), idx(2));
+        let far: [f32; 3] = [0, 1, 2].map(|a| {
+            let (lo, hi) = (grid.min[a], grid.max[a]);
+            // Distances are scaled per axis, so the farthest corner is chosen per axis.
+            if (self.center[a] - lo).abs() > (hi - self.center[a]).abs() {
+                lo
+            } else {
+                hi
+            }
+        });
+        (self.raw(far), self.raw(nearest))
+    }
+
+    /// Normalised weights in [0, 1] at `points` (Eq. 15): 1 at the grid point nearest C, 0 at the
+    /// farthest grid corner.
+    pub fn weights(&self, grid: &Grid, points: &[[f32; 3]]) -> Vec<f32> {
+        let (lo, hi) = self.range(grid);
+        let span = (hi - lo).max(f64::MIN_POSITIVE);
+        points
+            .iter()
+            .map(|&p| ((self.raw(p) - lo) / span).clamp(0.0, 1.0) as f32)
+            .collect()
+    }
+}
