@@ -14,6 +14,8 @@ pub enum MeshError {
     GridShape { path: PathBuf, found: Vec<usize> },
     #[error("invalid grid: {0}")]
     InvalidGrid(String),
+    #[error(transparent)]
+    Model(#[from] facetalk_nphm::NphmError),
     #[error("marching cubes failed: {0}")]
     MarchingCubes(String),
 }

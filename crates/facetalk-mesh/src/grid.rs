@@ -63,6 +63,15 @@ impl Grid {
         (i * self.resolution + j) * self.resolution + k
     }
 
+    /// Flat index of the grid point nearest `p` (clamped to the box).
+    pub fn index_of(&self, p: &[f32; 3]) -> usize {
+        let h = self.spacing();
+        let r = self.resolution - 1;
+        let [i, j, k] =
+            [0, 1, 2].map(|a| (((p[a] - self.min[a]) / h[a]).round().max(0.0) as usize).min(r));
+        self.index(i, j, k)
+    }
+
     /// World position of grid point (i, j, k): v * (max - min) / (res - 1) + min.
     pub fn point(&self, i: usize, j: usize, k: usize) -> [f32; 3] {
         let h = self.spacing();

@@ -7,6 +7,7 @@
 pub mod error;
 pub mod extract;
 pub mod grid;
+pub mod head;
 pub mod mesh;
 pub mod sampling;
 pub mod smoothing;
@@ -14,6 +15,7 @@ pub mod smoothing;
 pub use error::MeshError;
 pub use extract::marching_cubes;
 pub use grid::Grid;
+pub use head::{HeadMeshConfig, HeadMesher};
 pub use mesh::Mesh;
 pub use sampling::{NarrowBand, evaluate_dense, evaluate_narrow_band};
 pub use smoothing::FacialSmoothing;

@@ -1,0 +1,293 @@
+//! Meshes of a head model, frame by frame (paper Sec. 6, "Sequence Generation").
+//!
+//! Backward models: per frame, the posed SDF with the expression deformation scaled by the
+//! facial smoothing weight w(x) (Eq. 15; offsets and hyper coordinates alike), meshed coarse to
+//! fine. Where w(x) is below `reuse_below`, the deformation is dropped and the identity-only SDF
+//! F_id([x, 0]) is used: it does not change between frames, so it is cached per grid point.
+//! Forward models: the canonical mesh once per identity, then each frame moves its vertices by
+//! w(v) x E(v) (constant topology: every frame shares the faces).
+
+use burn::prelude::*;
+use facetalk_nphm::{ExpressionState, HeadModel, IdentityState, NphmError, Variant};
+use serde::{Deserialize, Serialize};
+
+use crate::sampling::BandStats;
+use crate::{
+    FacialSmoothing, Grid, Mesh, MeshError, NarrowBand, evaluate_narrow_band, marching_cubes,
+};
+
+/// Settings of head meshing (`configs/mesh.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HeadMeshConfig {
+    pub grid: Grid,
+    pub band: NarrowBand,
+    /// Facial smoothing; `None` keeps the full deformation everywhere. Default: from the anchors.
+    pub smoothing: Option<FacialSmoothing>,
+    /// Backward models: below this smoothing weight the identity-only SDF is reused (0: never).
+    pub reuse_below: f32,
+}
+
+impl Default for HeadMeshConfig {
+    fn default() -> Self {
+        Self {
+            grid: Grid::default(),
+            band: NarrowBand::default(),
+            smoothing: None,
+            reuse_below: 1e-5,
+        }
+    }
+}
+
+/// A default control centre and spread from an identity's anchors: the centroid of the frontal
+/// half of the anchors (z above their median; the face looks along +z) on the mid-sagittal
+/// plane, and per axis 1.5 x the largest distance of a frontal anchor from it. A face anchor then
+/// has weight >= ~0.8, so chin, lips, eyes and brows keep their motion, while the weight falls
+/// to ~0 over the neck and the back of the head.
+pub fn smoothing_from_anchors(anchors: &[[f32; 3]]) -> FacialSmoothing {
+    let mut z: Vec<f32> = anchors.iter().map(|a| a[2]).collect();
+    z.sort_by(f32::total_cmp);
+    let median = z[z.len() / 2];
+    let front: Vec<&[f32; 3]> = anchors.iter().filter(|a| a[2] >= median).collect();
+    let n = front.len() as f32;
+    let mut center = [0.0f32; 3];
+    for a in &front {
+        for i in 0..3 {
+            center[i] += a[i] / n;
+        }
+    }
+    center[0] = 0.0;
+    let sigma = [0, 1, 2].map(|i| {
+        1.5 * front
+            .iter()
+            .map(|a| (a[i] - center[i]).abs())
+            .fold(0.0f32, f32::max)
+            .max(1e-3)
+    });
+    FacialSmoothing { center, sigma }
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("f32 after convert")
+}
+
+/// Meshes one identity over a sequence of frames.
+pub struct HeadMesher<'m, M: HeadModel> {
+    model: &'m M,
+    identity: IdentityState,
+    config: HeadMeshConfig,
+    smoothing: Option<FacialSmoothing>,
+    device: Device,
+    /// Identity-only SDF per grid point (NaN: not computed yet), backward models.
+    identity_sdf: Vec<f32>,
+    /// Forward models: the canonical mesh, extracted once.
+    canonical: Option<Mesh>,
+}
+
+/// Per-frame cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameStats {
+    /// Points the full model (deformation + identity) was evaluated at.
+    pub deformed_queries: usize,
+    /// Identity-only queries (cached afterwards).
+    pub identity_queries: usize,
+    pub grid_points: usize,
+}
+
+impl<'m, M: HeadModel> HeadMesher<'m, M> {
+    pub fn new(
+        model: &'m M,
+        identity: IdentityState,
+        config: HeadMeshConfig,
+        device: &Device,
+    ) -> Result<Self, MeshError> {
+        config.grid.validate()?;
+        let anchors: Vec<[f32; 3]> = host(identity.anchors.clone())
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        let smoothing = config
+            .smoothing
+            .or_else(|| Some(smoothing_from_anchors(&anchors)));
+        Ok(Self {
+            model,
+            identity,
+            config,
+            smoothing,
+            device: device.clone(),
+            identity_sdf: Vec::new(),
+            canonical: None,
+        })
+    }
+
+    pub fn smoothing(&self) -> Option<FacialSmoothing> {
+        self.smoothing
+    }
+
+    fn tensor(&self, points: &[[f32; 3]]) -> Tensor<2> {
+        let flat: Vec<f32> = points.iter().flatten().copied().collect();
+        Tensor::from_data(TensorData::new(flat, [points.len(), 3]), &self.device)
+    }
+
+    fn weights(&self, points: &[[f32; 3]]) -> Vec<f32> {
+        match &self.smoothing {
+            Some(s) => s.weights(&self.config.grid, points),
+            None => vec![1.0; points.len()],
+        }
+    }
+
+    /// The mesh of one frame with expression code `code`.
+    pub fn frame(&mut self, code: Tensor<1>) -> Result<(Mesh, FrameStats), MeshError> {
+        let expression = self.model.expression(&self.identity, code)?;
+        match self.model.info().variant {
+            Variant::Backward => self.backward_frame(&expression),
+            Variant::Forward => self.forward_frame(&expression),
+        }
+    }
+
+    /// SDF of the smoothed posed head at `points`: F_id([x + w d, w h]).
+    fn smoothed_sdf(
+        &self,
+        points: &[[f32; 3]],
+        weights: &[f32],
+        expression: &ExpressionState,
+    ) -> Result<Vec<f32>, NphmError> {
+        let x = self.tensor(points);
+        let d = self.model.deform(x.clone(), expression)?;
+        let w = Tensor::<1>::from_data(
+            TensorData::new(weights.to_vec(), [weights.len()]),
+            &self.device,
+        )
+        .unsqueeze_dim::<2>(1);
+        let mut parts = vec![x + d.offsets * w.clone()];
+        if let Some(h) = d.hyper {
+            parts.push(h * w);
+        }
+        Ok(host(
+            self.model
+                .canonical_sdf(Tensor::cat(parts, 1), &self.identity)?,
+        ))
+    }
+
+    fn identity_only_sdf(&self, points: &[[f32; 3]]) -> Result<Vec<f32>, NphmError> {
+        let x = self.tensor(points);
+        let n_hyper = self.model.info().n_hyper;
+        let q = if n_hyper > 0 {
+            Tensor::cat(
+                vec![x, Tensor::zeros([points.len(), n_hyper], &self.device)],
+                1,
+            )
+        } else {
+            x
+        };
+        Ok(host(self.model.canonical_sdf(q, &self.identity)?))
+    }
+
+    fn backward_frame(
+        &mut self,
+        expression: &ExpressionState,
+    ) -> Result<(Mesh, FrameStats), MeshError> {
+        let grid = self.config.grid;
+        if self.identity_sdf.len() != grid.len() {
+            self.identity_sdf = vec![f32::NAN; grid.len()];
+        }
+        let (mut deformed_queries, mut identity_queries) = (0, 0);
+        let reuse_below = self.config.reuse_below;
+        let mut cache = std::mem::take(&mut self.identity_sdf);
+        let result = {
+            let this = &*self;
+            let mut sdf = |points: &[[f32; 3]]| -> Result<Vec<f32>, NphmError> {
+                let weights = this.weights(points);
+                let mut out = vec![0.0f32; points.len()];
+                let (mut full, mut ident): (Vec<usize>, Vec<usize>) = (Vec::new(), Vec::new());
+                for (n, (&w, p)) in weights.iter().zip(points).enumerate() {
+                    if w >= reuse_below {
+                        full.push(n);
+                        continue;
+                    }
+                    let idx = grid.index_of(p);
+                    if cache[idx].is_nan() {
+                        ident.push(n);
+                    } else {
+                        out[n] = cache[idx];
+                    }
+                }
+                if !full.is_empty() {
+                    let pts: Vec<[f32; 3]> = full.iter().map(|&n| points[n]).collect();
+                    let ws: Vec<f32> = full.iter().map(|&n| weights[n]).collect();
+                    for (&n, v) in full.iter().zip(this.smoothed_sdf(&pts, &ws, expression)?) {
+                        out[n] = v;
+                    }
+                    deformed_queries += full.len();
+                }
+                if !ident.is_empty() {
+                    let pts: Vec<[f32; 3]> = ident.iter().map(|&n| points[n]).collect();
+                    for (&n, v) in ident.iter().zip(this.identity_only_sdf(&pts)?) {
+                        out[n] = v;
+                        cache[grid.index_of(&points[n])] = v;
+                    }
+                    identity_queries += ident.len();
+                }
+                Ok(out)
+            };
+            evaluate_narrow_band(&grid, &this.config.band, &mut sdf)
+        };
+        self.identity_sdf = cache;
+        let (values, _): (Vec<f32>, BandStats) = result?;
+        let mesh = marching_cubes(&grid, &values)?;
+        Ok((
+            mesh,
+            FrameStats {
+                deformed_queries,
+                identity_queries,
+                grid_points: grid.len(),
+            },
+        ))
+    }
+
+    fn forward_frame(
+        &mut self,
+        expression: &ExpressionState,
+    ) -> Result<(Mesh, FrameStats), MeshError> {
+        let grid = self.config.grid;
+        let mut identity_queries = 0;
+        if self.canonical.is_none() {
+            let mut sdf = |points: &[[f32; 3]]| -> Result<Vec<f32>, NphmError> {
+                identity_queries += points.len();
+                self.identity_only_sdf(points)
+            };
+            let (values, _) = evaluate_narrow_band(&grid, &self.config.band, &mut sdf)?;
+            self.canonical = Some(marching_cubes(&grid, &values)?);
+        }
+        let canonical = self.canonical.as_ref().expect("extracted above");
+        let weights = self.weights(&canonical.positions);
+        let d = self
+            .model
+            .deform(self.tensor(&canonical.positions), expression)?;
+        let offsets = host(d.offsets);
+        let mut mesh = Mesh {
+            positions: canonical
+                .positions
+                .iter()
+                .zip(offsets.chunks_exact(3))
+                .zip(&weights)
+                .map(|((p, o), &w)| [p[0] + w * o[0], p[1] + w * o[1], p[2] + w * o[2]])
+                .collect(),
+            normals: Vec::new(),
+            faces: canonical.faces.clone(),
+        };
+        mesh.compute_normals();
+        let deformed_queries = mesh.positions.len();
+        Ok((
+            mesh,
+            FrameStats {
+                deformed_queries,
+                identity_queries,
+                grid_points: grid.len(),
+            },
+        ))
+    }
+}
