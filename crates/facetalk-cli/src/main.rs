@@ -22,6 +22,8 @@ enum Command {
     Query(commands::query::Args),
     /// Describe a head model file: variant, dimensions, parameter counts, cost.
     Info(commands::info::Args),
+    /// Mesh an expression-code sequence, one file per frame (resumes where it stopped).
+    Mesh(commands::mesh::Args),
     /// Mesh the zero level set of a signed-distance grid (.npy) with marching cubes.
     Isosurface(commands::isosurface::Args),
 }
@@ -43,5 +45,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Query(args) => commands::query::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::Isosurface(args) => commands::isosurface::run(args),
+        Command::Mesh(args) => commands::mesh::run(args),
     }
 }

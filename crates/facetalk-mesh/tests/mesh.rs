@@ -189,3 +189,10 @@ fn bad_grids_are_errors() {
     };
     assert!(marching_cubes(&flat, &[0.0; 512]).is_err());
 }
+
+#[test]
+fn shipped_mesh_config_is_the_default() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/mesh.toml");
+    let config: facetalk_mesh::HeadMeshConfig = facetalk_core::load_toml(path).unwrap();
+    assert_eq!(config, facetalk_mesh::HeadMeshConfig::default());
+}

@@ -1,0 +1,112 @@
+//! `facetalk mesh`: an expression-code sequence to one mesh per frame.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use burn::prelude::*;
+use facetalk_core::{CodeKind, DeviceChoice, TensorFile, load_toml, read_code};
+use facetalk_mesh::{HeadMeshConfig, HeadMesher};
+use facetalk_nphm::HeadModel;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::isosurface::write_mesh;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Expression sequence: `.safetensors` with tensor `expression` [N, d_exp].
+    pub codes: PathBuf,
+    /// Head model (converted safetensors).
+    #[arg(long)]
+    pub nphm: PathBuf,
+    /// Identity code: `.bin`, `.npy` or `.safetensors` (tensor `identity`).
+    #[arg(long)]
+    pub id: PathBuf,
+    /// Output folder for frame_00000.obj, ...; frames already there are skipped (resume).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Mesh settings (TOML, see configs/mesh.toml); the flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Grid points per axis [config default: 256].
+    #[arg(long)]
+    pub resolution: Option<usize>,
+    /// Write binary PLY instead of OBJ.
+    #[arg(long)]
+    pub ply: bool,
+    #[arg(long, default_value = "flex")]
+    pub device: DeviceChoice,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut config: HeadMeshConfig = match &args.config {
+        Some(path) => load_toml(path)?,
+        None => HeadMeshConfig::default(),
+    };
+    if let Some(r) = args.resolution {
+        config.grid.resolution = r;
+    }
+    let device = args.device.device();
+    let model = facetalk_nphm::load(&args.nphm, &device)
+        .with_context(|| format!("loading head model {}", args.nphm.display()))?;
+    let info = model.info().clone();
+    let sequence = TensorFile::open(&args.codes)?;
+    let codes = sequence
+        .tensors
+        .get("expression")
+        .with_context(|| format!("{}: no tensor `expression`", args.codes.display()))?;
+    let [frames, d] = codes.shape[..] else {
+        bail!(
+            "{}: `expression` must be [N, d_exp], found {:?}",
+            args.codes.display(),
+            codes.shape
+        );
+    };
+    if d != info.expression_dim {
+        bail!(
+            "{}: expression codes have {d} values, the head model expects {}",
+            args.codes.display(),
+            info.expression_dim
+        );
+    }
+    let id = read_code(&args.id, CodeKind::Identity, info.identity_dim)?;
+    let identity = model.identity(Tensor::from_data(
+        TensorData::new(id, [info.identity_dim]),
+        &device,
+    ))?;
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("creating {}", args.output.display()))?;
+    let mut mesher = HeadMesher::new(&model, identity, config, &device)?;
+    if let Some(s) = mesher.smoothing() {
+        tracing::info!(center = ?s.center, sigma = ?s.sigma, "facial smoothing");
+    }
+    let ext = if args.ply { "ply" } else { "obj" };
+    let bar = ProgressBar::new(frames as u64).with_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {elapsed} (eta {eta})")
+            .expect("valid template"),
+    );
+    bar.set_message("meshing");
+    for f in 0..frames {
+        let path = args.output.join(format!("frame_{f:05}.{ext}"));
+        if path.exists() {
+            tracing::debug!(frame = f, "already written, skipped");
+            bar.inc(1);
+            continue;
+        }
+        let code = Tensor::<1>::from_data(
+            TensorData::new(codes.data[f * d..(f + 1) * d].to_vec(), [d]),
+            &device,
+        );
+        let (mesh, stats) = mesher.frame(code).with_context(|| format!("frame {f}"))?;
+        write_mesh(&mesh, &path)?;
+        tracing::debug!(
+            frame = f,
+            ?stats,
+            triangles = mesh.faces.len(),
+            "frame written"
+        );
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    tracing::info!(frames, output = %args.output.display(), "meshes written");
+    Ok(())
+}
