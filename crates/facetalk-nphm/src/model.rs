@@ -170,153 +170,94 @@ fn chunked<const D: usize>(
     Tensor::cat(parts, 0)
 }
 
-/// The released NPHM (CVPR'23): dense mirrored ensemble + forward deformation.
+/// The identity network of an NPHM variant: the canonical SDF of one chunk of queries.
+pub trait IdentityNetwork {
+    fn sdf(&self, queries: Tensor<2>, identity: &IdentityState, options: &EvalOptions)
+    -> Tensor<1>;
+}
+
+impl IdentityNetwork for DenseEnsemble {
+    fn sdf(&self, x: Tensor<2>, id: &IdentityState, options: &EvalOptions) -> Tensor<1> {
+        let (sdf, weights) = DenseEnsemble::sdf(
+            self,
+            x,
+            &id.code,
+            &id.anchors,
+            options.member_weight_threshold,
+        );
+        if !options.forward_eval_quirk {
+            return sdf;
+        }
+        let [p] = sdf.dims();
+        let forced = weights.slice([p - 1..p]).sum_dim(1).reshape([1]);
+        sdf.slice_assign([p - 1..p], forced)
+    }
+}
+
+impl IdentityNetwork for KnnEnsemble {
+    fn sdf(&self, q: Tensor<2>, id: &IdentityState, _: &EvalOptions) -> Tensor<1> {
+        KnnEnsemble::sdf(self, q, &id.code, &id.anchors)
+    }
+}
+
+/// An NPHM: anchor MLP, identity network `I` and expression network.
 #[derive(Module, Debug)]
-pub struct ForwardNphm {
+pub struct Nphm<I: Module + IdentityNetwork> {
     pub anchor_mlp: AnchorMlp,
-    pub identity_net: DenseEnsemble,
+    pub identity_net: I,
     pub expression_net: DeformationNetwork,
     #[module(skip)]
     pub info: ModelInfo,
     #[module(skip)]
     pub options: EvalOptions,
 }
+
+/// The released NPHM (CVPR'23): dense mirrored ensemble + forward deformation.
+pub type ForwardNphm = Nphm<DenseEnsemble>;
 
 /// DPHM-style NPHM with backward deformations and hyper coordinates (FaceTalk's head model).
-#[derive(Module, Debug)]
-pub struct BackwardNphm {
-    pub anchor_mlp: AnchorMlp,
-    pub identity_net: KnnEnsemble,
-    pub expression_net: DeformationNetwork,
-    #[module(skip)]
-    pub info: ModelInfo,
-    #[module(skip)]
-    pub options: EvalOptions,
-}
+pub type BackwardNphm = Nphm<KnnEnsemble>;
 
-fn identity_state(
-    info: &ModelInfo,
-    anchor_mlp: &AnchorMlp,
-    code: Tensor<1>,
-) -> Result<IdentityState> {
-    check_code("identity", &code, info.identity_dim)?;
-    let anchors = anchor_mlp.forward(code.clone().slice([0..info.lat_glob]));
-    Ok(IdentityState { code, anchors })
-}
+impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
+    fn info(&self) -> &ModelInfo {
+        &self.info
+    }
 
-fn expression_state(
-    info: &ModelInfo,
-    net: &DeformationNetwork,
-    id: &IdentityState,
-    code: Tensor<1>,
-) -> Result<ExpressionState> {
-    check_code("expression", &code, info.expression_dim)?;
-    Ok(ExpressionState {
-        condition: net.condition(id.code.clone(), id.anchors.clone(), code),
-    })
-}
+    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
+        check_code("identity", &code, self.info.identity_dim)?;
+        let anchors = self
+            .anchor_mlp
+            .forward(code.clone().slice([0..self.info.lat_glob]));
+        Ok(IdentityState { code, anchors })
+    }
 
-fn deformation(
-    info: &ModelInfo,
-    options: &EvalOptions,
-    net: &DeformationNetwork,
-    points: Tensor<2>,
-    e: &ExpressionState,
-) -> Result<Deformation> {
-    let p = check_points(&points, 3)?;
-    let out = chunked(points, options.chunk_points, |x| {
-        net.forward(x, e.condition.clone())
-    });
-    let width = 3 + info.n_hyper;
-    Ok(Deformation {
-        offsets: out.clone().slice([0..p, 0..3]),
-        hyper: (info.n_hyper > 0).then(|| out.slice([0..p, 3..width])),
-    })
-}
-
-impl ForwardNphm {
-    /// The dense ensemble's SDF at canonical points, chunk by chunk (with the optional quirk).
-    fn ensemble_sdf(&self, x: Tensor<2>, id: &IdentityState) -> Tensor<1> {
-        chunked(x, self.options.chunk_points, |chunk| {
-            let (sdf, weights) = self.identity_net.sdf(
-                chunk,
-                &id.code,
-                &id.anchors,
-                self.options.member_weight_threshold,
-            );
-            if !self.options.forward_eval_quirk {
-                return sdf;
-            }
-            let [p] = sdf.dims();
-            let forced = weights.slice([p - 1..p]).sum_dim(1).reshape([1]);
-            sdf.slice_assign([p - 1..p], forced)
+    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+        check_code("expression", &code, self.info.expression_dim)?;
+        Ok(ExpressionState {
+            condition: self.expression_net.condition(
+                identity.code.clone(),
+                identity.anchors.clone(),
+                code,
+            ),
         })
     }
-}
-
-impl HeadModel for ForwardNphm {
-    fn info(&self) -> &ModelInfo {
-        &self.info
-    }
-
-    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
-        identity_state(&self.info, &self.anchor_mlp, code)
-    }
-
-    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
-        expression_state(&self.info, &self.expression_net, identity, code)
-    }
 
     fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
-        deformation(
-            &self.info,
-            &self.options,
-            &self.expression_net,
-            points,
-            expression,
-        )
-    }
-
-    fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
-        check_points(&queries, 3)?;
-        Ok(self.ensemble_sdf(queries, identity))
-    }
-
-    fn posed_sdf(&self, _: Tensor<2>, _: &IdentityState, _: &ExpressionState) -> Result<Tensor<1>> {
-        Err(NphmError::Unsupported(
-            "forward",
-            "a posed SDF (its deformation maps canonical to posed points); use a backward model",
-        ))
-    }
-}
-
-impl HeadModel for BackwardNphm {
-    fn info(&self) -> &ModelInfo {
-        &self.info
-    }
-
-    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
-        identity_state(&self.info, &self.anchor_mlp, code)
-    }
-
-    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
-        expression_state(&self.info, &self.expression_net, identity, code)
-    }
-
-    fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
-        deformation(
-            &self.info,
-            &self.options,
-            &self.expression_net,
-            points,
-            expression,
-        )
+        let p = check_points(&points, 3)?;
+        let out = chunked(points, self.options.chunk_points, |x| {
+            self.expression_net.forward(x, expression.condition.clone())
+        });
+        let width = 3 + self.info.n_hyper;
+        Ok(Deformation {
+            offsets: out.clone().slice([0..p, 0..3]),
+            hyper: (self.info.n_hyper > 0).then(|| out.slice([0..p, 3..width])),
+        })
     }
 
     fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
         check_points(&queries, 3 + self.info.n_hyper)?;
         Ok(chunked(queries, self.options.chunk_points, |q| {
-            self.identity_net.sdf(q, &identity.code, &identity.anchors)
+            self.identity_net.sdf(q, identity, &self.options)
         }))
     }
 
@@ -326,6 +267,12 @@ impl HeadModel for BackwardNphm {
         identity: &IdentityState,
         expression: &ExpressionState,
     ) -> Result<Tensor<1>> {
+        if self.info.variant == Variant::Forward {
+            return Err(NphmError::Unsupported(
+                "forward",
+                "a posed SDF (its deformation maps canonical to posed points); use a backward model",
+            ));
+        }
         check_points(&points, 3)?;
         // One chunk at a time through both networks keeps the memory bounded.
         Ok(chunked(points, self.options.chunk_points, |x| {
@@ -336,8 +283,7 @@ impl HeadModel for BackwardNphm {
             let offsets = out.clone().slice([0..p, 0..3]);
             let hyper = out.slice([0..p, 3..w]);
             let canonical = Tensor::cat(vec![x + offsets, hyper], 1);
-            self.identity_net
-                .sdf(canonical, &identity.code, &identity.anchors)
+            self.identity_net.sdf(canonical, identity, &self.options)
         }))
     }
 }
