@@ -8,8 +8,6 @@
 //! and a batched MLP of the NPHM deformation-network shape. `scripts/bench_wav2vec2.sh` runs this
 //! and the PyTorch reference alternately in one session and prints the ratios.
 
-use std::time::Instant;
-
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::softplus;
@@ -17,6 +15,9 @@ use facetalk_audio::wav2vec2::{
     Wav2Vec2Config, frames_in, loader, normalize_waveform, window_starts,
 };
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
+use std::time::Instant;
+
+use facetalk_core::timing::median_seconds;
 use facetalk_core::{DeviceChoice, HostTensor};
 
 struct Options {
@@ -55,20 +56,6 @@ fn options() -> Options {
     o
 }
 
-/// Median wall time of `repeats` runs after one warm-up run.
-fn time(repeats: usize, mut f: impl FnMut()) -> f64 {
-    f();
-    let mut t: Vec<f64> = (0..repeats)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64()
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
-}
-
 fn sync(t: Tensor<2>) {
     let _ = t.slice([0..1, 0..1]).into_data();
 }
@@ -77,7 +64,7 @@ fn matmul(dev: &Device, repeats: usize) {
     let n = 1024;
     let a = Tensor::<2>::random([n, n], Distribution::Default, dev);
     let b = Tensor::<2>::random([n, n], Distribution::Default, dev);
-    let s = time(repeats, || sync(a.clone().matmul(b.clone())));
+    let s = median_seconds(repeats, || sync(a.clone().matmul(b.clone())));
     let flop = 2.0 * (n * n * n) as f64;
     println!(
         "matmul {n}x{n}:            {:8.4} s  {:6.1} GFLOP/s",
@@ -104,16 +91,16 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
     let frames = config.num_frames(n);
     let flop = config.flops(n, frames);
     let single = WindowConfig::single_pass();
-    let total = time(repeats, || {
+    let total = median_seconds(repeats, || {
         enc.encode(&wav, FrameRate::Native, &single)
             .expect("encode");
     });
     let x = normalize_waveform(&wav.samples);
     let mut features = HostTensor::new(vec![0], vec![]);
-    let conv = time(repeats, || {
+    let conv = median_seconds(repeats, || {
         features = enc.conv_features(&x, usize::MAX).expect("conv")
     });
-    let encoder = time(repeats, || {
+    let encoder = median_seconds(repeats, || {
         enc.encode_features(&features);
     });
     println!(
@@ -122,7 +109,7 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
         flop / 1e9,
         flop / total / 1e9
     );
-    let fps24 = time(repeats, || {
+    let fps24 = median_seconds(repeats, || {
         enc.encode(&wav, FrameRate::Fps(24.0), &single)
             .expect("encode");
     });
@@ -210,7 +197,7 @@ fn nphm_mlp(dev: &Device, repeats: usize) {
         .map(|w| 2.0 * (points * w[0] * w[1]) as f64)
         .sum();
     for activation in [true, false] {
-        let s = time(repeats, || {
+        let s = median_seconds(repeats, || {
             let mut h = x.clone();
             for (i, w) in weights.iter().enumerate() {
                 h = h.matmul(w.clone());

@@ -82,7 +82,7 @@ pub fn decode_wav(reader: impl Read, name: &Path) -> Result<Waveform> {
         }
     };
     let channels = spec.channels.max(1) as usize;
-    if interleaved.len() % channels != 0 {
+    if !interleaved.len().is_multiple_of(channels) {
         return Err(AudioError::Truncated {
             path: name.into(),
             message: format!(

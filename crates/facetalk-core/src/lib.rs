@@ -11,6 +11,7 @@ pub mod io;
 pub mod npy;
 pub mod params;
 pub mod rng;
+pub mod timing;
 
 pub use codes::{CodeKind, read_code};
 pub use config::load_toml;

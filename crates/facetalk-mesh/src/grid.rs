@@ -33,9 +33,10 @@ impl Grid {
                 self.resolution
             )));
         }
-        if (0..3).any(|a| {
-            !(self.max[a] > self.min[a]) || !self.min[a].is_finite() || !self.max[a].is_finite()
-        }) {
+        // Also rejects NaN bounds.
+        let ordered =
+            |a: usize| self.max[a].partial_cmp(&self.min[a]) == Some(std::cmp::Ordering::Greater);
+        if (0..3).any(|a| !ordered(a) || !self.min[a].is_finite() || !self.max[a].is_finite()) {
             return Err(MeshError::InvalidGrid(format!(
                 "box {:?} .. {:?} is empty",
                 self.min, self.max

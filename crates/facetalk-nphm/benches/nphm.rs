@@ -7,10 +7,9 @@
 //! deformation net, and the full backward model; plus the kNN search alone and a dense matmul of
 //! the same width as a ceiling. `scripts/bench_nphm_torch.py` times the same in PyTorch.
 
-use std::time::Instant;
-
 use burn::prelude::*;
 use burn::tensor::Distribution;
+use facetalk_core::timing::median_seconds;
 use facetalk_core::{SeededRng, TensorFile};
 use facetalk_nphm::ensemble::nearest_anchors;
 use facetalk_nphm::loader::random;
@@ -22,19 +21,6 @@ fn arg(name: &str, default: usize) -> usize {
         .position(|a| a == name)
         .and_then(|i| args.get(i + 1))
         .map_or(default, |v| v.parse().expect("a count"))
-}
-
-fn time(repeats: usize, mut f: impl FnMut()) -> f64 {
-    f();
-    let mut t: Vec<f64> = (0..repeats)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64()
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
 }
 
 fn report(what: &str, seconds: f64, points: usize, flop_per_point: f64) {
@@ -77,13 +63,13 @@ fn main() {
         .collect();
     let x = Tensor::<2>::from_data(TensorData::new(xyz.clone(), [points, 3]), &dev);
     let sync = |t: Tensor<1>| {
-        let _ = t.slice([0..1]).into_data();
+        let _ = t.slice(0..1).into_data();
     };
 
     let n = 512;
     let a = Tensor::<2>::random([points, n], Distribution::Default, &dev);
     let b = Tensor::<2>::random([n, n], Distribution::Default, &dev);
-    let s = time(repeats, || {
+    let s = median_seconds(repeats, || {
         let _ = a.clone().matmul(b.clone()).slice([0..1, 0..1]).into_data();
     });
     report(
@@ -120,11 +106,11 @@ fn main() {
             member_weight_threshold: threshold,
             ..EvalOptions::default()
         });
-        let s = time(repeats, || sync(m.canonical_sdf(x.clone(), &id).unwrap()));
+        let s = median_seconds(repeats, || sync(m.canonical_sdf(x.clone(), &id).unwrap()));
         report(label, s, points, id_flop);
     }
     let ex = fwd.expression(&id, ex_code.clone()).unwrap();
-    let s = time(repeats, || {
+    let s = median_seconds(repeats, || {
         let d = fwd.deform(x.clone(), &ex).unwrap();
         let _ = d.offsets.slice([0..1, 0..1]).into_data();
     });
@@ -139,7 +125,7 @@ fn main() {
     let binfo = bwd.info().clone();
     let id = bwd.identity(id_code).unwrap();
     let ex = bwd.expression(&id, ex_code).unwrap();
-    let s = time(repeats, || {
+    let s = median_seconds(repeats, || {
         sync(bwd.posed_sdf(x.clone(), &id, &ex).unwrap())
     });
     report(
@@ -149,7 +135,7 @@ fn main() {
         2.0 * (binfo.identity_macs + binfo.expression_macs) as f64,
     );
     let anchors: Vec<f32> = id.anchors.clone().into_data().try_to_vec().unwrap();
-    let s = time(repeats, || {
+    let s = median_seconds(repeats, || {
         std::hint::black_box(nearest_anchors(&xyz, &anchors, 8));
     });
     report("  of which: kNN of 39 anchors", s, points, 0.0);

@@ -111,7 +111,7 @@ impl DeepSdf {
                 (Some(skip), true) => {
                     let h_in = h.dims()[1];
                     let (wc, _) = self.split_rows(i, h_in, dc, constants.coords_first);
-                    let wh = layer.weight.val().slice([0..h_in]);
+                    let wh = layer.weight.val().slice(0..h_in);
                     (h.matmul(wh) + coords.clone().matmul(wc)) / std::f64::consts::SQRT_2
                         + skip.clone()
                 }
@@ -143,7 +143,7 @@ impl DeepSdf {
             let (_, wl) = self.split_rows(s, h_in, dc, coords_first);
             // Only the latent columns: split_rows returns (coordinate rows, the rest).
             let [rows, _] = wl.dims();
-            let wl = wl.slice([rows - dl..rows]);
+            let wl = wl.slice(rows - dl..rows);
             latent.matmul(wl) / std::f64::consts::SQRT_2 + bias(s)
         });
         LatentConstants {
@@ -170,19 +170,19 @@ impl DeepSdf {
         } else {
             (rows - dc, rows)
         };
-        let coords = w.clone().slice([c0..c1]);
+        let coords = w.clone().slice(c0..c1);
         let rest = if h_in == 0 {
             if coords_first {
-                w.slice([dc..rows])
+                w.slice(dc..rows)
             } else {
-                w.slice([0..d_in - dc])
+                w.slice(0..d_in - dc)
             }
         } else {
-            let h = w.clone().slice([0..h_in]);
+            let h = w.clone().slice(0..h_in);
             let latent = if coords_first {
-                w.slice([h_in + dc..rows])
+                w.slice(h_in + dc..rows)
             } else {
-                w.slice([h_in..rows - dc])
+                w.slice(h_in..rows - dc)
             };
             Tensor::cat(vec![h, latent], 0)
         };

@@ -38,12 +38,12 @@ fn int_tensor(v: &[i64], device: &Device) -> Tensor<1, Int> {
 fn member_latents(code: &Tensor<1>, lat_glob: usize, lat_loc: usize, members: usize) -> Tensor<2> {
     let z_glob = code
         .clone()
-        .slice([0..lat_glob])
+        .slice(0..lat_glob)
         .unsqueeze_dim::<2>(0)
         .expand([members, lat_glob]);
     let z_loc = code
         .clone()
-        .slice([lat_glob..lat_glob + members * lat_loc])
+        .slice(lat_glob..lat_glob + members * lat_loc)
         .reshape([members, lat_loc]);
     Tensor::cat(vec![z_glob, z_loc], 1)
 }

@@ -189,8 +189,8 @@ impl IdentityNetwork for DenseEnsemble {
             return sdf;
         }
         let [p] = sdf.dims();
-        let forced = weights.slice([p - 1..p]).sum_dim(1).reshape([1]);
-        sdf.slice_assign([p - 1..p], forced)
+        let forced = weights.slice(p - 1..p).sum_dim(1).reshape([1]);
+        sdf.slice_assign(p - 1..p, forced)
     }
 }
 
@@ -227,7 +227,7 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
         check_code("identity", &code, self.info.identity_dim)?;
         let anchors = self
             .anchor_mlp
-            .forward(code.clone().slice([0..self.info.lat_glob]));
+            .forward(code.clone().slice(0..self.info.lat_glob));
         Ok(IdentityState { code, anchors })
     }
 

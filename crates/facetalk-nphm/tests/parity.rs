@@ -103,8 +103,10 @@ fn skipping_negligible_members_keeps_parity() {
     assert!(model.options().member_weight_threshold > 0.0);
     let id = model.identity(input(&io, "in.z_id", &dev)).unwrap();
     // Default options also split the points into chunks; the result must not change.
-    let mut small_chunks = EvalOptions::default();
-    small_chunks.chunk_points = 300;
+    let small_chunks = EvalOptions {
+        chunk_points: 300,
+        ..EvalOptions::default()
+    };
     let (chunked_model, _, _) = open("forward_small.safetensors", small_chunks);
     for m in [&model, &chunked_model] {
         let sdf = m

@@ -122,14 +122,16 @@ impl Wav2Vec2Config {
         if self.conv_kernel.contains(&0) || self.conv_stride.contains(&0) {
             return Err("conv kernels and strides must be positive".into());
         }
-        if self.num_attention_heads == 0 || self.hidden_size % self.num_attention_heads != 0 {
+        if self.num_attention_heads == 0
+            || !self.hidden_size.is_multiple_of(self.num_attention_heads)
+        {
             return Err(format!(
                 "hidden_size {} is not divisible by num_attention_heads {}",
                 self.hidden_size, self.num_attention_heads
             ));
         }
         let g = self.num_conv_pos_embedding_groups;
-        if g == 0 || self.hidden_size % g != 0 {
+        if g == 0 || !self.hidden_size.is_multiple_of(g) {
             return Err(format!(
                 "hidden_size {} is not divisible by num_conv_pos_embedding_groups {g}",
                 self.hidden_size
