@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""PyTorch reference timing of the full-size head models, written from the spec (nphm.md §3-§6),
+"""PyTorch reference timing of the full-size head models, written from the architecture description (docs/head-models.md),
 computing what the original code computes, the way it computes it: the forward identity net
 evaluates all 40 members on every point with batched matmuls (EnsembledLinear), the backward
 model gathers the 8 nearest anchors + the extra member per point. Random weights, real-shaped

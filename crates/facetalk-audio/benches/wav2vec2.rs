@@ -6,7 +6,7 @@
 //! Reports seconds and achieved GFLOP/s for: a 1024^2 matmul (the machine's practical ceiling
 //! through Burn), a wav2vec2-base forward pass (random weights, base config) over a test signal,
 //! and a batched MLP of the NPHM deformation-network shape. `scripts/bench_wav2vec2.sh` runs this
-//! and the PyTorch reference alternately in one session and prints the ratios.
+//! and the PyTorch reference alternately in one run so the ratios compare like with like.
 
 use burn::prelude::*;
 use burn::tensor::Distribution;

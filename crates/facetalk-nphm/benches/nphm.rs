@@ -2,7 +2,7 @@
 //!
 //!   cargo bench -p facetalk-nphm --bench nphm [-- --points 25000 --repeats 3]
 //!
-//! Per-query times and achieved GFLOP/s (FLOPs of the original's computation, nphm.md §12) for
+//! Per-query times and achieved GFLOP/s (FLOPs of the original's computation: all 40 members for the forward identity net) for
 //! the forward identity net (every member, and with negligible members skipped), the forward
 //! deformation net, and the full backward model; plus the kNN search alone and a dense matmul of
 //! the same width as a ceiling. `scripts/bench_nphm_torch.py` times the same in PyTorch.

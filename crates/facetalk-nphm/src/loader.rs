@@ -1,10 +1,9 @@
 //! Head models from our safetensors layout (original key names with `id.` / `ex.` prefixes,
 //! `mean_anchors`, JSON `config` metadata), and full-size models with random weights.
 //!
-//! The variant is told from the key names, every dimension from the tensor shapes (nphm.md
-//! §9.3); only K (`nneigh`), `blend_std` and `n_hyper` come from the metadata (defaults 8, 4.0,
-//! 2). Keys outside `id.`, `ex.` and `mean_anchors` (inputs, reference outputs, code tables) are
-//! ignored.
+//! The variant is told from the key names, every dimension from the tensor shapes; only K
+//! (`nneigh`), `blend_std` and `n_hyper` come from the metadata (defaults 8, 4.0, 2). Keys
+//! outside `id.`, `ex.` and `mean_anchors` (inputs, reference outputs, code tables) are ignored.
 
 use std::path::Path;
 
@@ -155,7 +154,7 @@ fn count_layers(file: &TensorFile, key: impl Fn(usize) -> String) -> usize {
         .count()
 }
 
-/// Reads the architecture from a file's key names and shapes (nphm.md §9.3).
+/// Reads the architecture from a file's key names and shapes (docs/head-models.md).
 pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
     let not_a_model = |message: String| NphmError::NotAModel {
         path: file.path.clone(),
