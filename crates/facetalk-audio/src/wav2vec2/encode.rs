@@ -116,6 +116,16 @@ impl Wav2Vec2 {
     /// GroupNorm uses statistics of the whole utterance, so any chunking gives the single-pass
     /// result up to float rounding.
     pub fn conv_features(&self, input_values: &[f32], chunk_frames: usize) -> Result<HostTensor> {
+        self.conv_features_reporting(input_values, chunk_frames, &mut |_| {})
+    }
+
+    /// [`Self::conv_features`], calling `done(chunks)` after each chunk.
+    fn conv_features_reporting(
+        &self,
+        input_values: &[f32],
+        chunk_frames: usize,
+        done: &mut dyn FnMut(usize),
+    ) -> Result<HostTensor> {
         let c = &self.config;
         let total = c.num_frames(input_values.len());
         if total == 0 {
@@ -151,6 +161,7 @@ impl Wav2Vec2 {
             let chunk = HostTensor::from_tensor(h.squeeze_dim::<2>(0).transpose());
             debug_assert_eq!(chunk.shape, [end - start, channels]);
             data.extend_from_slice(&chunk.data);
+            done(1);
         }
         Ok(HostTensor::new(vec![total, channels], data))
     }
@@ -207,6 +218,18 @@ impl Wav2Vec2 {
         rate: FrameRate,
         window: &WindowConfig,
     ) -> Result<HostTensor> {
+        self.encode_reporting(wav, rate, window, &mut |_, _| {})
+    }
+
+    /// [`Self::encode`], calling `progress(done, total)` as conv chunks and encoder windows
+    /// finish (long audio takes minutes).
+    pub fn encode_reporting(
+        &self,
+        wav: &Waveform,
+        rate: FrameRate,
+        window: &WindowConfig,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<HostTensor> {
         if wav.sample_rate != WAV2VEC2_RATE {
             return Err(AudioError::Invalid(format!(
                 "wav2vec 2.0 needs 16 kHz audio, got {} Hz (resample first)",
@@ -223,23 +246,41 @@ impl Wav2Vec2 {
         let input_values = normalize_waveform(&wav.samples);
         let native_fps = self.config.native_fps();
         let chunk_frames = frames_in(window.window_s, native_fps);
-        let native = self.conv_features(&input_values, chunk_frames)?;
+        let out_fps = n_out as f64 / wav.duration_s();
+        let win = frames_in(window.window_s, out_fps);
+        let overlap = frames_in(window.overlap_s, out_fps).min(win.saturating_sub(1) / 2);
+        let total = self
+            .config
+            .num_frames(input_values.len())
+            .div_ceil(chunk_frames)
+            + window_starts(n_out, win, overlap.max(1)).len();
+        let mut finished = 0;
+        let mut done = |units: usize| {
+            finished += units;
+            progress(finished, total);
+        };
+        let native = self.conv_features_reporting(&input_values, chunk_frames, &mut done)?;
         let features = match rate {
             FrameRate::Native => native,
             _ => interpolate_frames(&native, n_out),
         };
-        let out_fps = n_out as f64 / wav.duration_s();
-        let win = frames_in(window.window_s, out_fps);
-        let overlap = frames_in(window.overlap_s, out_fps).min(win.saturating_sub(1) / 2);
-        Ok(self.encode_windowed(&features, win, overlap))
+        Ok(self.encode_windowed(&features, win, overlap, &mut done))
     }
 
     /// Encoder over windows of `win` frames overlapping by at least `overlap`, blended with
     /// weights that ramp linearly from 0 over the `overlap` frames at each interior window edge.
-    fn encode_windowed(&self, features: &HostTensor, win: usize, overlap: usize) -> HostTensor {
+    fn encode_windowed(
+        &self,
+        features: &HostTensor,
+        win: usize,
+        overlap: usize,
+        done: &mut dyn FnMut(usize),
+    ) -> HostTensor {
         let (n, c) = (features.shape[0], features.shape[1]);
         if n <= win {
-            return self.encode_features(features);
+            let out = self.encode_features(features);
+            done(1);
+            return out;
         }
         let overlap = overlap.max(1);
         let starts = window_starts(n, win, overlap);
@@ -256,6 +297,7 @@ impl Wav2Vec2 {
         for (i, &s) in starts.iter().enumerate() {
             let slice = HostTensor::new(vec![win, c], features.data[s * c..(s + win) * c].to_vec());
             let out = self.encode_features(&slice);
+            done(1);
             let h = out.shape[1];
             if acc.is_empty() {
                 acc = vec![0.0; n * h];

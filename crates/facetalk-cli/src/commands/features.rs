@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use facetalk_audio::{AudioConfig, FrameRate, Wav2Vec2, load_wav_16k};
 use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::demo;
 
@@ -93,9 +94,24 @@ pub fn run(args: Args) -> Result<()> {
         "encoding"
     );
     let started = Instant::now();
+    let bar = ProgressBar::hidden();
     let features = encoder
-        .encode(&wav, rate, &config.window)
+        .encode_reporting(&wav, rate, &config.window, &mut |done, total| {
+            // Only long clips get a bar; a short one is done before it would draw.
+            if total > 2 && bar.is_hidden() {
+                bar.set_draw_target(ProgressDrawTarget::stderr());
+                bar.set_style(
+                    ProgressStyle::with_template(
+                        "encoding [{bar:40}] {pos}/{len} chunks, {elapsed} (eta {eta})",
+                    )
+                    .expect("valid template"),
+                );
+            }
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        })
         .with_context(|| format!("encoding {}", args.input.display()))?;
+    bar.finish_and_clear();
     let n = features.shape[0];
     let fps = match rate {
         FrameRate::Native => encoder.config.native_fps(),
