@@ -258,3 +258,16 @@ fn windowed_encoding_covers_every_frame_and_stays_close_to_one_pass() {
         "windowed rms error {err} vs 2 s shift {shifted}"
     );
 }
+
+#[test]
+fn tiny_windows_still_cover_every_frame() {
+    let enc = Wav2Vec2::load(fixtures().join("tiny"), &device()).unwrap();
+    let wav = chirp(1.0);
+    let window = WindowConfig {
+        window_s: 0.001,
+        overlap_s: 5.0,
+    };
+    let out = enc.encode(&wav, FrameRate::Fps(24.0), &window).unwrap();
+    assert_eq!(out.shape, [24, 32]);
+    assert!(out.data.iter().all(|v| v.is_finite()));
+}

@@ -247,8 +247,9 @@ impl Wav2Vec2 {
         let native_fps = self.config.native_fps();
         let chunk_frames = frames_in(window.window_s, native_fps);
         let out_fps = n_out as f64 / wav.duration_s();
-        let win = frames_in(window.window_s, out_fps);
-        let overlap = frames_in(window.overlap_s, out_fps).min(win.saturating_sub(1) / 2);
+        // At least two frames per window, so consecutive windows can overlap and still advance.
+        let win = frames_in(window.window_s, out_fps).max(2);
+        let overlap = frames_in(window.overlap_s, out_fps).min((win - 1) / 2);
         let total = self
             .config
             .num_frames(input_values.len())

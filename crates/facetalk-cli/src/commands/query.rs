@@ -66,6 +66,9 @@ pub fn run(args: Args) -> Result<()> {
             points.shape
         );
     };
+    if p == 0 {
+        bail!("{}: no points", args.points.display());
+    }
     let points = points.to_tensor::<2>(&device).expect("rank 2");
 
     let identity = model.identity(id_code)?;
