@@ -50,19 +50,22 @@ fn query_reproduces_the_backward_fixture() {
     write_npy(&ex, &io.tensors["in.z_exp"]).unwrap();
     write_npy(&pts, &io.tensors["in.x_posed"]).unwrap();
     let path = |p: &Path| p.to_str().unwrap().to_string();
-    let o = facetalk(&[
-        "query",
-        "--nphm",
-        &path(&model),
-        "--id",
-        &path(&id),
-        "--expression",
-        &path(&ex),
-        "--points",
-        &path(&pts),
-        "-o",
-        &path(&out),
-    ]);
+    let query = |out: &Path| {
+        facetalk(&[
+            "query",
+            "--nphm",
+            &path(&model),
+            "--id",
+            &path(&id),
+            "--expression",
+            &path(&ex),
+            "--points",
+            &path(&pts),
+            "-o",
+            &path(out),
+        ])
+    };
+    let o = query(&out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let got = TensorFile::open(&out).unwrap();
     for (key, want) in [
@@ -77,19 +80,7 @@ fn query_reproduces_the_backward_fixture() {
 
     // A code of the wrong length names the file and both lengths.
     write_bin(&id, &io.tensors["in.z_geo"].data[..100]);
-    let o = facetalk(&[
-        "query",
-        "--nphm",
-        &path(&model),
-        "--id",
-        &path(&id),
-        "--expression",
-        &path(&ex),
-        "--points",
-        &path(&pts),
-        "-o",
-        &path(&dir.path().join("never.safetensors")),
-    ]);
+    let o = query(&dir.path().join("never.safetensors"));
     assert!(!o.status.success());
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(

@@ -65,7 +65,8 @@ impl<'a> ParamSource<'a> {
         }
     }
 
-    /// The file behind a file source (for spelling variants of a key).
+    /// Whether the file holds `key` (to choose between spellings of a key); `None` for a
+    /// random source.
     pub fn file_has(&self, key: &str) -> Option<bool> {
         match &self.source {
             Source::File { file, prefix, .. } => {
