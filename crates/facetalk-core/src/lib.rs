@@ -3,6 +3,7 @@
 //! Every stage talks to the others through files; this crate owns how those files are read and
 //! written so that each stage can run alone.
 
+pub mod activation;
 pub mod codes;
 pub mod config;
 pub mod device;

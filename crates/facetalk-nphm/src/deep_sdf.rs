@@ -3,32 +3,17 @@
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::softplus;
-use rayon::prelude::*;
+use facetalk_core::activation::map_fused;
 
 /// Softplus with beta = 100 and torch's threshold 20 (x where 100x > 20), the activation of
 /// every NPHM MLP.
 ///
-/// On the CPU, when no gradient is being recorded, it runs as one fused parallel pass on the
-/// host: Burn's composition (7 element-wise passes, single-threaded transcendentals) cost three
-/// times the matmuls of the same MLP. Otherwise Burn's version, whose clamped unused branch keeps
-/// gradients finite.
+/// On the CPU, when no gradient is being recorded, it runs as one fused parallel pass
+/// ([`map_fused`]): Burn's composition (7 element-wise passes, single-threaded transcendentals)
+/// cost three times the matmuls of the same MLP. Otherwise Burn's version, whose clamped unused
+/// branch keeps gradients finite.
 pub fn softplus100<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if x.is_tracked() || x.device().inner() != Device::flex() {
-        return softplus(x, 100.0);
-    }
-    let device = x.device();
-    let shape = x.shape();
-    let mut values = x
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 after convert");
-    values.par_chunks_mut(1 << 14).for_each(|chunk| {
-        for v in chunk {
-            *v = softplus100_scalar(*v);
-        }
-    });
-    Tensor::from_data(TensorData::new(values, shape), &device)
+    map_fused(x, softplus100_scalar, |x| softplus(x, 100.0))
 }
 
 /// Scalar Softplus(100). glibc's `log1pf` is slow (it was over half the run time of the

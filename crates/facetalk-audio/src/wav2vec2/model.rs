@@ -7,9 +7,9 @@ use burn::module::Param;
 use burn::nn::conv::Conv1d;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
-use burn::tensor::activation::gelu;
 use burn::tensor::module::attention;
 use burn::tensor::ops::AttentionModuleOptions;
+use facetalk_core::activation::gelu;
 
 use super::config::Wav2Vec2Config;
 
