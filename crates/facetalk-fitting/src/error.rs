@@ -23,6 +23,8 @@ pub enum FitError {
         b: String,
         number: u64,
     },
+    #[error(transparent)]
+    Model(#[from] facetalk_nphm::NphmError),
     #[error("{path}: invalid transform: {message}")]
     Transform { path: PathBuf, message: String },
 }

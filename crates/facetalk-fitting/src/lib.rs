@@ -1,11 +1,13 @@
 //! Fitting expression codes to point-cloud sequences (paper Sec. 5).
 //!
-//! So far: reading a sequence folder (per-frame `.ply` or `.npy` point clouds, ordered by the
-//! frame number in the file name) and an optional similarity transform into NPHM units. The
-//! sliding-window optimisation follows.
+//! Reading a sequence folder (per-frame `.ply` or `.npy` point clouds, ordered by the frame
+//! number in the file name, optionally moved into NPHM units by a similarity) and the
+//! sliding-window optimisation of the expression codes with the identity fixed.
 
 pub mod error;
+pub mod fit;
 pub mod pointcloud;
 
 pub use error::FitError;
+pub use fit::{FitConfig, FitState, fit_sequence};
 pub use pointcloud::{Frame, Similarity, read_frame, read_sequence};

@@ -22,7 +22,7 @@ use crate::{
 pub struct HeadMeshConfig {
     pub grid: Grid,
     pub band: NarrowBand,
-    /// Facial smoothing; `None` keeps the full deformation everywhere. Default: from the anchors.
+    /// Facial smoothing; `None`: derived from the identity's anchors ([`smoothing_from_anchors`]).
     pub smoothing: Option<FacialSmoothing>,
     /// Backward models: below this smoothing weight the identity-only SDF is reused (0: never).
     pub reuse_below: f32,

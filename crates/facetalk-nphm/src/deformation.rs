@@ -39,6 +39,33 @@ impl DeformationNetwork {
         Tensor::cat(vec![compressed, expression], 0)
     }
 
+    /// Conditioning of several frames at once: codes [W, d_exp] -> [W, C].
+    pub fn conditions(
+        &self,
+        id_code: Tensor<1>,
+        anchors: Tensor<2>,
+        codes: Tensor<2>,
+    ) -> Tensor<2> {
+        let [n, _] = anchors.dims();
+        let [w, _] = codes.dims();
+        let input = Tensor::cat(vec![id_code, anchors.reshape([n * 3])], 0).unsqueeze_dim::<2>(0);
+        let compressed = self.compressor.forward(input);
+        let c = compressed.dims()[1];
+        Tensor::cat(vec![compressed.expand([w, c]), codes], 1)
+    }
+
+    /// Points of several frames in one call: points [P, 3], `frame` [P] (row of `conditions`
+    /// [W, C] for each point) -> [P, out_dim].
+    pub fn forward_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        conditions: Tensor<2>,
+    ) -> Tensor<2> {
+        let constants = self.mlp.latent_constants(conditions, true).gather(frame);
+        self.mlp.forward_factored(points, &constants)
+    }
+
     /// points [P, 3], condition [C] -> [P, out_dim]: the MLP on `[x, condition]`. The
     /// condition is the same for every point, so its share of the first and the skip layer is
     /// computed once ([`DeepSdf::forward_factored`]).

@@ -127,6 +127,17 @@ pub trait HeadModel {
         identity: &IdentityState,
         expression: &ExpressionState,
     ) -> Result<Tensor<1>>;
+
+    /// Posed SDF of the points of several frames in one call: point p belongs to frame
+    /// `frame[p]`, whose expression code is row `frame[p]` of `codes` [W, d_exp] (fitting
+    /// optimises a window of frames together).
+    fn posed_sdf_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        identity: &IdentityState,
+        codes: Tensor<2>,
+    ) -> Result<Tensor<1>>;
 }
 
 fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
@@ -286,6 +297,47 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
             self.identity_net.sdf(canonical, identity, &self.options)
         }))
     }
+
+    fn posed_sdf_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        identity: &IdentityState,
+        codes: Tensor<2>,
+    ) -> Result<Tensor<1>> {
+        if self.info.variant == Variant::Forward {
+            return Err(NphmError::Unsupported(
+                "forward",
+                "a posed SDF; use a backward model",
+            ));
+        }
+        let p = check_points(&points, 3)?;
+        let [_, d] = codes.dims();
+        if d != self.info.expression_dim {
+            return Err(NphmError::CodeLength {
+                what: "expression",
+                expected: self.info.expression_dim,
+                found: d,
+            });
+        }
+        let conditions =
+            self.expression_net
+                .conditions(identity.code.clone(), identity.anchors.clone(), codes);
+        let out = self
+            .expression_net
+            .forward_frames(points.clone(), frame, conditions);
+        let w = out.dims()[1];
+        let canonical = Tensor::cat(
+            vec![
+                points + out.clone().slice([0..p, 0..3]),
+                out.slice([0..p, 3..w]),
+            ],
+            1,
+        );
+        Ok(chunked(canonical, self.options.chunk_points, |q| {
+            self.identity_net.sdf(q, identity, &self.options)
+        }))
+    }
 }
 
 /// A head model of either variant, as loaded from a file.
@@ -307,6 +359,15 @@ impl NphmModel {
         match self {
             Self::Forward(m) => m.options = options,
             Self::Backward(m) => m.options = options,
+        }
+    }
+
+    /// The model without autodiff on its parameters (they are constants for fitting: gradients
+    /// then flow only to the codes, as `Module::valid`).
+    pub fn valid(&self) -> Self {
+        match self {
+            Self::Forward(m) => Self::Forward(m.valid()),
+            Self::Backward(m) => Self::Backward(m.valid()),
         }
     }
 
@@ -341,5 +402,15 @@ impl HeadModel for NphmModel {
         expression: &ExpressionState,
     ) -> Result<Tensor<1>> {
         self.inner().posed_sdf(points, identity, expression)
+    }
+    fn posed_sdf_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        identity: &IdentityState,
+        codes: Tensor<2>,
+    ) -> Result<Tensor<1>> {
+        self.inner()
+            .posed_sdf_frames(points, frame, identity, codes)
     }
 }

@@ -226,3 +226,30 @@ fn factored_mlp_equals_the_plain_one() {
         .fold(0.0f32, f32::max);
     assert!(max < 1e-5, "max abs difference {max:e}");
 }
+
+#[test]
+fn several_frames_in_one_call_equal_one_frame_at_a_time() {
+    let dev = Device::flex();
+    let model = load(fixture("backward_small.safetensors"), &dev).unwrap();
+    let io = TensorFile::open(fixture("backward_small.safetensors")).unwrap();
+    let id = model
+        .identity(io.tensors["in.z_geo"].to_tensor(&dev).unwrap())
+        .unwrap();
+    let z = io.tensors["in.z_exp"].to_tensor::<1>(&dev).unwrap();
+    let codes = Tensor::stack::<2>(vec![z.clone(), z.clone() * -0.5], 0);
+    let points = first_rows(&io, "in.x_posed", 300, &dev);
+    let frame: Vec<i64> = (0..300).map(|i| (i % 2) as i64).collect();
+    let frame = Tensor::<1, Int>::from_data(TensorData::new(frame, [300]), &dev);
+    let batched = HostTensor::from_tensor(
+        model
+            .posed_sdf_frames(points.clone(), frame, &id, codes)
+            .unwrap(),
+    );
+    for (f, code) in [(0usize, z.clone()), (1, z * -0.5)] {
+        let ex = model.expression(&id, code).unwrap();
+        let single = HostTensor::from_tensor(model.posed_sdf(points.clone(), &id, &ex).unwrap());
+        for i in (f..300).step_by(2) {
+            assert!((batched.data[i] - single.data[i]).abs() < 1e-6, "point {i}");
+        }
+    }
+}

@@ -1,0 +1,241 @@
+//! Sliding-window optimisation of expression codes against point clouds (paper Sec. 5, Eq. 16-18).
+//!
+//! Windows of `window` frames overlap by `overlap`. Each iteration samples `points_per_frame`
+//! points of every frame of the window, evaluates the posed SDF of all of them in one call, and
+//! minimises with Adam, the identity fixed:
+//!
+//! ```text
+//!   lambda_sdf * sum_i mean_k |SDF(S_i^k)|            (Eq. 17)
+//! + lambda_temp * sum_i Huber(theta_{i+1} - theta_i)  (Eq. 18, summed over dimensions)
+//! + lambda_reg * sum_i |theta_i|_2                    (Eq. 18)
+//! ```
+//!
+//! Window k starts from window k-1's codes on the shared frames and from its last code beyond
+//! them; a shared frame's final code is the later window's (it was optimised again, with the
+//! context that follows it). Pass the model through `NphmModel::valid()` on an autodiff device:
+//! gradients then reach only the codes (3-4x faster than with parameter gradients).
+
+use std::path::Path;
+
+use burn::module::Param;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use facetalk_core::{SeededRng, atomic_write};
+use facetalk_nphm::{HeadModel, IdentityState};
+use serde::{Deserialize, Serialize};
+
+use crate::{FitError, Frame};
+
+/// Every number of the optimisation (`configs/fitting.toml`), defaults from the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FitConfig {
+    pub window: usize,
+    pub overlap: usize,
+    pub points_per_frame: usize,
+    pub iterations: usize,
+    pub learning_rate: f64,
+    /// Used after iteration `late_after` (1-based: iterations <= late_after use `learning_rate`).
+    pub late_learning_rate: f64,
+    pub late_after: usize,
+    pub lambda_sdf: f64,
+    pub lambda_temp: f64,
+    pub lambda_reg: f64,
+    /// Huber threshold of the temporal term (torch's default 1).
+    pub huber_delta: f64,
+    pub seed: u64,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        Self {
+            window: 10,
+            overlap: 2,
+            points_per_frame: 5000,
+            iterations: 500,
+            learning_rate: 1e-3,
+            late_learning_rate: 1e-4,
+            late_after: 300,
+            lambda_sdf: 10.0,
+            lambda_temp: 0.1,
+            lambda_reg: 0.0025,
+            huber_delta: 1.0,
+            seed: 0,
+        }
+    }
+}
+
+impl FitConfig {
+    /// `[start, end)` of each window.
+    pub fn windows(&self, frames: usize) -> Vec<(usize, usize)> {
+        let step = self.window.saturating_sub(self.overlap).max(1);
+        let mut out = Vec::new();
+        let mut start = 0;
+        while start < frames {
+            let end = (start + self.window.max(1)).min(frames);
+            out.push((start, end));
+            if end == frames {
+                break;
+            }
+            start += step;
+        }
+        out
+    }
+}
+
+/// Progress of a fit, saved after every window so an interrupted fit resumes exactly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitState {
+    pub config: FitConfig,
+    pub frames: usize,
+    pub windows_done: usize,
+    /// Per frame: its code once a window has fitted it.
+    pub codes: Vec<Option<Vec<f32>>>,
+}
+
+impl FitState {
+    fn load(path: &Path) -> Result<Option<Self>, FitError> {
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| FitError::Io {
+            path: path.into(),
+            source,
+        })?;
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| FitError::Malformed {
+                path: path.into(),
+                message: format!("checkpoint: {e}"),
+            })
+    }
+
+    fn save(&self, path: &Path) -> Result<(), FitError> {
+        let json = serde_json::to_vec(self).expect("state serialises");
+        atomic_write(path, |w| std::io::Write::write_all(w, &json))?;
+        Ok(())
+    }
+}
+
+#[derive(Module, Debug)]
+struct WindowCodes {
+    codes: Param<Tensor<2>>,
+}
+
+fn huber(x: Tensor<2>, delta: f64) -> Tensor<2> {
+    let a = x.abs();
+    let quadratic = a.clone().powi_scalar(2) * 0.5;
+    let linear = (a.clone() - 0.5 * delta) * delta;
+    quadratic.mask_where(a.greater_elem(delta), linear)
+}
+
+/// Fits one code per frame. `device` must be an autodiff device; the model and identity live
+/// on it. With `checkpoint`, completed windows are saved there and a rerun continues after them.
+pub fn fit_sequence<M: HeadModel>(
+    model: &M,
+    identity: &IdentityState,
+    frames: &[Frame],
+    config: &FitConfig,
+    device: &Device,
+    checkpoint: Option<&Path>,
+    mut progress: impl FnMut(usize, usize, usize, f64),
+) -> Result<Vec<Vec<f32>>, FitError> {
+    let d = model.info().expression_dim;
+    let n = frames.len();
+    // The identity is fixed: cut it off the tape, or the first backward pass would consume the
+    // anchors' graph that every later iteration reuses.
+    let identity = &IdentityState {
+        code: identity.code.clone().detach(),
+        anchors: identity.anchors.clone().detach(),
+    };
+    let windows = config.windows(n);
+    let mut state = match checkpoint.map(FitState::load).transpose()?.flatten() {
+        Some(s) if s.frames == n && s.config == *config => s,
+        Some(_) => {
+            tracing::warn!("checkpoint was made for other frames or settings; starting over");
+            FitState {
+                config: *config,
+                frames: n,
+                windows_done: 0,
+                codes: vec![None; n],
+            }
+        }
+        None => FitState {
+            config: *config,
+            frames: n,
+            windows_done: 0,
+            codes: vec![None; n],
+        },
+    };
+    for (k, &(start, end)) in windows.iter().enumerate().skip(state.windows_done) {
+        let w = end - start;
+        let last_known = state.codes[..start].iter().rev().flatten().next().cloned();
+        let init: Vec<f32> = (start..end)
+            .flat_map(|f| {
+                state.codes[f]
+                    .clone()
+                    .or_else(|| last_known.clone())
+                    .unwrap_or_else(|| vec![0.0; d])
+            })
+            .collect();
+        let mut codes = WindowCodes {
+            codes: Param::from_tensor(Tensor::from_data(TensorData::new(init, [w, d]), device)),
+        };
+        let mut adam = AdamConfig::new().with_epsilon(1e-8).init();
+        let mut rng = SeededRng::new(config.seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let s = config.points_per_frame;
+        let frame_ids: Vec<i64> = (0..w)
+            .flat_map(|f| std::iter::repeat_n(f as i64, s))
+            .collect();
+        let frame_ids = Tensor::<1, Int>::from_data(TensorData::new(frame_ids, [w * s]), device);
+        for it in 1..=config.iterations {
+            let mut sample = Vec::with_capacity(w * s * 3);
+            for frame in &frames[start..end] {
+                for _ in 0..s {
+                    let i = (rng.next_u64() % frame.points.len() as u64) as usize;
+                    sample.extend_from_slice(&frame.points[i]);
+                }
+            }
+            let points = Tensor::<2>::from_data(TensorData::new(sample, [w * s, 3]), device);
+            let theta = codes.codes.val();
+            let sdf = model.posed_sdf_frames(points, frame_ids.clone(), identity, theta.clone())?;
+            let l_sdf = sdf.abs().sum() / s as f64;
+            let l_reg = (theta.clone().powi_scalar(2).sum_dim(1) + 1e-12)
+                .sqrt()
+                .sum();
+            let mut loss = l_sdf * config.lambda_sdf + l_reg * config.lambda_reg;
+            if w > 1 && config.lambda_temp > 0.0 {
+                let diff = theta.clone().slice([1..w, 0..d]) - theta.slice([0..w - 1, 0..d]);
+                loss = loss + huber(diff, config.huber_delta).sum() * config.lambda_temp;
+            }
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            let lr = if it <= config.late_after {
+                config.learning_rate
+            } else {
+                config.late_learning_rate
+            };
+            let grads = GradientsParams::from_grads(loss.backward(), &codes);
+            codes = adam.step(lr, codes, grads);
+            progress(k, windows.len(), it, value);
+        }
+        let fitted: Vec<f32> = codes
+            .codes
+            .val()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .expect("f32");
+        for (f, code) in (start..end).zip(fitted.chunks_exact(d)) {
+            state.codes[f] = Some(code.to_vec());
+        }
+        state.windows_done = k + 1;
+        if let Some(path) = checkpoint {
+            state.save(path)?;
+        }
+    }
+    Ok(state
+        .codes
+        .into_iter()
+        .map(|c| c.expect("every frame is in a window"))
+        .collect())
+}
