@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Encode speech with wav2vec 2.0 into one feature vector per animation frame.
     Features(commands::features::Args),
+    /// Fit expression codes to point-cloud sequences (checkpointed per window, resumable).
+    Fit(commands::fit::Args),
     /// Evaluate a head model (anchors, deformation, SDF) at given points.
     Query(commands::query::Args),
     /// Describe a head model file: variant, dimensions, parameter counts, cost.
@@ -43,6 +45,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Features(args) => commands::features::run(args),
         Command::Query(args) => commands::query::run(args),
+        Command::Fit(args) => commands::fit::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::Isosurface(args) => commands::isosurface::run(args),
         Command::Mesh(args) => commands::mesh::run(args),

@@ -1,4 +1,5 @@
 pub mod features;
+pub mod fit;
 pub mod info;
 pub mod isosurface;
 pub mod mesh;

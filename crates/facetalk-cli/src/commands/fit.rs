@@ -1,0 +1,218 @@
+//! `facetalk fit`: expression codes for point-cloud sequences (the training data).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use burn::prelude::*;
+use facetalk_core::{CodeKind, HostTensor, load_toml, read_code, write_safetensors};
+use facetalk_fitting::{FitConfig, Frame, Similarity, fit_sequence, read_sequence};
+use facetalk_nphm::{HeadModel, NphmModel};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A sequence folder (per-frame .ply / .npy), or a dataset folder of such folders.
+    pub sequences: PathBuf,
+    /// Head model (a backward model: it defines the posed SDF).
+    #[arg(long)]
+    pub nphm: PathBuf,
+    /// Identity code of the recorded person.
+    #[arg(long)]
+    pub id: PathBuf,
+    /// Output: `CODES.safetensors` for one sequence, a folder for a dataset.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Fitting settings (TOML, see configs/fitting.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Similarity into NPHM units (TOML / JSON: scale, rotation, translation).
+    #[arg(long)]
+    pub transform: Option<PathBuf>,
+    /// Fit only sequences i, i + n, i + 2n, ... of a dataset (0-based), e.g. `--shard 3/8`.
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
+    /// Frame rate recorded in the output.
+    #[arg(long, default_value_t = 24.0)]
+    pub fps: f64,
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let (i, n) = s.split_once('/').ok_or("expected i/n")?;
+    let (i, n): (usize, usize) = (
+        i.parse().map_err(|_| "bad i")?,
+        n.parse().map_err(|_| "bad n")?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("shard {i}/{n}: need 0 <= i < n"));
+    }
+    Ok((i, n))
+}
+
+#[derive(Serialize)]
+struct FrameReport {
+    frame: u64,
+    points: usize,
+    /// Mean |SDF| at all the frame's points with the fitted code.
+    mean_abs_sdf: f32,
+    code_norm: f32,
+}
+
+fn has_frames(dir: &Path) -> Result<bool> {
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let p = entry?.path();
+        if p.is_file() && matches!(p.extension().and_then(|e| e.to_str()), Some("ply" | "npy")) {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let config: FitConfig = match &args.config {
+        Some(p) => load_toml(p)?,
+        None => FitConfig::default(),
+    };
+    let transform = args
+        .transform
+        .as_deref()
+        .map(Similarity::load)
+        .transpose()?;
+    let plain_device = Device::flex();
+    let device = plain_device.clone().autodiff();
+    let model = facetalk_nphm::load(&args.nphm, &device)
+        .with_context(|| format!("loading head model {}", args.nphm.display()))?
+        .valid();
+    let plain = facetalk_nphm::load(&args.nphm, &plain_device)?;
+    let info = model.info().clone();
+    let id = read_code(&args.id, CodeKind::Identity, info.identity_dim)?;
+    let identity = model.identity(Tensor::from_data(
+        TensorData::new(id.clone(), [id.len()]),
+        &device,
+    ))?;
+    let plain_identity = plain.identity(Tensor::from_data(
+        TensorData::new(id, [info.identity_dim]),
+        &plain_device,
+    ))?;
+
+    let jobs: Vec<(PathBuf, PathBuf)> = if has_frames(&args.sequences)? {
+        if args.shard.is_some_and(|(_, n)| n > 1) {
+            bail!(
+                "{}: --shard needs a dataset folder of sequence folders",
+                args.sequences.display()
+            );
+        }
+        vec![(args.sequences.clone(), args.output.clone())]
+    } else {
+        let mut dirs: Vec<PathBuf> = std::fs::read_dir(&args.sequences)
+            .with_context(|| format!("reading {}", args.sequences.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir())
+            .collect();
+        dirs.sort();
+        let (i, n) = args.shard.unwrap_or((0, 1));
+        std::fs::create_dir_all(&args.output)?;
+        dirs.into_iter()
+            .enumerate()
+            .filter(|(k, _)| k % n == i)
+            .map(|(_, d)| {
+                let name = d
+                    .file_name()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                (d, args.output.join(format!("{name}.safetensors")))
+            })
+            .collect()
+    };
+    for (dir, out) in jobs {
+        if out.exists() {
+            tracing::info!(output = %out.display(), "already fitted, skipped");
+            continue;
+        }
+        let frames = read_sequence(&dir, transform.as_ref())?;
+        let windows = config.windows(frames.len()).len();
+        let bar = ProgressBar::new((windows * config.iterations) as u64).with_style(
+            ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed} (eta {eta})")
+                .expect("valid template"),
+        );
+        let checkpoint = out.with_extension("fit.json");
+        let codes = fit_sequence(
+            &model,
+            &identity,
+            &frames,
+            &config,
+            &device,
+            Some(&checkpoint),
+            |k, n, it, loss| {
+                bar.set_message(format!(
+                    "{} window {}/{n} loss {loss:.4}",
+                    dir.display(),
+                    k + 1
+                ));
+                bar.set_position((k * config.iterations + it) as u64);
+            },
+        )?;
+        bar.finish_and_clear();
+        write_outputs(&plain, &plain_identity, &frames, &codes, &args, &dir, &out)?;
+        tracing::info!(sequence = %dir.display(), frames = frames.len(), output = %out.display(), "fitted");
+    }
+    Ok(())
+}
+
+fn write_outputs(
+    model: &NphmModel,
+    identity: &facetalk_nphm::IdentityState,
+    frames: &[Frame],
+    codes: &[Vec<f32>],
+    args: &Args,
+    dir: &Path,
+    out: &Path,
+) -> Result<()> {
+    let device = identity.code.device();
+    let d = codes[0].len();
+    let mut report = Vec::with_capacity(frames.len());
+    for (frame, code) in frames.iter().zip(codes) {
+        let ex = model.expression(
+            identity,
+            Tensor::from_data(TensorData::new(code.clone(), [d]), &device),
+        )?;
+        let flat: Vec<f32> = frame.points.iter().flatten().copied().collect();
+        let x = Tensor::<2>::from_data(TensorData::new(flat, [frame.points.len(), 3]), &device);
+        let mean_abs_sdf = model
+            .posed_sdf(x, identity, &ex)?
+            .abs()
+            .mean()
+            .into_scalar::<f32>();
+        report.push(FrameReport {
+            frame: frame.number,
+            points: frame.points.len(),
+            mean_abs_sdf,
+            code_norm: code.iter().map(|v| v * v).sum::<f32>().sqrt(),
+        });
+    }
+    let expression = HostTensor::new(vec![codes.len(), d], codes.concat());
+    let metadata = BTreeMap::from([
+        ("fps".into(), args.fps.to_string()),
+        ("model".into(), args.nphm.display().to_string()),
+        ("source".into(), dir.display().to_string()),
+        (
+            "frames".into(),
+            frames
+                .iter()
+                .map(|f| f.number.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        ),
+        (
+            "producer".into(),
+            format!("facetalk {} fit", env!("CARGO_PKG_VERSION")),
+        ),
+    ]);
+    let json = serde_json::to_vec_pretty(&report)?;
+    facetalk_core::atomic_write(out.with_extension("report.json"), |w| {
+        std::io::Write::write_all(w, &json)
+    })?;
+    write_safetensors(out, &[("expression", &expression)], metadata)?;
+    Ok(())
+}
