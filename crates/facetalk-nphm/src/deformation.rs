@@ -33,10 +33,8 @@ impl DeformationNetwork {
         anchors: Tensor<2>,
         expression: Tensor<1>,
     ) -> Tensor<1> {
-        let [n, _] = anchors.dims();
-        let input = Tensor::cat(vec![id_code, anchors.reshape([n * 3])], 0).unsqueeze_dim::<2>(0);
-        let compressed = self.compressor.forward(input).squeeze_dim::<1>(0);
-        Tensor::cat(vec![compressed, expression], 0)
+        self.conditions(id_code, anchors, expression.unsqueeze_dim::<2>(0))
+            .squeeze_dim::<1>(0)
     }
 
     /// Conditioning of several frames at once: codes [W, d_exp] -> [W, C].

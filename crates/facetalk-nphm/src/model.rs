@@ -223,6 +223,27 @@ pub struct Nphm<I: Module + IdentityNetwork> {
     pub options: EvalOptions,
 }
 
+impl<I: Module + IdentityNetwork> Nphm<I> {
+    /// Only backward models define a posed SDF (the forward deformation maps canonical points to
+    /// posed ones; inverting it would need an iterative solve).
+    fn require_posed_sdf(&self) -> Result<()> {
+        match self.info.variant {
+            Variant::Backward => Ok(()),
+            Variant::Forward => Err(NphmError::Unsupported(
+                "forward",
+                "a posed SDF (its deformation maps canonical to posed points); use a backward model",
+            )),
+        }
+    }
+}
+
+/// Canonical queries `[x + offset, hyper]` from posed points and the expression network's output.
+fn canonical_queries(x: Tensor<2>, deformation: Tensor<2>) -> Tensor<2> {
+    let [p, w] = deformation.dims();
+    let offsets = deformation.clone().slice([0..p, 0..3]);
+    Tensor::cat(vec![x + offsets, deformation.slice([0..p, 3..w])], 1)
+}
+
 /// The released NPHM (CVPR'23): dense mirrored ensemble + forward deformation.
 pub type ForwardNphm = Nphm<DenseEnsemble>;
 
@@ -278,23 +299,15 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
         identity: &IdentityState,
         expression: &ExpressionState,
     ) -> Result<Tensor<1>> {
-        if self.info.variant == Variant::Forward {
-            return Err(NphmError::Unsupported(
-                "forward",
-                "a posed SDF (its deformation maps canonical to posed points); use a backward model",
-            ));
-        }
+        self.require_posed_sdf()?;
         check_points(&points, 3)?;
         // One chunk at a time through both networks keeps the memory bounded.
         Ok(chunked(points, self.options.chunk_points, |x| {
             let out = self
                 .expression_net
                 .forward(x.clone(), expression.condition.clone());
-            let [p, w] = out.dims();
-            let offsets = out.clone().slice([0..p, 0..3]);
-            let hyper = out.slice([0..p, 3..w]);
-            let canonical = Tensor::cat(vec![x + offsets, hyper], 1);
-            self.identity_net.sdf(canonical, identity, &self.options)
+            self.identity_net
+                .sdf(canonical_queries(x, out), identity, &self.options)
         }))
     }
 
@@ -305,13 +318,8 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
         identity: &IdentityState,
         codes: Tensor<2>,
     ) -> Result<Tensor<1>> {
-        if self.info.variant == Variant::Forward {
-            return Err(NphmError::Unsupported(
-                "forward",
-                "a posed SDF; use a backward model",
-            ));
-        }
-        let p = check_points(&points, 3)?;
+        self.require_posed_sdf()?;
+        check_points(&points, 3)?;
         let [_, d] = codes.dims();
         if d != self.info.expression_dim {
             return Err(NphmError::CodeLength {
@@ -326,17 +334,11 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
         let out = self
             .expression_net
             .forward_frames(points.clone(), frame, conditions);
-        let w = out.dims()[1];
-        let canonical = Tensor::cat(
-            vec![
-                points + out.clone().slice([0..p, 0..3]),
-                out.slice([0..p, 3..w]),
-            ],
-            1,
-        );
-        Ok(chunked(canonical, self.options.chunk_points, |q| {
-            self.identity_net.sdf(q, identity, &self.options)
-        }))
+        Ok(chunked(
+            canonical_queries(points, out),
+            self.options.chunk_points,
+            |q| self.identity_net.sdf(q, identity, &self.options),
+        ))
     }
 }
 
