@@ -5,11 +5,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
-use facetalk_core::{CodeKind, HostTensor, load_toml, read_code, write_safetensors};
+use facetalk_core::{CodeKind, HostTensor, load_toml, write_safetensors};
 use facetalk_fitting::{FitConfig, Frame, Similarity, fit_sequence, read_sequence};
 use facetalk_nphm::{HeadModel, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+
+use super::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -81,20 +83,15 @@ pub fn run(args: Args) -> Result<()> {
         .transpose()?;
     let plain_device = Device::flex();
     let device = plain_device.clone().autodiff();
-    let model = facetalk_nphm::load(&args.nphm, &device)
-        .with_context(|| format!("loading head model {}", args.nphm.display()))?
-        .valid();
-    let plain = facetalk_nphm::load(&args.nphm, &plain_device)?;
-    let info = model.info().clone();
-    let id = read_code(&args.id, CodeKind::Identity, info.identity_dim)?;
-    let identity = model.identity(Tensor::from_data(
-        TensorData::new(id.clone(), [id.len()]),
-        &device,
-    ))?;
-    let plain_identity = plain.identity(Tensor::from_data(
-        TensorData::new(id, [info.identity_dim]),
+    let model = load_head_model(&args.nphm, &device)?.valid();
+    let plain = load_head_model(&args.nphm, &plain_device)?;
+    let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
+    let plain_identity = plain.identity(code_tensor(
+        &args.id,
+        CodeKind::Identity,
+        &plain,
         &plain_device,
-    ))?;
+    )?)?;
 
     let jobs: Vec<(PathBuf, PathBuf)> = if has_frames(&args.sequences)? {
         if args.shard.is_some_and(|(_, n)| n > 1) {

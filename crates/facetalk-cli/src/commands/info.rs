@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use burn::prelude::Device;
 use facetalk_nphm::HeadModel;
 
@@ -13,8 +13,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let model = facetalk_nphm::load(&args.model, &Device::flex())
-        .with_context(|| format!("reading {}", args.model.display()))?;
+    let model = super::load_head_model(&args.model, &Device::flex())?;
     let i = model.info();
     println!(
         "{}: NPHM {} head model",

@@ -4,12 +4,13 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
-use facetalk_core::{CodeKind, DeviceChoice, TensorFile, load_toml, read_code};
+use facetalk_core::{CodeKind, DeviceChoice, TensorFile, load_toml};
 use facetalk_mesh::{HeadMeshConfig, HeadMesher};
 use facetalk_nphm::HeadModel;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::isosurface::write_mesh;
+use super::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -46,8 +47,7 @@ pub fn run(args: Args) -> Result<()> {
         config.grid.resolution = r;
     }
     let device = args.device.device();
-    let model = facetalk_nphm::load(&args.nphm, &device)
-        .with_context(|| format!("loading head model {}", args.nphm.display()))?;
+    let model = load_head_model(&args.nphm, &device)?;
     let info = model.info().clone();
     let sequence = TensorFile::open(&args.codes)?;
     let codes = sequence
@@ -68,11 +68,7 @@ pub fn run(args: Args) -> Result<()> {
             info.expression_dim
         );
     }
-    let id = read_code(&args.id, CodeKind::Identity, info.identity_dim)?;
-    let identity = model.identity(Tensor::from_data(
-        TensorData::new(id, [info.identity_dim]),
-        &device,
-    ))?;
+    let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("creating {}", args.output.display()))?;
     let mut mesher = HeadMesher::new(&model, identity, config, &device)?;

@@ -1,6 +1,36 @@
+//! One module per subcommand, plus what several of them share.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use burn::prelude::*;
+use facetalk_core::{CodeKind, read_code};
+use facetalk_nphm::{HeadModel, NphmModel};
+
 pub mod features;
 pub mod fit;
 pub mod info;
 pub mod isosurface;
 pub mod mesh;
 pub mod query;
+
+/// Loads a head model file, naming it in the error.
+fn load_head_model(path: &Path, device: &Device) -> Result<NphmModel> {
+    facetalk_nphm::load(path, device)
+        .with_context(|| format!("loading head model {}", path.display()))
+}
+
+/// A latent code file of the length `model` expects, as a tensor on `device`.
+fn code_tensor(
+    path: &Path,
+    kind: CodeKind,
+    model: &NphmModel,
+    device: &Device,
+) -> Result<Tensor<1>> {
+    let len = match kind {
+        CodeKind::Identity => model.info().identity_dim,
+        CodeKind::Expression => model.info().expression_dim,
+    };
+    let v = read_code(path, kind, len)?;
+    Ok(Tensor::from_data(TensorData::new(v, [len]), device))
+}

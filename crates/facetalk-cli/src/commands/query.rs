@@ -3,10 +3,11 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
-use burn::prelude::*;
-use facetalk_core::{CodeKind, DeviceChoice, HostTensor, read_code, read_npy, write_safetensors};
+use anyhow::{Result, bail};
+use facetalk_core::{CodeKind, DeviceChoice, HostTensor, read_npy, write_safetensors};
 use facetalk_nphm::{EvalOptions, HeadModel, Variant};
+
+use super::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -42,8 +43,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let device = args.device.device();
-    let mut model = facetalk_nphm::load(&args.nphm, &device)
-        .with_context(|| format!("loading head model {}", args.nphm.display()))?;
+    let mut model = load_head_model(&args.nphm, &device)?;
     let mut options = model.options();
     options.chunk_points = args.chunk_points.max(1);
     options.forward_eval_quirk = args.eval_quirk;
@@ -52,12 +52,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     model.set_options(options);
     let info = model.info().clone();
-    let code = |path: &PathBuf, kind, len| -> Result<Tensor<1>> {
-        let v = read_code(path, kind, len)?;
-        Ok(Tensor::from_data(TensorData::new(v, [len]), &device))
-    };
-    let id_code = code(&args.id, CodeKind::Identity, info.identity_dim)?;
-    let ex_code = code(&args.expression, CodeKind::Expression, info.expression_dim)?;
+    let id_code = code_tensor(&args.id, CodeKind::Identity, &model, &device)?;
+    let ex_code = code_tensor(&args.expression, CodeKind::Expression, &model, &device)?;
     let points = read_npy(&args.points)?;
     let [p, 3] = points.shape[..] else {
         bail!(
