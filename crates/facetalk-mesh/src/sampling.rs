@@ -149,8 +149,7 @@ pub fn evaluate_narrow_band<E>(
         run(&pending, &mut values, &mut state)?;
         cells = children;
     }
-    // Points no cell filled lie on faces shared only by refined cells' interiors: none remain,
-    // but keep the invariant explicit for future changes.
+    // Every point is a corner of some final cell (evaluated) or inside a skipped one (filled).
     debug_assert!(state.iter().all(|&s| s != UNSET));
     Ok((
         values,
