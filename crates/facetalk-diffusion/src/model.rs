@@ -1,0 +1,531 @@
+//! The denoiser G(x_t, t, A) (paper Sec. 4, Fig. 2, suppl. B): a FiLM transformer decoder that
+//! predicts clean expression codes x_0 from noisy ones.
+//!
+//! ```text
+//! h     = Linear(d_exp -> d)(x_t)
+//! temb  = Linear(d -> d)(SiLU(Linear(d -> d)(PE(t))))            PE: interleaved sinusoid
+//! A     = Linear(d_audio -> d)(audio), or the learned null vector  (classifier-free guidance)
+//! per block (pre-LN, EDGE's placement):
+//!   h += FiLM_1(temb)(Dropout(SelfAttn(LN_1(h), look-ahead mask + ALiBi)))   (Eq. 6)
+//!   h += FiLM_2(temb)(Dropout(CrossAttn(LN_2(h), A, alignment mask)))       (Eq. 7)
+//!   h += FiLM_3(temb)(Dropout(FF(LN_3(h))))
+//!   FiLM(temb)(y) = (1 + gamma) * y + beta,  [gamma | beta] = Linear(d -> 2d)(Mish(temb))
+//! x0    = Linear(d -> d_exp)(h)
+//! ```
+//!
+//! FiLM is EDGE's `(1 + gamma)` form of Eq. 19 (same expressiveness, starts near identity).
+//! With the Kronecker-delta alignment mask each frame attends to exactly one audio frame, so the
+//! softmax weight is exactly 1 and cross-attention is `W_o (W_v a_i + b_v) + b_o` whatever the
+//! query: the block computes that directly (its query/key projections and LN_2 would receive no
+//! gradient), once per sequence rather than once per denoising step ([`AudioContext`]). The
+//! equivalence with masked attention is a test.
+
+use burn::module::Param;
+use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::{mish, silu, softmax};
+use facetalk_core::activation::gelu;
+
+use crate::DiffusionError;
+use crate::config::DenoiserConfig;
+
+/// Scores of blocked attention pairs; exp() of it is exactly 0 in f32.
+const BLOCKED: f32 = -1e9;
+
+#[derive(Module, Debug)]
+pub struct Film {
+    linear: Linear,
+}
+
+impl Film {
+    /// (1 + gamma) * y + beta, with gamma and beta from the timestep embedding [B, d].
+    fn forward(&self, y: Tensor<3>, temb: Tensor<2>) -> Tensor<3> {
+        let [scale, shift]: [Tensor<2>; 2] = self
+            .linear
+            .forward(mish(temb))
+            .chunk(2, 1)
+            .try_into()
+            .expect("two halves");
+        y * (scale.unsqueeze_dim::<3>(1) + 1.0) + shift.unsqueeze_dim::<3>(1)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct SelfAttention {
+    query: Linear,
+    key: Linear,
+    value: Linear,
+    output: Linear,
+    n_heads: usize,
+}
+
+impl SelfAttention {
+    /// x [B, N, d]; `bias` [H, N, N] holds the look-ahead mask and the ALiBi distances.
+    fn forward(&self, x: Tensor<3>, bias: Tensor<3>) -> Tensor<3> {
+        let heads = |t: Tensor<3>| split_heads(t, self.n_heads);
+        let context = attention(
+            heads(self.query.forward(x.clone())),
+            heads(self.key.forward(x.clone())),
+            heads(self.value.forward(x)),
+            bias.unsqueeze_dim(0),
+        );
+        self.output.forward(merge_heads(context))
+    }
+}
+
+/// Cross-attention under the alignment mask: frame i sees audio frame i only (see module docs).
+#[derive(Module, Debug)]
+pub struct AlignedCrossAttention {
+    value: Linear,
+    output: Linear,
+}
+
+impl AlignedCrossAttention {
+    fn forward(&self, audio: Tensor<3>) -> Tensor<3> {
+        self.output.forward(self.value.forward(audio))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct FeedForward {
+    inner: Linear,
+    outer: Linear,
+    dropout: Dropout,
+}
+
+impl FeedForward {
+    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.outer
+            .forward(self.dropout.forward(gelu(self.inner.forward(x))))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct DecoderBlock {
+    norm_self: LayerNorm,
+    self_attention: SelfAttention,
+    film_self: Film,
+    cross_attention: AlignedCrossAttention,
+    film_cross: Film,
+    norm_ff: LayerNorm,
+    feed_forward: FeedForward,
+    film_ff: Film,
+    dropout: Dropout,
+}
+
+impl DecoderBlock {
+    fn forward(
+        &self,
+        h: Tensor<3>,
+        temb: Tensor<2>,
+        cross: Tensor<3>,
+        bias: Tensor<3>,
+    ) -> Tensor<3> {
+        let a = self
+            .self_attention
+            .forward(self.norm_self.forward(h.clone()), bias);
+        let h = h + self
+            .film_self
+            .forward(self.dropout.forward(a), temb.clone());
+        let h = h + self
+            .film_cross
+            .forward(self.dropout.forward(cross), temb.clone());
+        let f = self.feed_forward.forward(self.norm_ff.forward(h.clone()));
+        h + self.film_ff.forward(self.dropout.forward(f), temb)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Denoiser {
+    expression_in: Linear,
+    audio_in: Linear,
+    /// The null condition Phi, one learned vector broadcast over time (never tied to a length).
+    null_audio: Param<Tensor<3>>,
+    time_mlp_1: Linear,
+    time_mlp_2: Linear,
+    blocks: Vec<DecoderBlock>,
+    expression_out: Linear,
+    d_model: usize,
+    n_heads: usize,
+    alibi_period: usize,
+}
+
+/// The audio side of the network for one batch of sequences: each block's cross-attention
+/// output. It does not depend on x_t or t, so sampling computes it once.
+#[derive(Debug, Clone)]
+pub struct AudioContext {
+    per_block: Vec<Tensor<3>>,
+    pub batch: usize,
+    pub frames: usize,
+}
+
+impl DenoiserConfig {
+    /// A denoiser with Burn's default initialisation, drawn from `device`'s generator (seed it
+    /// first for reproducible weights).
+    pub fn init(&self, device: &Device) -> Denoiser {
+        let d = self.d_model;
+        let linear = |i: usize, o: usize| LinearConfig::new(i, o).init(device);
+        let norm = || LayerNormConfig::new(d).with_epsilon(1e-5).init(device);
+        let dropout = || DropoutConfig::new(self.dropout).init();
+        let film = || Film {
+            linear: linear(d, 2 * d),
+        };
+        let blocks = (0..self.n_layers)
+            .map(|_| DecoderBlock {
+                norm_self: norm(),
+                self_attention: SelfAttention {
+                    query: linear(d, d),
+                    key: linear(d, d),
+                    value: linear(d, d),
+                    output: linear(d, d),
+                    n_heads: self.n_heads,
+                },
+                film_self: film(),
+                cross_attention: AlignedCrossAttention {
+                    value: linear(d, d),
+                    output: linear(d, d),
+                },
+                film_cross: film(),
+                norm_ff: norm(),
+                feed_forward: FeedForward {
+                    inner: linear(d, self.d_ff),
+                    outer: linear(self.d_ff, d),
+                    dropout: dropout(),
+                },
+                film_ff: film(),
+                dropout: dropout(),
+            })
+            .collect();
+        Denoiser {
+            expression_in: linear(self.expression_dim, d),
+            audio_in: linear(self.audio_dim, d),
+            null_audio: Param::from_tensor(Tensor::zeros([1, 1, d], device)),
+            time_mlp_1: linear(d, d),
+            time_mlp_2: linear(d, d),
+            blocks,
+            expression_out: linear(d, self.expression_dim),
+            d_model: d,
+            n_heads: self.n_heads,
+            alibi_period: self.alibi_period.max(1),
+        }
+    }
+
+    /// Why this config cannot build a model, if it cannot.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("expression_dim", self.expression_dim),
+            ("audio_dim", self.audio_dim),
+            ("d_model", self.d_model),
+            ("n_layers", self.n_layers),
+            ("n_heads", self.n_heads),
+            ("d_ff", self.d_ff),
+        ];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(format!("model.{name} must be positive"));
+        }
+        if self.d_model % self.n_heads != 0 || self.d_model % 2 != 0 {
+            return Err(format!(
+                "model.d_model ({}) must be even and divisible by model.n_heads ({})",
+                self.d_model, self.n_heads
+            ));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(format!("model.dropout must be in [0, 1), got {}", self.dropout));
+        }
+        Ok(())
+    }
+}
+
+impl Denoiser {
+    /// The audio context of a batch: `audio` [B, N, audio_dim]; `keep[b]` false replaces
+    /// sequence b's audio by the null condition.
+    pub fn audio_context(&self, audio: Tensor<3>, keep: &[bool]) -> AudioContext {
+        let [batch, frames, _] = audio.dims();
+        debug_assert_eq!(keep.len(), batch);
+        let device = audio.device();
+        let keep_values: Vec<f32> = keep.iter().map(|&k| f32::from(u8::from(k))).collect();
+        let keep = Tensor::<3>::from_data(TensorData::new(keep_values, [batch, 1, 1]), &device);
+        let projected = self.audio_in.forward(audio);
+        let null = self.null_audio.val();
+        let condition = projected * keep.clone() + null * (keep.neg() + 1.0);
+        AudioContext {
+            per_block: self
+                .blocks
+                .iter()
+                .map(|b| b.cross_attention.forward(condition.clone()))
+                .collect(),
+            batch,
+            frames,
+        }
+    }
+
+    /// x0_hat [B, N, d_exp] from x_t [B, N, d_exp] at original timesteps `t` (one per sequence).
+    pub fn denoise(
+        &self,
+        x_t: Tensor<3>,
+        t: &[usize],
+        context: &AudioContext,
+    ) -> Result<Tensor<3>, DiffusionError> {
+        let [batch, frames, _] = x_t.dims();
+        if frames != context.frames || batch != context.batch || t.len() != batch {
+            return Err(DiffusionError::Shape(format!(
+                "expression codes [{batch}, {frames}, _] at {} timesteps against audio [{}, {}, _]: \
+                 the alignment mask needs one audio frame per expression frame",
+                t.len(),
+                context.batch,
+                context.frames
+            )));
+        }
+        let device = x_t.device();
+        let temb = self.time_mlp_2.forward(silu(
+            self.time_mlp_1
+                .forward(timestep_embedding(t, self.d_model, &device)),
+        ));
+        let bias = self_attention_bias(frames, self.n_heads, self.alibi_period, &device);
+        let mut h = self.expression_in.forward(x_t);
+        for (block, cross) in self.blocks.iter().zip(&context.per_block) {
+            h = block.forward(h, temb.clone(), cross.clone(), bias.clone());
+        }
+        Ok(self.expression_out.forward(h))
+    }
+}
+
+/// Sinusoidal embedding of timesteps (suppl. B): PE(t, 2i) = sin(t / 10000^(2i/d)),
+/// PE(t, 2i + 1) = cos(t / 10000^(2i/d)), with t the original integer index. [B, d]
+pub fn timestep_embedding(t: &[usize], d: usize, device: &Device) -> Tensor<2> {
+    let mut values = Vec::with_capacity(t.len() * d);
+    for &step in t {
+        for i in 0..d / 2 {
+            let angle = step as f64 / 10000f64.powf(2.0 * i as f64 / d as f64);
+            values.push(angle.sin() as f32);
+            values.push(angle.cos() as f32);
+        }
+    }
+    Tensor::from_data(TensorData::new(values, [t.len(), d]), device)
+}
+
+/// Look-ahead mask (Eq. 6) in Burn's convention, true = blocked: frame i sees frames 0..=i.
+pub fn look_ahead_mask(n: usize, device: &Device) -> Tensor<2, Bool> {
+    let blocked: Vec<bool> = (0..n * n).map(|k| k % n > k / n).collect();
+    Tensor::from_data(TensorData::new(blocked, [n, n]), device)
+}
+
+/// Expression-audio alignment mask (Eq. 7), true = blocked: frame i sees audio frame i only.
+pub fn alignment_mask(n: usize, device: &Device) -> Tensor<2, Bool> {
+    let blocked: Vec<bool> = (0..n * n).map(|k| k % n != k / n).collect();
+    Tensor::from_data(TensorData::new(blocked, [n, n]), device)
+}
+
+/// ALiBi slopes 2^(-8 (h + 1) / H), one per head.
+fn alibi_slopes(n_heads: usize) -> Vec<f32> {
+    (0..n_heads)
+        .map(|h| 2f32.powf(-8.0 * (h + 1) as f32 / n_heads as f32))
+        .collect()
+}
+
+/// Additive self-attention scores [H, N, N]: `-slope_h * floor((i - j) / period)` where the
+/// look-ahead mask allows (j <= i), blocked elsewhere.
+pub fn self_attention_bias(n: usize, n_heads: usize, period: usize, device: &Device) -> Tensor<3> {
+    let slopes = alibi_slopes(n_heads);
+    let mut values = Vec::with_capacity(n_heads * n * n);
+    for slope in slopes {
+        for i in 0..n {
+            for j in 0..n {
+                values.push(if j > i {
+                    BLOCKED
+                } else {
+                    -slope * ((i - j) / period) as f32
+                });
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(values, [n_heads, n, n]), device)
+}
+
+/// Scaled dot-product attention over heads: q [B, H, Nq, dh], k, v [B, H, Nk, dh], `bias`
+/// broadcastable to [B, H, Nq, Nk] (blocked pairs carry a large negative score).
+pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Tensor<4>) -> Tensor<4> {
+    let dh = q.dims()[3];
+    let scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt() + bias;
+    softmax(scores, 3).matmul(v)
+}
+
+/// Additive form of a Burn-convention boolean mask (true = blocked), [1, 1, N, N].
+pub fn mask_bias(blocked: Tensor<2, Bool>) -> Tensor<4> {
+    let [n, m] = blocked.dims();
+    Tensor::<2>::zeros([n, m], &blocked.device())
+        .mask_fill(blocked, BLOCKED)
+        .unsqueeze::<4>()
+}
+
+/// [B, N, d] -> [B, H, N, d / H]
+pub fn split_heads(x: Tensor<3>, n_heads: usize) -> Tensor<4> {
+    let [b, n, d] = x.dims();
+    x.reshape([b, n, n_heads, d / n_heads]).swap_dims(1, 2)
+}
+
+/// [B, H, N, dh] -> [B, N, H * dh]
+fn merge_heads(x: Tensor<4>) -> Tensor<3> {
+    let [b, h, n, dh] = x.dims();
+    x.swap_dims(1, 2).reshape([b, n, h * dh])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use facetalk_core::HostTensor;
+
+    fn small() -> DenoiserConfig {
+        DenoiserConfig {
+            expression_dim: 6,
+            audio_dim: 5,
+            d_model: 16,
+            n_layers: 2,
+            n_heads: 4,
+            d_ff: 32,
+            dropout: 0.0,
+            alibi_period: 1,
+        }
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        HostTensor::from_tensor(t).data
+    }
+
+    #[test]
+    fn masks_are_exactly_as_specified() {
+        let device = Device::flex();
+        let n = 5;
+        let look_ahead: Vec<bool> = look_ahead_mask(n, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        let alignment: Vec<bool> = alignment_mask(n, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        for i in 0..n {
+            for j in 0..n {
+                // Frame i may attend to j exactly when j <= i (Eq. 6) / j == i (Eq. 7).
+                assert_eq!(look_ahead[i * n + j], j > i, "look-ahead ({i}, {j})");
+                assert_eq!(alignment[i * n + j], j != i, "alignment ({i}, {j})");
+            }
+        }
+        // Burn's own causal mask agrees.
+        let burn_mask: Vec<bool> = burn::nn::attention::generate_autoregressive_mask(1, n, &device)
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        assert_eq!(burn_mask, look_ahead);
+        // The bias blocks exactly the look-ahead pairs and is otherwise -slope * distance.
+        let bias = values(self_attention_bias(n, 2, 1, &device));
+        let slopes = alibi_slopes(2);
+        for h in 0..2 {
+            for i in 0..n {
+                for j in 0..n {
+                    let b = bias[(h * n + i) * n + j];
+                    if j > i {
+                        assert_eq!(b, BLOCKED);
+                    } else {
+                        assert_eq!(b, -slopes[h] * (i - j) as f32);
+                    }
+                }
+            }
+        }
+        let periodic = values(self_attention_bias(n, 1, 2, &device));
+        assert_eq!(periodic[4 * n], -alibi_slopes(1)[0] * 2.0); // floor(4 / 2)
+        assert_eq!(periodic[3 * n], -alibi_slopes(1)[0]); // floor(3 / 2)
+    }
+
+    #[test]
+    fn aligned_cross_attention_equals_masked_attention() {
+        // Full multi-head attention under the alignment mask, with arbitrary queries and keys,
+        // gives W_o (W_v a + b_v) + b_o: the shortcut the model uses.
+        let device = Device::flex();
+        device.seed(3);
+        let (b, n, d, h) = (2, 7, 8, 2);
+        let lin = |i, o| LinearConfig::new(i, o).init(&device);
+        let (query, key, value, output) = (lin(d, d), lin(d, d), lin(d, d), lin(d, d));
+        let x = Tensor::<3>::random([b, n, d], burn::tensor::Distribution::Default, &device);
+        let audio = Tensor::<3>::random([b, n, d], burn::tensor::Distribution::Default, &device);
+        let context = attention(
+            split_heads(query.forward(x), h),
+            split_heads(key.forward(audio.clone()), h),
+            split_heads(value.forward(audio.clone()), h),
+            mask_bias(alignment_mask(n, &device)),
+        );
+        let full = output.forward(merge_heads(context));
+        let shortcut = AlignedCrossAttention { value, output }.forward(audio);
+        let (a, s) = (values(full), values(shortcut));
+        let max = a.iter().zip(&s).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(max < 1e-6, "max difference {max}");
+    }
+
+    #[test]
+    fn self_attention_does_not_look_ahead() {
+        // Changing frames >= k leaves outputs of frames < k unchanged.
+        let device = Device::flex();
+        device.seed(1);
+        let config = small();
+        let model = config.init(&device);
+        let n = 12;
+        let audio = Tensor::<3>::random([1, n, 5], burn::tensor::Distribution::Default, &device);
+        let ctx = model.audio_context(audio, &[true]);
+        let x = Tensor::<3>::random([1, n, 6], burn::tensor::Distribution::Default, &device);
+        let changed = x.clone().slice_assign(
+            [0..1, 8..n, 0..6],
+            Tensor::ones([1, n - 8, 6], &device) * 3.0,
+        );
+        let a = values(model.denoise(x, &[500], &ctx).unwrap());
+        let b = values(model.denoise(changed, &[500], &ctx).unwrap());
+        assert_eq!(a[..8 * 6], b[..8 * 6]);
+        assert_ne!(a[8 * 6..], b[8 * 6..]);
+    }
+
+    #[test]
+    fn any_length_works_and_mismatched_lengths_are_errors() {
+        let device = Device::flex();
+        let model = small().init(&device);
+        for n in [1, 17, 48, 100] {
+            let audio = Tensor::<3>::zeros([3, n, 5], &device);
+            let ctx = model.audio_context(audio, &[true, false, true]);
+            let out = model
+                .denoise(Tensor::zeros([3, n, 6], &device), &[0, 10, 999], &ctx)
+                .unwrap();
+            assert_eq!(out.dims(), [3, n, 6]);
+        }
+        let ctx = model.audio_context(Tensor::zeros([1, 48, 5], &device), &[true]);
+        let err = model
+            .denoise(Tensor::zeros([1, 47, 6], &device), &[3], &ctx)
+            .unwrap_err();
+        assert!(err.to_string().contains("one audio frame per expression frame"), "{err}");
+    }
+
+    #[test]
+    fn null_condition_ignores_the_audio() {
+        let device = Device::flex();
+        device.seed(5);
+        let model = small().init(&device);
+        let x = Tensor::<3>::random([1, 9, 6], burn::tensor::Distribution::Default, &device);
+        let run = |audio: Tensor<3>, keep: bool| {
+            values(
+                model
+                    .denoise(x.clone(), &[200], &model.audio_context(audio, &[keep]))
+                    .unwrap(),
+            )
+        };
+        let a1 = Tensor::<3>::random([1, 9, 5], burn::tensor::Distribution::Default, &device);
+        let a2 = Tensor::<3>::random([1, 9, 5], burn::tensor::Distribution::Default, &device);
+        assert_eq!(run(a1.clone(), false), run(a2.clone(), false));
+        assert_ne!(run(a1, true), run(a2, true));
+    }
+
+    #[test]
+    fn timestep_embedding_interleaves_sin_and_cos() {
+        let e = values(timestep_embedding(&[0, 7], 8, &Device::flex()));
+        assert_eq!(&e[..8], &[0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+        let f = 10000f64.powf(2.0 * 1.0 / 8.0);
+        assert!((e[8 + 2] as f64 - (7.0 / f).sin()).abs() < 1e-6);
+        assert!((e[8 + 3] as f64 - (7.0 / f).cos()).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,360 @@
+//! Reverse processes: DDPM (paper Eq. 9), DDIM and DPM-Solver++(2M), with classifier-free
+//! guidance (Eq. 10) and overlapping windows for sequences of any length.
+//!
+//! The noisy state of the whole sequence lives on the host ([K, N, d_exp]); only the network
+//! runs on the device. A sequence longer than `window_frames` is cut into windows overlapping by
+//! at least `overlap_frames`; at every step each window predicts x0 for its frames and the
+//! predictions are blended with linear ramps over the overlaps before the sampler update. All
+//! windows share one state, so they agree on the overlaps at every noise level (no seams), and
+//! memory is bounded by `windows_per_batch` windows whatever the length.
+
+use burn::prelude::*;
+use facetalk_core::{HostTensor, SeededRng};
+
+use crate::config::{SampleConfig, SamplerKind};
+use crate::model::{AudioContext, Denoiser};
+use crate::schedule::CosineSchedule;
+use crate::{DiffusionError, Result};
+
+/// A window of the sequence: first frame and length.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    pub start: usize,
+    pub len: usize,
+}
+
+/// Windows covering `n` frames: one if `n <= window`, else starts every `window - overlap`
+/// frames with the last one aligned to the end.
+pub fn windows(n: usize, window: usize, overlap: usize) -> Vec<Window> {
+    let window = window.max(1);
+    if n <= window {
+        return vec![Window { start: 0, len: n }];
+    }
+    let stride = window.saturating_sub(overlap).max(1);
+    let mut out = Vec::new();
+    let mut start = 0;
+    loop {
+        if start + window >= n {
+            out.push(Window {
+                start: n - window,
+                len: window,
+            });
+            return out;
+        }
+        out.push(Window { start, len: window });
+        start += stride;
+    }
+}
+
+/// Blending weight of each frame of `w`: 1 inside, ramping down towards a window edge that
+/// lies inside the sequence (over `overlap` frames), so overlapping windows crossfade.
+fn blend_weights(w: Window, n: usize, overlap: usize) -> Vec<f32> {
+    let ramp = (overlap + 1) as f32;
+    (0..w.len)
+        .map(|p| {
+            let mut weight = 1.0f32;
+            if w.start > 0 {
+                weight = weight.min((p + 1) as f32 / ramp);
+            }
+            if w.start + w.len < n {
+                weight = weight.min((w.len - p) as f32 / ramp);
+            }
+            weight
+        })
+        .collect()
+}
+
+/// Which passes a guidance weight needs: w = 1 is the conditional model alone, w = 0 the
+/// unconditional one alone; otherwise both, batched in one forward.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Passes {
+    Conditional,
+    Unconditional,
+    Both(f32),
+}
+
+impl Passes {
+    fn of(w: f64) -> Self {
+        if w == 1.0 {
+            Self::Conditional
+        } else if w == 0.0 {
+            Self::Unconditional
+        } else {
+            Self::Both(w as f32)
+        }
+    }
+}
+
+/// A group of windows evaluated in one network call, with its audio context.
+struct Group {
+    windows: Vec<(Window, Vec<f32>)>,
+    context: AudioContext,
+}
+
+/// The guided x0 prediction for a whole [K, N, d] state, window by window.
+pub struct GuidedDenoiser<'a> {
+    model: &'a Denoiser,
+    device: Device,
+    passes: Passes,
+    samples: usize,
+    frames: usize,
+    dim: usize,
+    groups: Vec<Group>,
+}
+
+impl<'a> GuidedDenoiser<'a> {
+    /// `audio` [N, audio_dim]; `samples` sequences are denoised together.
+    pub fn new(
+        model: &'a Denoiser,
+        audio: &HostTensor,
+        expression_dim: usize,
+        samples: usize,
+        config: &SampleConfig,
+        device: &Device,
+    ) -> Result<Self> {
+        let [frames, audio_dim] = audio.shape[..] else {
+            return Err(DiffusionError::Shape(format!(
+                "audio features must be [frames, dim], found {:?}",
+                audio.shape
+            )));
+        };
+        if frames == 0 || samples == 0 {
+            return Err(DiffusionError::Shape(format!(
+                "nothing to sample: {frames} frames, {samples} samples"
+            )));
+        }
+        let passes = Passes::of(config.guidance);
+        let all = windows(frames, config.window_frames, config.overlap_frames);
+        let mut groups = Vec::new();
+        for chunk in all.chunks(config.windows_per_batch.max(1)) {
+            let len = chunk[0].len;
+            let mut rows = Vec::new();
+            let mut keep = Vec::new();
+            let mut push_rows = |flag: bool| {
+                for w in chunk {
+                    let slice = &audio.data[w.start * audio_dim..(w.start + w.len) * audio_dim];
+                    for _ in 0..samples {
+                        rows.extend_from_slice(slice);
+                        keep.push(flag);
+                    }
+                }
+            };
+            match passes {
+                Passes::Conditional => push_rows(true),
+                Passes::Unconditional => push_rows(false),
+                Passes::Both(_) => {
+                    push_rows(true);
+                    push_rows(false);
+                }
+            }
+            let batch = keep.len();
+            let audio_batch =
+                Tensor::<3>::from_data(TensorData::new(rows, [batch, len, audio_dim]), device);
+            groups.push(Group {
+                windows: chunk
+                    .iter()
+                    .map(|&w| (w, blend_weights(w, frames, config.overlap_frames)))
+                    .collect(),
+                context: model.audio_context(audio_batch, &keep),
+            });
+        }
+        Ok(Self {
+            model,
+            device: device.clone(),
+            passes,
+            samples,
+            frames,
+            dim: expression_dim,
+            groups,
+        })
+    }
+
+    /// Guided x0_hat = u + w (c - u) (Eq. 10) of the state `x` [K, N, d] at timestep `t`.
+    pub fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>> {
+        let (k, n, d) = (self.samples, self.frames, self.dim);
+        let mut sum = vec![0.0f32; k * n * d];
+        let mut weight_sum = vec![0.0f32; n];
+        for group in &self.groups {
+            let len = group.windows[0].0.len;
+            let copies = if matches!(self.passes, Passes::Both(_)) { 2 } else { 1 };
+            let mut rows = Vec::with_capacity(copies * group.windows.len() * k * len * d);
+            for _ in 0..copies {
+                for (w, _) in &group.windows {
+                    for s in 0..k {
+                        let base = (s * n + w.start) * d;
+                        rows.extend_from_slice(&x[base..base + len * d]);
+                    }
+                }
+            }
+            let batch = rows.len() / (len * d);
+            let input = Tensor::<3>::from_data(TensorData::new(rows, [batch, len, d]), &self.device);
+            let out = self
+                .model
+                .denoise(input, &vec![t; batch], &group.context)?;
+            let out = HostTensor::from_tensor(out).data;
+            let half = batch / copies * len * d;
+            for (wi, (w, weights)) in group.windows.iter().enumerate() {
+                for s in 0..k {
+                    let row = (wi * k + s) * len * d;
+                    for p in 0..len {
+                        let weight = weights[p];
+                        let dst = (s * n + w.start + p) * d;
+                        for j in 0..d {
+                            let c = out[row + p * d + j];
+                            let guided = match self.passes {
+                                Passes::Both(w) => {
+                                    let u = out[half + row + p * d + j];
+                                    u + w * (c - u)
+                                }
+                                _ => c,
+                            };
+                            sum[dst + j] += weight * guided;
+                        }
+                    }
+                }
+                for p in 0..len {
+                    weight_sum[w.start + p] += weights[p];
+                }
+            }
+        }
+        for (i, v) in sum.iter_mut().enumerate() {
+            *v /= weight_sum[(i / d) % n];
+        }
+        Ok(sum)
+    }
+}
+
+/// Runs the configured sampler from seeded noise; returns x0 [K, N, d] in the model's
+/// (normalised) space. `progress(done, total)` after every network call.
+pub fn run_sampler(
+    denoiser: &GuidedDenoiser<'_>,
+    schedule: &CosineSchedule,
+    config: &SampleConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<f32>> {
+    let len = denoiser.samples * denoiser.frames * denoiser.dim;
+    let mut rng = SeededRng::new(config.seed);
+    let mut x = rng.normal_vec(len, 1.0);
+    match config.sampler {
+        SamplerKind::Ddpm => {
+            let total = schedule.timesteps();
+            for (done, t) in (0..total).rev().enumerate() {
+                let x0 = denoiser.x0(&x, t)?;
+                let (a, b) = (
+                    schedule.posterior_coef_x0[t] as f32,
+                    schedule.posterior_coef_xt[t] as f32,
+                );
+                let sigma = schedule.posterior_variance[t].sqrt() as f32;
+                for (xi, &x0i) in x.iter_mut().zip(&x0) {
+                    *xi = a * x0i + b * *xi;
+                }
+                if t > 0 {
+                    for xi in x.iter_mut() {
+                        *xi += sigma * rng.normal() as f32;
+                    }
+                }
+                progress(done + 1, total);
+            }
+            Ok(x)
+        }
+        SamplerKind::Ddim => {
+            let pairs = schedule.strided(config.steps);
+            let total = pairs.len();
+            for (done, &(t, next)) in pairs.iter().enumerate() {
+                let x0 = denoiser.x0(&x, t as usize)?;
+                progress(done + 1, total);
+                if next < 0 {
+                    return Ok(x0);
+                }
+                let (abar, abar_next) = (schedule.alpha_bar(t), schedule.alpha_bar(next));
+                let sigma = config.eta
+                    * ((1.0 - abar / abar_next) * (1.0 - abar_next) / (1.0 - abar)).sqrt();
+                let c = (1.0 - abar_next - sigma * sigma).max(0.0).sqrt();
+                let (sa, sb) = (abar.sqrt(), (1.0 - abar).sqrt());
+                for (xi, &x0i) in x.iter_mut().zip(&x0) {
+                    let eps = (*xi as f64 - sa * x0i as f64) / sb;
+                    let mut v = abar_next.sqrt() * x0i as f64 + c * eps;
+                    if sigma > 0.0 {
+                        v += sigma * rng.normal();
+                    }
+                    *xi = v as f32;
+                }
+            }
+            Ok(x)
+        }
+        SamplerKind::Dpm => {
+            let pairs = schedule.strided(config.steps);
+            let total = pairs.len();
+            let lambda = |t: i64| {
+                let abar = schedule.alpha_bar(t);
+                0.5 * (abar / (1.0 - abar)).ln()
+            };
+            let mut previous: Option<(Vec<f32>, f64)> = None;
+            for (done, &(t, next)) in pairs.iter().enumerate() {
+                let x0 = denoiser.x0(&x, t as usize)?;
+                progress(done + 1, total);
+                if next < 0 {
+                    return Ok(x0);
+                }
+                let (abar, abar_next) = (schedule.alpha_bar(t), schedule.alpha_bar(next));
+                let h = lambda(next) - lambda(t);
+                let ratio = ((1.0 - abar_next) / (1.0 - abar)).sqrt();
+                let gain = abar_next.sqrt() * (1.0 - (-h).exp());
+                match &previous {
+                    // First step: first order (DDIM with eta = 0).
+                    None => {
+                        for (xi, &d) in x.iter_mut().zip(&x0) {
+                            *xi = (ratio * *xi as f64 + gain * d as f64) as f32;
+                        }
+                    }
+                    // Multistep second order: D = (1 + 1/2r) x0_i - (1/2r) x0_{i-1}.
+                    Some((x0_prev, h_prev)) => {
+                        let r = h_prev / h;
+                        let (c0, c1) = (1.0 + 0.5 / r, 0.5 / r);
+                        for ((xi, &d), &dp) in x.iter_mut().zip(&x0).zip(x0_prev) {
+                            let d2 = c0 * d as f64 - c1 * dp as f64;
+                            *xi = (ratio * *xi as f64 + gain * d2) as f32;
+                        }
+                    }
+                }
+                previous = Some((x0, h));
+            }
+            Ok(x)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_cover_the_sequence_with_the_requested_overlap() {
+        assert_eq!(windows(100, 240, 48), vec![Window { start: 0, len: 100 }]);
+        let ws = windows(500, 240, 48);
+        assert_eq!(
+            ws,
+            vec![
+                Window { start: 0, len: 240 },
+                Window {
+                    start: 192,
+                    len: 240
+                },
+                Window {
+                    start: 260,
+                    len: 240
+                },
+            ]
+        );
+        for pair in ws.windows(2) {
+            assert!(pair[0].start + pair[0].len >= pair[1].start + 48);
+        }
+        // Weights: full at the sequence ends, positive everywhere, ramped at inner edges.
+        let first = blend_weights(ws[0], 500, 48);
+        assert_eq!(first[0], 1.0);
+        assert!(first[239] > 0.0 && first[239] < 0.05);
+        let last = blend_weights(ws[2], 500, 48);
+        assert_eq!(last[239], 1.0);
+        assert!(last[0] < 0.05);
+    }
+}

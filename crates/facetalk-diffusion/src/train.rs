@@ -1,0 +1,468 @@
+//! Training (paper Sec. 4, Eq. 4): x0 prediction with an L2 loss on random clips, the audio
+//! dropped to the null condition with probability 0.25, expression augmentation (Eq. 8), Adam
+//! and an EMA of the weights.
+//!
+//! The master weights, Adam's moments and the EMA live on the host by parameter name; every
+//! random draw of step s comes from a generator seeded by (seed, s). A checkpoint is therefore
+//! the whole state, and a resumed run continues exactly as the uninterrupted one would have.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+use burn::prelude::*;
+use facetalk_core::{HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params};
+use rayon::prelude::*;
+
+use crate::checkpoint::{Checkpoint, Normalization};
+use crate::config::DiffusionConfig;
+use crate::data::{Sequence, TrainData};
+use crate::model::Denoiser;
+use crate::schedule::CosineSchedule;
+use crate::{DiffusionError, Result};
+
+/// A generator for one purpose at one step, independent of every other.
+fn step_rng(seed: u64, step: usize, stream: u64) -> SeededRng {
+    let mut mix = SeededRng::new(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    for _ in 0..(step % 7) {
+        mix.next_u64();
+    }
+    SeededRng::new(mix.next_u64() ^ (step as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
+}
+
+/// One batch: noisy clips, their clean targets, timesteps and which keep their audio.
+struct Batch {
+    x_t: Vec<f32>,
+    x0: Vec<f32>,
+    audio: Vec<f32>,
+    t: Vec<usize>,
+    keep: Vec<bool>,
+    batch: usize,
+}
+
+pub struct Trainer {
+    pub config: DiffusionConfig,
+    pub step: usize,
+    device: Device,
+    model: Denoiser,
+    weights: BTreeMap<String, HostTensor>,
+    ema: BTreeMap<String, HostTensor>,
+    adam_m: BTreeMap<String, HostTensor>,
+    adam_v: BTreeMap<String, HostTensor>,
+    pub normalization: Normalization,
+    schedule: CosineSchedule,
+    head_model: Option<String>,
+    fps: f64,
+}
+
+impl Trainer {
+    /// A fresh run: weights from `config.training.seed`, normalisation from the training codes.
+    /// `device` must be an autodiff device.
+    pub fn new(config: DiffusionConfig, data: &TrainData, device: &Device) -> Result<Self> {
+        validate(&config, data)?;
+        device.seed(config.training.seed);
+        let model = config.model.init(device);
+        let weights = named_params(&model);
+        let zeros = |w: &BTreeMap<String, HostTensor>| {
+            w.iter()
+                .map(|(k, v)| (k.clone(), HostTensor::new(v.shape.clone(), vec![0.0; v.data.len()])))
+                .collect()
+        };
+        Ok(Self {
+            step: 0,
+            device: device.clone(),
+            model,
+            ema: weights.clone(),
+            adam_m: zeros(&weights),
+            adam_v: zeros(&weights),
+            weights,
+            normalization: Normalization::fit(data.train.iter().map(|s| &s.codes)),
+            schedule: CosineSchedule::new(&config.schedule),
+            head_model: data.head_model.clone(),
+            fps: data.fps.unwrap_or(24.0),
+            config,
+        })
+    }
+
+    /// Continues from a checkpoint: weights, EMA, Adam state, normalisation and step.
+    pub fn resume(checkpoint: Checkpoint, data: &TrainData, device: &Device) -> Result<Self> {
+        validate(&checkpoint.config, data)?;
+        let model = assign_params(checkpoint.config.model.init(device), &checkpoint.weights)
+            .map_err(|problems| DiffusionError::Weights {
+                path: "<checkpoint>".into(),
+                problems,
+            })?;
+        for (name, group) in [
+            ("ema", &checkpoint.ema),
+            ("adam.m", &checkpoint.adam_m),
+            ("adam.v", &checkpoint.adam_v),
+        ] {
+            if group.len() != checkpoint.weights.len()
+                || group.iter().any(|(k, v)| checkpoint.weights.get(k).map(|w| &w.shape) != Some(&v.shape))
+            {
+                return Err(DiffusionError::Weights {
+                    path: "<checkpoint>".into(),
+                    problems: vec![format!("  {name}.*: does not match the weights' names and shapes")],
+                });
+            }
+        }
+        Ok(Self {
+            device: device.clone(),
+            model,
+            schedule: CosineSchedule::new(&checkpoint.config.schedule),
+            step: checkpoint.step,
+            weights: checkpoint.weights,
+            ema: checkpoint.ema,
+            adam_m: checkpoint.adam_m,
+            adam_v: checkpoint.adam_v,
+            normalization: checkpoint.normalization,
+            head_model: checkpoint.head_model,
+            fps: checkpoint.fps,
+            config: checkpoint.config,
+        })
+    }
+
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            config: self.config.clone(),
+            step: self.step,
+            weights: self.weights.clone(),
+            ema: self.ema.clone(),
+            adam_m: self.adam_m.clone(),
+            adam_v: self.adam_v.clone(),
+            normalization: self.normalization.clone(),
+            head_model: self.head_model.clone(),
+            fps: self.fps,
+        }
+    }
+
+    /// Random clips for step `self.step` (Eq. 3 forward process, Eq. 8 augmentation).
+    fn batch(&self, sequences: &[Sequence]) -> Batch {
+        let tc = &self.config.training;
+        let (len, d, a) = (
+            tc.clip_frames,
+            self.config.model.expression_dim,
+            self.config.model.audio_dim,
+        );
+        let mut rng = step_rng(tc.seed, self.step, 1);
+        // Clip starts are uniform over every valid position of every sequence.
+        let positions: Vec<usize> = sequences.iter().map(|s| s.frames() + 1 - len).collect();
+        let total: usize = positions.iter().sum();
+        let mut batch = Batch {
+            x_t: vec![0.0; tc.batch_size * len * d],
+            x0: Vec::with_capacity(tc.batch_size * len * d),
+            audio: Vec::with_capacity(tc.batch_size * len * a),
+            t: Vec::with_capacity(tc.batch_size),
+            keep: Vec::with_capacity(tc.batch_size),
+            batch: tc.batch_size,
+        };
+        for b in 0..tc.batch_size {
+            let mut pick = (rng.uniform() * total as f64) as usize % total;
+            let mut s = 0;
+            while pick >= positions[s] {
+                pick -= positions[s];
+                s += 1;
+            }
+            let seq = &sequences[s];
+            let r = (tc.augment_min + (tc.augment_max - tc.augment_min) * rng.uniform()) as f32;
+            let mut clip: Vec<f32> = seq.codes.data[pick * d..(pick + len) * d]
+                .iter()
+                .map(|v| v * r)
+                .collect();
+            self.normalization.normalize(&mut clip);
+            let t = (rng.uniform() * self.schedule.timesteps() as f64) as usize;
+            let eps = rng.normal_vec(len * d, 1.0);
+            self.schedule
+                .noise(&clip, &eps, t, &mut batch.x_t[b * len * d..(b + 1) * len * d]);
+            batch.x0.extend_from_slice(&clip);
+            batch
+                .audio
+                .extend_from_slice(&seq.audio.data[pick * a..(pick + len) * a]);
+            batch.t.push(t);
+            batch.keep.push(rng.uniform() >= tc.null_audio_probability);
+        }
+        batch
+    }
+
+    /// Mean squared error of x0_hat (Eq. 4) on `batch` with `model`.
+    fn loss(&self, model: &Denoiser, batch: &Batch, device: &Device) -> Result<Tensor<1>> {
+        let tc = &self.config.training;
+        let (len, d, a) = (
+            tc.clip_frames,
+            self.config.model.expression_dim,
+            self.config.model.audio_dim,
+        );
+        let shape = |w| [batch.batch, len, w];
+        let tensor = |v: &Vec<f32>, w| Tensor::<3>::from_data(TensorData::new(v.clone(), shape(w)), device);
+        let context = model.audio_context(tensor(&batch.audio, a), &batch.keep);
+        let x0_hat = model.denoise(tensor(&batch.x_t, d), &batch.t, &context)?;
+        Ok((x0_hat - tensor(&batch.x0, d)).powf_scalar(2.0).mean())
+    }
+
+    /// One optimiser step; returns the batch loss.
+    pub fn train_step(&mut self, data: &TrainData) -> Result<f64> {
+        let batch = self.batch(&data.train);
+        // Dropout draws from the device generator: seed it per step for exact resumption.
+        self.device
+            .seed(step_rng(self.config.training.seed, self.step, 2).next_u64());
+        let loss = self.loss(&self.model, &batch, &self.device)?;
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !value.is_finite() {
+            return Err(DiffusionError::Shape(format!(
+                "training loss became {value} at step {}; lower training.learning_rate",
+                self.step
+            )));
+        }
+        let grads = named_grads(&self.model, &loss.backward());
+        self.step += 1;
+        self.adam_update(&grads);
+        self.ema_update();
+        self.model =
+            assign_params(self.model.clone(), &self.weights).expect("same structure as before");
+        Ok(value)
+    }
+
+    /// Adam with PyTorch's update rule (bias-corrected moments, epsilon outside the root).
+    fn adam_update(&mut self, grads: &BTreeMap<String, HostTensor>) {
+        let tc = &self.config.training;
+        let (b1, b2, eps, lr) = (
+            tc.adam_beta1 as f32,
+            tc.adam_beta2 as f32,
+            tc.adam_epsilon as f32,
+            tc.learning_rate as f32,
+        );
+        let c1 = 1.0 - b1.powi(self.step as i32);
+        let c2 = 1.0 - b2.powi(self.step as i32);
+        let mut work: Vec<(&mut HostTensor, &mut HostTensor, &mut HostTensor, &HostTensor)> = self
+            .weights
+            .iter_mut()
+            .zip(self.adam_m.values_mut().zip(self.adam_v.values_mut()))
+            .filter_map(|((name, w), (m, v))| grads.get(name).map(|g| (w, m, v, g)))
+            .collect();
+        work.par_iter_mut().for_each(|(w, m, v, g)| {
+            for i in 0..g.data.len() {
+                let gi = g.data[i];
+                m.data[i] = b1 * m.data[i] + (1.0 - b1) * gi;
+                v.data[i] = b2 * v.data[i] + (1.0 - b2) * gi * gi;
+                let m_hat = m.data[i] / c1;
+                let v_hat = v.data[i] / c2;
+                w.data[i] -= lr * m_hat / (v_hat.sqrt() + eps);
+            }
+        });
+    }
+
+    fn ema_update(&mut self) {
+        let s = self.step as f64;
+        let decay = self.config.training.ema_decay.min((1.0 + s) / (10.0 + s)) as f32;
+        self.ema
+            .par_iter_mut()
+            .for_each(|(name, e)| {
+                let w = &self.weights[name];
+                for (ei, &wi) in e.data.iter_mut().zip(&w.data) {
+                    *ei = decay * *ei + (1.0 - decay) * wi;
+                }
+            });
+    }
+
+    /// Validation loss on held-out sequences: fixed clips, timesteps and noise (the same at
+    /// every evaluation), audio kept, no augmentation. `ema` selects the EMA weights.
+    pub fn validation_loss(&self, sequences: &[Sequence], ema: bool) -> Result<Option<f64>> {
+        let tc = &self.config.training;
+        let (len, d) = (tc.clip_frames, self.config.model.expression_dim);
+        let usable: Vec<&Sequence> = sequences.iter().filter(|s| s.frames() >= len).collect();
+        if usable.is_empty() {
+            return Ok(None);
+        }
+        let device = self.device.clone().inner();
+        let model = assign_params(
+            self.config.model.init(&device),
+            if ema { &self.ema } else { &self.weights },
+        )
+        .expect("same structure")
+        .valid();
+        let mut rng = SeededRng::new(tc.seed ^ 0x5EED_0F_DA7A);
+        let clips = tc.validation_clips.max(1);
+        let (mut total, mut count) = (0.0, 0usize);
+        for s in usable {
+            let mut batch = Batch {
+                x_t: vec![0.0; clips * len * d],
+                x0: Vec::new(),
+                audio: Vec::new(),
+                t: Vec::new(),
+                keep: vec![true; clips],
+                batch: clips,
+            };
+            let a = s.audio.shape[1];
+            for c in 0..clips {
+                let start = if clips == 1 { 0 } else { (s.frames() - len) * c / (clips - 1) };
+                let mut clip = s.codes.data[start * d..(start + len) * d].to_vec();
+                self.normalization.normalize(&mut clip);
+                // Timesteps spread evenly over the schedule, so the loss covers every noise level.
+                let t = (c * self.schedule.timesteps() + self.schedule.timesteps() / 2) / clips;
+                let eps = rng.normal_vec(len * d, 1.0);
+                self.schedule
+                    .noise(&clip, &eps, t, &mut batch.x_t[c * len * d..(c + 1) * len * d]);
+                batch.x0.extend_from_slice(&clip);
+                batch
+                    .audio
+                    .extend_from_slice(&s.audio.data[start * a..(start + len) * a]);
+                batch.t.push(t);
+            }
+            total += self.loss(&model, &batch, &device)?.into_scalar::<f32>() as f64;
+            count += 1;
+        }
+        Ok(Some(total / count as f64))
+    }
+}
+
+fn validate(config: &DiffusionConfig, data: &TrainData) -> Result<()> {
+    config.model.validate().map_err(DiffusionError::Config)?;
+    let tc = &config.training;
+    if tc.clip_frames == 0 || tc.batch_size == 0 {
+        return Err(DiffusionError::Config(
+            "training.clip_frames and training.batch_size must be positive".into(),
+        ));
+    }
+    if !(tc.augment_min > 0.0 && tc.augment_min <= tc.augment_max) {
+        return Err(DiffusionError::Config(format!(
+            "training.augment_min/max must satisfy 0 < min <= max, got {} and {}",
+            tc.augment_min, tc.augment_max
+        )));
+    }
+    if !(0.0..=1.0).contains(&tc.null_audio_probability) {
+        return Err(DiffusionError::Config(
+            "training.null_audio_probability must be in [0, 1]".into(),
+        ));
+    }
+    let (d, a) = (data.expression_dim(), data.audio_dim());
+    if d != config.model.expression_dim || a != config.model.audio_dim {
+        return Err(DiffusionError::Config(format!(
+            "the data has codes of {d} and audio features of {a} values per frame, the config \
+             says model.expression_dim = {} and model.audio_dim = {}",
+            config.model.expression_dim, config.model.audio_dim
+        )));
+    }
+    let usable = data
+        .train
+        .iter()
+        .filter(|s| s.frames() >= tc.clip_frames)
+        .count();
+    if usable == 0 {
+        return Err(DiffusionError::NoData(format!(
+            "no training sequence has the {} frames of one clip",
+            tc.clip_frames
+        )));
+    }
+    Ok(())
+}
+
+/// What [`train_run`] reports as it goes.
+#[derive(Debug, Clone)]
+pub enum TrainEvent {
+    Resumed { step: usize },
+    Step { step: usize, loss: f64 },
+    Validation { step: usize, loss: Option<f64>, ema_loss: Option<f64> },
+    Checkpoint { step: usize },
+}
+
+/// Trains into `run_dir` up to `config.training.steps`, resuming from
+/// `run_dir/checkpoint.safetensors` when it exists. Writes a checkpoint every
+/// `checkpoint_every` steps and at the end, and `loss.csv` (step, train loss averaged over
+/// `log_every` steps, validation losses, seconds).
+pub fn train_run(
+    run_dir: &Path,
+    config: DiffusionConfig,
+    data: &TrainData,
+    device: &Device,
+    on_event: &mut dyn FnMut(&TrainEvent),
+) -> Result<Trainer> {
+    std::fs::create_dir_all(run_dir).map_err(|e| DiffusionError::io(run_dir, e))?;
+    let checkpoint_path = run_dir.join("checkpoint.safetensors");
+    let log_path = run_dir.join("loss.csv");
+    // Training only sequences that hold a whole clip.
+    let data = TrainData {
+        train: data
+            .train
+            .iter()
+            .filter(|s| s.frames() >= config.training.clip_frames)
+            .cloned()
+            .collect(),
+        ..data.clone()
+    };
+    let mut trainer = if checkpoint_path.exists() {
+        let mut checkpoint = Checkpoint::load(&checkpoint_path)?;
+        // The run's length may be extended on resume; everything else comes from the checkpoint.
+        checkpoint.config.training.steps = config.training.steps;
+        let trainer = Trainer::resume(checkpoint, &data, device)?;
+        on_event(&TrainEvent::Resumed { step: trainer.step });
+        trainer
+    } else {
+        Trainer::new(config, &data, device)?
+    };
+    let mut log = read_log(&log_path, trainer.step)?;
+    if log.is_empty() {
+        log.push("step,train_loss,validation_loss,validation_loss_ema,seconds".into());
+    }
+    let tc = trainer.config.training.clone();
+    let started = Instant::now();
+    let mut window = (0.0, 0usize);
+    while trainer.step < tc.steps {
+        let loss = trainer.train_step(&data)?;
+        let step = trainer.step;
+        on_event(&TrainEvent::Step { step, loss });
+        window = (window.0 + loss, window.1 + 1);
+        let checkpoint_now = step % tc.checkpoint_every.max(1) == 0 || step == tc.steps;
+        if step % tc.log_every.max(1) == 0 || checkpoint_now {
+            let (val, val_ema) = if checkpoint_now {
+                let v = trainer.validation_loss(&data.validation, false)?;
+                let e = trainer.validation_loss(&data.validation, true)?;
+                on_event(&TrainEvent::Validation {
+                    step,
+                    loss: v,
+                    ema_loss: e,
+                });
+                (v, e)
+            } else {
+                (None, None)
+            };
+            let cell = |v: Option<f64>| v.map(|v| format!("{v:.6}")).unwrap_or_default();
+            log.push(format!(
+                "{step},{:.6},{},{},{:.1}",
+                window.0 / window.1.max(1) as f64,
+                cell(val),
+                cell(val_ema),
+                started.elapsed().as_secs_f64()
+            ));
+            window = (0.0, 0);
+        }
+        if checkpoint_now {
+            trainer.checkpoint().save(&checkpoint_path)?;
+            let text = log.join("\n") + "\n";
+            atomic_write(&log_path, |w| w.write_all(text.as_bytes()))?;
+            on_event(&TrainEvent::Checkpoint { step });
+        }
+    }
+    Ok(trainer)
+}
+
+/// The log's lines up to `step` (later ones belong to steps a resumed run will redo).
+fn read_log(path: &Path, step: usize) -> Result<Vec<String>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| DiffusionError::io(path, e))?;
+    Ok(text
+        .lines()
+        .enumerate()
+        .filter(|(i, line)| {
+            *i == 0
+                || line
+                    .split(',')
+                    .next()
+                    .and_then(|s| s.parse::<usize>().ok())
+                    .is_some_and(|s| s <= step)
+        })
+        .map(|(_, l)| l.to_string())
+        .collect())
+}
