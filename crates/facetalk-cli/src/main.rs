@@ -16,6 +16,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Speech + identity -> mesh sequence: features, diffusion sampling and meshing in one run.
+    Animate(commands::animate::Args),
     /// Encode speech with wav2vec 2.0 into one feature vector per animation frame.
     Features(commands::features::Args),
     /// Fit expression codes to point-cloud sequences (checkpointed per window, resumable).
@@ -24,6 +26,10 @@ enum Command {
     Query(commands::query::Args),
     /// Describe a head model file: variant, dimensions, parameter counts, cost.
     Info(commands::info::Args),
+    /// Train the diffusion model on expression sequences with their audio (resumable).
+    Train(commands::train::Args),
+    /// Sample expression-code sequences for speech with a trained diffusion model.
+    Sample(commands::sample::Args),
     /// Mesh an expression-code sequence, one file per frame (resumes where it stopped).
     Mesh(commands::mesh::Args),
     /// Mesh the zero level set of a signed-distance grid (.npy) with marching cubes.
@@ -43,11 +49,14 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Animate(args) => commands::animate::run(args),
         Command::Features(args) => commands::features::run(args),
         Command::Query(args) => commands::query::run(args),
         Command::Fit(args) => commands::fit::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::Isosurface(args) => commands::isosurface::run(args),
         Command::Mesh(args) => commands::mesh::run(args),
+        Command::Train(args) => commands::train::run(args),
+        Command::Sample(args) => commands::sample::run(args),
     }
 }

@@ -84,7 +84,8 @@ impl ModuleVisitor for Collect<'_> {
             Some(grads) => param.val().grad(grads),
         };
         if let Some(t) = value {
-            self.out.insert(self.path.join("."), HostTensor::from_tensor(t));
+            self.out
+                .insert(self.path.join("."), HostTensor::from_tensor(t));
         }
     }
 }
@@ -188,7 +189,10 @@ mod tests {
         // Assigned parameters still take part in autodiff, under the same names.
         let grads = yb.sum().backward();
         let g = named_grads(&b, &grads);
-        assert_eq!(g.keys().collect::<Vec<_>>(), names.keys().collect::<Vec<_>>());
+        assert_eq!(
+            g.keys().collect::<Vec<_>>(),
+            names.keys().collect::<Vec<_>>()
+        );
         assert_eq!(g["scale"].shape, [2]);
         assert!(g["layers.0.weight"].data.iter().any(|&v| v != 0.0));
     }
@@ -198,7 +202,10 @@ mod tests {
         let device = Device::flex();
         let mut names = named_params(&net(&device));
         names.remove("layers.1.bias");
-        names.insert("layers.0.weight".into(), HostTensor::new(vec![4, 3], vec![0.0; 12]));
+        names.insert(
+            "layers.0.weight".into(),
+            HostTensor::new(vec![4, 3], vec![0.0; 12]),
+        );
         names.insert("extra".into(), HostTensor::new(vec![1], vec![0.0]));
         let problems = assign_params(net(&device), &names).expect_err("mismatched");
         let text = problems.join("\n");

@@ -88,6 +88,7 @@ pub struct Checkpoint {
     pub adam_v: BTreeMap<String, HostTensor>,
     pub normalization: Normalization,
     pub head_model: Option<String>,
+    pub audio_encoder: Option<String>,
     pub fps: f64,
 }
 
@@ -96,9 +97,10 @@ const GROUPS: [&str; 4] = ["model.", "ema.", "adam.m.", "adam.v."];
 impl Checkpoint {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let mut named: Vec<(String, &HostTensor)> = Vec::new();
-        for (prefix, group) in GROUPS
-            .iter()
-            .zip([&self.weights, &self.ema, &self.adam_m, &self.adam_v])
+        for (prefix, group) in
+            GROUPS
+                .iter()
+                .zip([&self.weights, &self.ema, &self.adam_m, &self.adam_v])
         {
             named.extend(group.iter().map(|(k, v)| (format!("{prefix}{k}"), v)));
         }
@@ -121,13 +123,31 @@ impl Checkpoint {
         if let Some(m) = &self.head_model {
             metadata.insert("head_model".into(), m.clone());
         }
+        if let Some(m) = &self.audio_encoder {
+            metadata.insert("audio_encoder".into(), m.clone());
+        }
         write_safetensors(path, &refs, metadata)?;
         Ok(())
     }
 
+    /// What sampling needs: the EMA weights, normalisation and config (no optimiser state;
+    /// not resumable).
+    pub fn for_sampling(&self) -> Self {
+        Self {
+            weights: BTreeMap::new(),
+            adam_m: BTreeMap::new(),
+            adam_v: BTreeMap::new(),
+            ..self.clone()
+        }
+    }
+
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let file = TensorFile::open(path)?;
+        Self::from_file(&TensorFile::open(path)?)
+    }
+
+    /// Parses a checkpoint already read (from disk or embedded bytes).
+    pub fn from_file(file: &TensorFile) -> Result<Self> {
+        let path = file.path.as_path();
         let bad = |message: String| DiffusionError::Checkpoint {
             path: path.into(),
             message,
@@ -158,10 +178,7 @@ impl Checkpoint {
         let mut norm: BTreeMap<&str, Vec<f32>> = BTreeMap::new();
         for (key, t) in &file.tensors {
             if let Some(which) = key.strip_prefix("normalization.") {
-                norm.insert(
-                    if which == "mean" { "mean" } else { "std" },
-                    t.data.clone(),
-                );
+                norm.insert(if which == "mean" { "mean" } else { "std" }, t.data.clone());
                 continue;
             }
             let Some((g, rest)) = GROUPS
@@ -194,6 +211,7 @@ impl Checkpoint {
             adam_v,
             normalization: Normalization { mean, std },
             head_model: file.metadata.get("head_model").cloned(),
+            audio_encoder: file.metadata.get("audio_encoder").cloned(),
             fps,
         })
     }
@@ -207,6 +225,7 @@ pub struct DiffusionModel {
     pub schedule: CosineSchedule,
     pub normalization: Normalization,
     pub head_model: Option<String>,
+    pub audio_encoder: Option<String>,
     pub fps: f64,
     pub step: usize,
 }
@@ -214,8 +233,12 @@ pub struct DiffusionModel {
 impl DiffusionModel {
     /// Loads a checkpoint for sampling, with its EMA weights (or the raw ones if it has none).
     pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<Self> {
-        let path = path.as_ref();
-        let checkpoint = Checkpoint::load(path)?;
+        Self::from_file(&TensorFile::open(path)?, device)
+    }
+
+    pub fn from_file(file: &TensorFile, device: &Device) -> Result<Self> {
+        let path = file.path.as_path();
+        let checkpoint = Checkpoint::from_file(file)?;
         Self::from_checkpoint(&checkpoint, device).map_err(|e| match e {
             DiffusionError::Weights { problems, .. } => DiffusionError::Weights {
                 path: path.into(),
@@ -244,6 +267,7 @@ impl DiffusionModel {
             denoiser,
             normalization: checkpoint.normalization.clone(),
             head_model: checkpoint.head_model.clone(),
+            audio_encoder: checkpoint.audio_encoder.clone(),
             fps: checkpoint.fps,
             step: checkpoint.step,
             config,

@@ -185,3 +185,25 @@ pub struct DiffusionConfig {
     pub training: TrainConfig,
     pub sampling: SampleConfig,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_config_is_the_default() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/diffusion.toml");
+        let config: DiffusionConfig = facetalk_core::load_toml(path).unwrap();
+        assert_eq!(config, DiffusionConfig::default());
+    }
+
+    #[test]
+    fn the_demo_config_parses() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../configs/demo-diffusion.toml"
+        );
+        let config: DiffusionConfig = facetalk_core::load_toml(path).unwrap();
+        assert_eq!(config.model.expression_dim, 16);
+    }
+}

@@ -53,7 +53,13 @@ impl Manifest {
                 message: e.to_string(),
             })?;
         let base = path.parent().unwrap_or(Path::new(""));
-        let resolve = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+        let resolve = |p: &Path| {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            }
+        };
         for (i, e) in manifest.sequences.iter_mut().enumerate() {
             if e.audio.is_some() == e.features.is_some() {
                 return Err(DiffusionError::Manifest {
@@ -102,16 +108,16 @@ pub struct TrainData {
     /// The head model the codes were fitted with (metadata `model` of the code files).
     pub head_model: Option<String>,
     pub fps: Option<f64>,
+    /// The audio encoder the features came from (so sampling can use the same one).
+    pub audio_encoder: Option<String>,
 }
 
 /// Reads tensor `key` [N, dim] of a safetensors file, naming the file in errors.
 pub fn read_matrix(path: &Path, key: &str) -> Result<(HostTensor, TensorFile)> {
     let file = TensorFile::open(path)?;
-    let t = file
-        .tensors
-        .get(key)
-        .cloned()
-        .ok_or_else(|| DiffusionError::Features(format!("{}: no tensor `{key}`", path.display())))?;
+    let t = file.tensors.get(key).cloned().ok_or_else(|| {
+        DiffusionError::Features(format!("{}: no tensor `{key}`", path.display()))
+    })?;
     if t.shape.len() != 2 || t.shape[0] == 0 {
         return Err(DiffusionError::Shape(format!(
             "{}: tensor `{key}` must be [frames, dim], found {:?}",
@@ -193,7 +199,9 @@ impl TrainData {
     pub fn check_dims(&self) -> Result<()> {
         let mut all = self.train.iter().chain(&self.validation);
         let Some(first) = all.next() else {
-            return Err(DiffusionError::NoData("the manifest lists no sequences".into()));
+            return Err(DiffusionError::NoData(
+                "the manifest lists no sequences".into(),
+            ));
         };
         let (dc, da) = (first.codes.shape[1], first.audio.shape[1]);
         for s in std::iter::once(first).chain(all) {
@@ -251,14 +259,24 @@ mod tests {
         .unwrap();
         let m = Manifest::load(&path).unwrap();
         assert_eq!(m.sequences[0].codes, dir.path().join("a.safetensors"));
-        assert_eq!(m.sequences[0].audio.as_deref(), Some(dir.path().join("a.wav").as_path()));
+        assert_eq!(
+            m.sequences[0].audio.as_deref(),
+            Some(dir.path().join("a.wav").as_path())
+        );
         assert_eq!(m.sequences[1].codes, PathBuf::from("/abs/b.safetensors"));
         assert!(m.sequences[1].validation);
 
         std::fs::write(&path, "[[sequence]]\ncodes = \"a.safetensors\"\n").unwrap();
         let err = Manifest::load(&path).unwrap_err().to_string();
-        assert!(err.contains("exactly one of `audio` and `features`"), "{err}");
-        std::fs::write(&path, "[[sequence]]\ncodes = \"a\"\naudio = \"b\"\nspeed = 2\n").unwrap();
+        assert!(
+            err.contains("exactly one of `audio` and `features`"),
+            "{err}"
+        );
+        std::fs::write(
+            &path,
+            "[[sequence]]\ncodes = \"a\"\naudio = \"b\"\nspeed = 2\n",
+        )
+        .unwrap();
         let err = Manifest::load(&path).unwrap_err().to_string();
         assert!(err.contains("data.toml") && err.contains("speed"), "{err}");
     }

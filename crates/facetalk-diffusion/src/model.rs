@@ -230,7 +230,10 @@ impl DenoiserConfig {
             ));
         }
         if !(0.0..1.0).contains(&self.dropout) {
-            return Err(format!("model.dropout must be in [0, 1), got {}", self.dropout));
+            return Err(format!(
+                "model.dropout must be in [0, 1), got {}",
+                self.dropout
+            ));
         }
         Ok(())
     }
@@ -277,10 +280,13 @@ impl Denoiser {
             )));
         }
         let device = x_t.device();
-        let temb = self.time_mlp_2.forward(silu(
-            self.time_mlp_1
-                .forward(timestep_embedding(t, self.d_model, &device)),
-        ));
+        let temb = self
+            .time_mlp_2
+            .forward(silu(self.time_mlp_1.forward(timestep_embedding(
+                t,
+                self.d_model,
+                &device,
+            ))));
         let bias = self_attention_bias(frames, self.n_heads, self.alibi_period, &device);
         let mut h = self.expression_in.forward(x_t);
         for (block, cross) in self.blocks.iter().zip(&context.per_block) {
@@ -400,10 +406,7 @@ mod tests {
             .into_data()
             .try_to_vec()
             .unwrap();
-        let alignment: Vec<bool> = alignment_mask(n, &device)
-            .into_data()
-            .try_to_vec()
-            .unwrap();
+        let alignment: Vec<bool> = alignment_mask(n, &device).into_data().try_to_vec().unwrap();
         for i in 0..n {
             for j in 0..n {
                 // Frame i may attend to j exactly when j <= i (Eq. 6) / j == i (Eq. 7).
@@ -457,7 +460,11 @@ mod tests {
         let full = output.forward(merge_heads(context));
         let shortcut = AlignedCrossAttention { value, output }.forward(audio);
         let (a, s) = (values(full), values(shortcut));
-        let max = a.iter().zip(&s).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        let max = a
+            .iter()
+            .zip(&s)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
         assert!(max < 1e-6, "max difference {max}");
     }
 
@@ -498,7 +505,11 @@ mod tests {
         let err = model
             .denoise(Tensor::zeros([1, 47, 6], &device), &[3], &ctx)
             .unwrap_err();
-        assert!(err.to_string().contains("one audio frame per expression frame"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("one audio frame per expression frame"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -176,7 +176,11 @@ impl<'a> GuidedDenoiser<'a> {
         let mut weight_sum = vec![0.0f32; n];
         for group in &self.groups {
             let len = group.windows[0].0.len;
-            let copies = if matches!(self.passes, Passes::Both(_)) { 2 } else { 1 };
+            let copies = if matches!(self.passes, Passes::Both(_)) {
+                2
+            } else {
+                1
+            };
             let mut rows = Vec::with_capacity(copies * group.windows.len() * k * len * d);
             for _ in 0..copies {
                 for (w, _) in &group.windows {
@@ -187,10 +191,9 @@ impl<'a> GuidedDenoiser<'a> {
                 }
             }
             let batch = rows.len() / (len * d);
-            let input = Tensor::<3>::from_data(TensorData::new(rows, [batch, len, d]), &self.device);
-            let out = self
-                .model
-                .denoise(input, &vec![t; batch], &group.context)?;
+            let input =
+                Tensor::<3>::from_data(TensorData::new(rows, [batch, len, d]), &self.device);
+            let out = self.model.denoise(input, &vec![t; batch], &group.context)?;
             let out = HostTensor::from_tensor(out).data;
             let half = batch / copies * len * d;
             for (wi, (w, weights)) in group.windows.iter().enumerate() {

@@ -118,7 +118,11 @@ mod tests {
             (999, 0.999, 2.42876690703e-9),
         ];
         for (t, beta, abar) in reference {
-            assert!(rel(s.betas[t], beta) <= 1e-6, "beta_{t} {} vs {beta}", s.betas[t]);
+            assert!(
+                rel(s.betas[t], beta) <= 1e-6,
+                "beta_{t} {} vs {beta}",
+                s.betas[t]
+            );
             assert!(
                 rel(s.alphas_cumprod[t], abar) <= 1e-6,
                 "abar_{t} {} vs {abar}",

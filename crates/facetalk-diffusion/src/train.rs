@@ -12,7 +12,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params};
+use facetalk_core::{
+    HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params,
+};
 use rayon::prelude::*;
 
 use crate::checkpoint::{Checkpoint, Normalization};
@@ -53,6 +55,7 @@ pub struct Trainer {
     pub normalization: Normalization,
     schedule: CosineSchedule,
     head_model: Option<String>,
+    audio_encoder: Option<String>,
     fps: f64,
 }
 
@@ -66,7 +69,12 @@ impl Trainer {
         let weights = named_params(&model);
         let zeros = |w: &BTreeMap<String, HostTensor>| {
             w.iter()
-                .map(|(k, v)| (k.clone(), HostTensor::new(v.shape.clone(), vec![0.0; v.data.len()])))
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        HostTensor::new(v.shape.clone(), vec![0.0; v.data.len()]),
+                    )
+                })
                 .collect()
         };
         Ok(Self {
@@ -80,6 +88,7 @@ impl Trainer {
             normalization: Normalization::fit(data.train.iter().map(|s| &s.codes)),
             schedule: CosineSchedule::new(&config.schedule),
             head_model: data.head_model.clone(),
+            audio_encoder: data.audio_encoder.clone(),
             fps: data.fps.unwrap_or(24.0),
             config,
         })
@@ -88,6 +97,13 @@ impl Trainer {
     /// Continues from a checkpoint: weights, EMA, Adam state, normalisation and step.
     pub fn resume(checkpoint: Checkpoint, data: &TrainData, device: &Device) -> Result<Self> {
         validate(&checkpoint.config, data)?;
+        if checkpoint.weights.is_empty() {
+            return Err(DiffusionError::Config(
+                "a sampling-only file (model.safetensors) cannot resume training; use the run's \
+                 checkpoint.safetensors"
+                    .into(),
+            ));
+        }
         let model = assign_params(checkpoint.config.model.init(device), &checkpoint.weights)
             .map_err(|problems| DiffusionError::Weights {
                 path: "<checkpoint>".into(),
@@ -99,11 +115,15 @@ impl Trainer {
             ("adam.v", &checkpoint.adam_v),
         ] {
             if group.len() != checkpoint.weights.len()
-                || group.iter().any(|(k, v)| checkpoint.weights.get(k).map(|w| &w.shape) != Some(&v.shape))
+                || group
+                    .iter()
+                    .any(|(k, v)| checkpoint.weights.get(k).map(|w| &w.shape) != Some(&v.shape))
             {
                 return Err(DiffusionError::Weights {
                     path: "<checkpoint>".into(),
-                    problems: vec![format!("  {name}.*: does not match the weights' names and shapes")],
+                    problems: vec![format!(
+                        "  {name}.*: does not match the weights' names and shapes"
+                    )],
                 });
             }
         }
@@ -118,6 +138,7 @@ impl Trainer {
             adam_v: checkpoint.adam_v,
             normalization: checkpoint.normalization,
             head_model: checkpoint.head_model,
+            audio_encoder: checkpoint.audio_encoder,
             fps: checkpoint.fps,
             config: checkpoint.config,
         })
@@ -133,6 +154,7 @@ impl Trainer {
             adam_v: self.adam_v.clone(),
             normalization: self.normalization.clone(),
             head_model: self.head_model.clone(),
+            audio_encoder: self.audio_encoder.clone(),
             fps: self.fps,
         }
     }
@@ -173,8 +195,12 @@ impl Trainer {
             self.normalization.normalize(&mut clip);
             let t = (rng.uniform() * self.schedule.timesteps() as f64) as usize;
             let eps = rng.normal_vec(len * d, 1.0);
-            self.schedule
-                .noise(&clip, &eps, t, &mut batch.x_t[b * len * d..(b + 1) * len * d]);
+            self.schedule.noise(
+                &clip,
+                &eps,
+                t,
+                &mut batch.x_t[b * len * d..(b + 1) * len * d],
+            );
             batch.x0.extend_from_slice(&clip);
             batch
                 .audio
@@ -194,7 +220,8 @@ impl Trainer {
             self.config.model.audio_dim,
         );
         let shape = |w| [batch.batch, len, w];
-        let tensor = |v: &Vec<f32>, w| Tensor::<3>::from_data(TensorData::new(v.clone(), shape(w)), device);
+        let tensor =
+            |v: &Vec<f32>, w| Tensor::<3>::from_data(TensorData::new(v.clone(), shape(w)), device);
         let context = model.audio_context(tensor(&batch.audio, a), &batch.keep);
         let x0_hat = model.denoise(tensor(&batch.x_t, d), &batch.t, &context)?;
         Ok((x0_hat - tensor(&batch.x0, d)).powf_scalar(2.0).mean())
@@ -234,7 +261,12 @@ impl Trainer {
         );
         let c1 = 1.0 - b1.powi(self.step as i32);
         let c2 = 1.0 - b2.powi(self.step as i32);
-        let mut work: Vec<(&mut HostTensor, &mut HostTensor, &mut HostTensor, &HostTensor)> = self
+        let mut work: Vec<(
+            &mut HostTensor,
+            &mut HostTensor,
+            &mut HostTensor,
+            &HostTensor,
+        )> = self
             .weights
             .iter_mut()
             .zip(self.adam_m.values_mut().zip(self.adam_v.values_mut()))
@@ -255,14 +287,12 @@ impl Trainer {
     fn ema_update(&mut self) {
         let s = self.step as f64;
         let decay = self.config.training.ema_decay.min((1.0 + s) / (10.0 + s)) as f32;
-        self.ema
-            .par_iter_mut()
-            .for_each(|(name, e)| {
-                let w = &self.weights[name];
-                for (ei, &wi) in e.data.iter_mut().zip(&w.data) {
-                    *ei = decay * *ei + (1.0 - decay) * wi;
-                }
-            });
+        self.ema.par_iter_mut().for_each(|(name, e)| {
+            let w = &self.weights[name];
+            for (ei, &wi) in e.data.iter_mut().zip(&w.data) {
+                *ei = decay * *ei + (1.0 - decay) * wi;
+            }
+        });
     }
 
     /// Validation loss on held-out sequences: fixed clips, timesteps and noise (the same at
@@ -295,14 +325,22 @@ impl Trainer {
             };
             let a = s.audio.shape[1];
             for c in 0..clips {
-                let start = if clips == 1 { 0 } else { (s.frames() - len) * c / (clips - 1) };
+                let start = if clips == 1 {
+                    0
+                } else {
+                    (s.frames() - len) * c / (clips - 1)
+                };
                 let mut clip = s.codes.data[start * d..(start + len) * d].to_vec();
                 self.normalization.normalize(&mut clip);
                 // Timesteps spread evenly over the schedule, so the loss covers every noise level.
                 let t = (c * self.schedule.timesteps() + self.schedule.timesteps() / 2) / clips;
                 let eps = rng.normal_vec(len * d, 1.0);
-                self.schedule
-                    .noise(&clip, &eps, t, &mut batch.x_t[c * len * d..(c + 1) * len * d]);
+                self.schedule.noise(
+                    &clip,
+                    &eps,
+                    t,
+                    &mut batch.x_t[c * len * d..(c + 1) * len * d],
+                );
                 batch.x0.extend_from_slice(&clip);
                 batch
                     .audio
@@ -360,16 +398,28 @@ fn validate(config: &DiffusionConfig, data: &TrainData) -> Result<()> {
 /// What [`train_run`] reports as it goes.
 #[derive(Debug, Clone)]
 pub enum TrainEvent {
-    Resumed { step: usize },
-    Step { step: usize, loss: f64 },
-    Validation { step: usize, loss: Option<f64>, ema_loss: Option<f64> },
-    Checkpoint { step: usize },
+    Resumed {
+        step: usize,
+    },
+    Step {
+        step: usize,
+        loss: f64,
+    },
+    Validation {
+        step: usize,
+        loss: Option<f64>,
+        ema_loss: Option<f64>,
+    },
+    Checkpoint {
+        step: usize,
+    },
 }
 
 /// Trains into `run_dir` up to `config.training.steps`, resuming from
 /// `run_dir/checkpoint.safetensors` when it exists. Writes a checkpoint every
-/// `checkpoint_every` steps and at the end, and `loss.csv` (step, train loss averaged over
-/// `log_every` steps, validation losses, seconds).
+/// `checkpoint_every` steps and at the end, `loss.csv` (step, train loss averaged over
+/// `log_every` steps, validation losses, seconds), and at the end `model.safetensors`, the
+/// sampling-only file (EMA weights, normalisation, config).
 pub fn train_run(
     run_dir: &Path,
     config: DiffusionConfig,
@@ -443,6 +493,10 @@ pub fn train_run(
             on_event(&TrainEvent::Checkpoint { step });
         }
     }
+    trainer
+        .checkpoint()
+        .for_sampling()
+        .save(run_dir.join("model.safetensors"))?;
     Ok(trainer)
 }
 

@@ -107,6 +107,7 @@ fn dataset() -> TrainData {
         validation,
         head_model: None,
         fps: Some(24.0),
+        audio_encoder: None,
     }
 }
 
@@ -280,7 +281,11 @@ fn learns_audio_driven_motion_and_keeps_independent_motion_diverse() {
         dpm.pulse_diversity,
     );
     assert!(end_loss < 0.3 * start_loss, "{start_loss} -> {end_loss}");
-    assert!(ddpm.correlation >= 0.8, "DDPM correlation {}", ddpm.correlation);
+    assert!(
+        ddpm.correlation >= 0.8,
+        "DDPM correlation {}",
+        ddpm.correlation
+    );
     for (name, s) in [
         ("DDIM-50", &ddim),
         ("DPM-Solver++-20", &dpm),

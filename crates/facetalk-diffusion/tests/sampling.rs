@@ -50,6 +50,7 @@ fn data() -> TrainData {
         validation: vec![random_sequence(&mut rng, 30, "v")],
         head_model: Some("test head model".into()),
         fps: Some(24.0),
+        audio_encoder: None,
     }
 }
 
@@ -151,7 +152,10 @@ fn guidance_zero_ignores_audio_and_one_is_the_conditional_model() {
         .zip(c.iter().zip(&u))
         .map(|(g, (c, u))| (g - (u + 2.5 * (c - u))).abs())
         .fold(0.0f32, f32::max);
-    assert!(max < 1e-5, "batched guidance differs from separate passes by {max}");
+    assert!(
+        max < 1e-5,
+        "batched guidance differs from separate passes by {max}"
+    );
 }
 
 #[test]
@@ -260,10 +264,19 @@ fn bad_inputs_are_clear_errors() {
     let m = model();
     let wrong = HostTensor::new(vec![10, 5], vec![0.0; 50]);
     let err = m
-        .sample(&wrong, 1, &SampleConfig::default(), &Device::flex(), &mut |_, _| {})
+        .sample(
+            &wrong,
+            1,
+            &SampleConfig::default(),
+            &Device::flex(),
+            &mut |_, _| {},
+        )
         .unwrap_err()
         .to_string();
-    assert!(err.contains("[10, 5]") && err.contains("[frames, 3]"), "{err}");
+    assert!(
+        err.contains("[10, 5]") && err.contains("[frames, 3]"),
+        "{err}"
+    );
 
     let mut config = small();
     config.model.expression_dim = 7;

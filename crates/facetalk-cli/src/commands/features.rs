@@ -4,12 +4,11 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
-use facetalk_audio::{AudioConfig, FrameRate, Wav2Vec2, load_wav_16k};
+use anyhow::Result;
+use facetalk_audio::{AudioConfig, FrameRate};
 use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use crate::demo;
+use super::audio::Encoder;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -71,58 +70,25 @@ fn settings(args: &Args) -> Result<AudioConfig> {
 pub fn run(args: Args) -> Result<()> {
     let config = settings(&args)?;
     let device = args.device.device();
-    let (encoder, model_name) = match &args.wav2vec2 {
-        Some(dir) => (
-            Wav2Vec2::load(dir, &device)
-                .with_context(|| format!("loading wav2vec 2.0 from {}", dir.display()))?,
-            dir.display().to_string(),
-        ),
-        None => {
-            tracing::warn!("no --wav2vec2 given: using the {}", demo::WAV2VEC2_NAME);
-            (demo::wav2vec2(&device)?, demo::WAV2VEC2_NAME.to_string())
-        }
-    };
-    let wav = load_wav_16k(&args.input)?;
+    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
     let rate = match (args.native, args.frames) {
         (true, _) => FrameRate::Native,
         (false, Some(n)) => FrameRate::Frames(n),
         (false, None) => FrameRate::Fps(config.fps),
     };
-    tracing::info!(
-        input = %args.input.display(),
-        seconds = format!("{:.2}", wav.duration_s()),
-        "encoding"
-    );
     let started = Instant::now();
-    let bar = ProgressBar::hidden();
-    let features = encoder
-        .encode_reporting(&wav, rate, &config.window, &mut |done, total| {
-            // Only long clips get a bar; a short one is done before it would draw.
-            if total > 2 && bar.is_hidden() {
-                bar.set_draw_target(ProgressDrawTarget::stderr());
-                bar.set_style(
-                    ProgressStyle::with_template(
-                        "encoding [{bar:40}] {pos}/{len} chunks, {elapsed} (eta {eta})",
-                    )
-                    .expect("valid template"),
-                );
-            }
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        })
-        .with_context(|| format!("encoding {}", args.input.display()))?;
-    bar.finish_and_clear();
+    let (features, duration_s) = encoder.encode(&args.input, rate, &config.window)?;
     let n = features.shape[0];
     let fps = match rate {
-        FrameRate::Native => encoder.config.native_fps(),
+        FrameRate::Native => encoder.model.config.native_fps(),
         FrameRate::Fps(f) => f,
-        FrameRate::Frames(n) => n as f64 / wav.duration_s(),
+        FrameRate::Frames(n) => n as f64 / duration_s,
     };
     let metadata = BTreeMap::from([
         ("fps".into(), format!("{fps}")),
         ("frames".into(), n.to_string()),
         ("source".into(), args.input.display().to_string()),
-        ("model".into(), model_name),
+        ("model".into(), encoder.name.clone()),
         ("hidden_size".into(), features.shape[1].to_string()),
         (
             "producer".into(),

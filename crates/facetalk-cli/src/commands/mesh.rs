@@ -1,12 +1,12 @@
 //! `facetalk mesh`: an expression-code sequence to one mesh per frame.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
-use facetalk_core::{CodeKind, DeviceChoice, TensorFile, load_toml};
+use facetalk_core::{CodeKind, DeviceChoice, HostTensor, TensorFile, load_toml};
 use facetalk_mesh::{HeadMeshConfig, HeadMesher};
-use facetalk_nphm::HeadModel;
+use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::isosurface::write_mesh;
@@ -54,7 +54,7 @@ pub fn run(args: Args) -> Result<()> {
         .tensors
         .get("expression")
         .with_context(|| format!("{}: no tensor `expression`", args.codes.display()))?;
-    let [frames, d] = codes.shape[..] else {
+    let [_, d] = codes.shape[..] else {
         bail!(
             "{}: `expression` must be [N, d_exp], found {:?}",
             args.codes.display(),
@@ -69,20 +69,40 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
-    std::fs::create_dir_all(&args.output)
-        .with_context(|| format!("creating {}", args.output.display()))?;
-    let mut mesher = HeadMesher::new(&model, identity, config, &device)?;
+    let ext = if args.ply { "ply" } else { "obj" };
+    mesh_frames(&model, identity, codes, config, &args.output, ext, &device)?;
+    Ok(())
+}
+
+/// Meshes every frame of `codes` [N, d_exp] into `out/frame_00000.EXT`, ...; frames already
+/// written are skipped, so an interrupted run resumes.
+pub fn mesh_frames(
+    model: &NphmModel,
+    identity: IdentityState,
+    codes: &HostTensor,
+    config: HeadMeshConfig,
+    out: &Path,
+    ext: &str,
+    device: &Device,
+) -> Result<()> {
+    let [frames, d] = codes.shape[..] else {
+        bail!(
+            "expression codes must be [N, d_exp], found {:?}",
+            codes.shape
+        );
+    };
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut mesher = HeadMesher::new(model, identity, config, device)?;
     if let Some(s) = mesher.smoothing() {
         tracing::info!(center = ?s.center, sigma = ?s.sigma, "facial smoothing");
     }
-    let ext = if args.ply { "ply" } else { "obj" };
     let bar = ProgressBar::new(frames as u64).with_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames, {elapsed} (eta {eta})")
             .expect("valid template"),
     );
     bar.set_message("meshing");
     for f in 0..frames {
-        let path = args.output.join(format!("frame_{f:05}.{ext}"));
+        let path = out.join(format!("frame_{f:05}.{ext}"));
         if path.exists() {
             tracing::debug!(frame = f, "already written, skipped");
             bar.inc(1);
@@ -90,7 +110,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         let code = Tensor::<1>::from_data(
             TensorData::new(codes.data[f * d..(f + 1) * d].to_vec(), [d]),
-            &device,
+            device,
         );
         let (mesh, stats) = mesher.frame(code).with_context(|| format!("frame {f}"))?;
         write_mesh(&mesh, &path)?;
@@ -103,6 +123,6 @@ pub fn run(args: Args) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    tracing::info!(frames, output = %args.output.display(), "meshes written");
+    tracing::info!(frames, output = %out.display(), "meshes written");
     Ok(())
 }

@@ -7,12 +7,16 @@ use burn::prelude::*;
 use facetalk_core::{CodeKind, read_code};
 use facetalk_nphm::{HeadModel, NphmModel};
 
+pub mod animate;
+pub mod audio;
 pub mod features;
 pub mod fit;
 pub mod info;
 pub mod isosurface;
 pub mod mesh;
 pub mod query;
+pub mod sample;
+pub mod train;
 
 /// Loads a head model file, naming it in the error.
 fn load_head_model(path: &Path, device: &Device) -> Result<NphmModel> {

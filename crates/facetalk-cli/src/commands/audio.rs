@@ -1,0 +1,73 @@
+//! Speech to frame-aligned wav2vec 2.0 features, shared by `features`, `train`, `sample` and
+//! `animate`.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use burn::prelude::Device;
+use facetalk_audio::{FrameRate, Wav2Vec2, WindowConfig, load_wav_16k};
+use facetalk_core::HostTensor;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::demo;
+
+/// An encoder and the name recorded in the files it helps write.
+pub struct Encoder {
+    pub model: Wav2Vec2,
+    pub name: String,
+}
+
+impl Encoder {
+    /// The wav2vec 2.0 folder given, or the bundled demo encoder.
+    pub fn load(dir: Option<&Path>, device: &Device) -> Result<Self> {
+        Ok(match dir {
+            Some(dir) => Self {
+                model: Wav2Vec2::load(dir, device)
+                    .with_context(|| format!("loading wav2vec 2.0 from {}", dir.display()))?,
+                name: dir.display().to_string(),
+            },
+            None => {
+                tracing::warn!("no --wav2vec2 given: using the {}", demo::WAV2VEC2_NAME);
+                Self {
+                    model: demo::wav2vec2(device)?,
+                    name: demo::WAV2VEC2_NAME.to_string(),
+                }
+            }
+        })
+    }
+
+    /// Features [N, hidden] of a WAV file at `rate`, with a progress bar for long clips.
+    pub fn encode(
+        &self,
+        wav_path: &Path,
+        rate: FrameRate,
+        window: &WindowConfig,
+    ) -> Result<(HostTensor, f64)> {
+        let wav = load_wav_16k(wav_path)?;
+        tracing::info!(
+            input = %wav_path.display(),
+            seconds = format!("{:.2}", wav.duration_s()),
+            "encoding"
+        );
+        let bar = ProgressBar::hidden();
+        let features = self
+            .model
+            .encode_reporting(&wav, rate, window, &mut |done, total| {
+                // Only long clips get a bar; a short one is done before it would draw.
+                if total > 2 && bar.is_hidden() {
+                    bar.set_draw_target(ProgressDrawTarget::stderr());
+                    bar.set_style(
+                        ProgressStyle::with_template(
+                            "encoding [{bar:40}] {pos}/{len} chunks, {elapsed} (eta {eta})",
+                        )
+                        .expect("valid template"),
+                    );
+                }
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })
+            .with_context(|| format!("encoding {}", wav_path.display()))?;
+        bar.finish_and_clear();
+        Ok((features, wav.duration_s()))
+    }
+}

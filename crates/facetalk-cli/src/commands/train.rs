@@ -1,0 +1,148 @@
+//! `facetalk train`: the diffusion model from a manifest of (expression codes, audio) sequences.
+
+use std::collections::hash_map::DefaultHasher;
+use std::hash::{Hash, Hasher};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use facetalk_audio::{FrameRate, WindowConfig};
+use facetalk_core::{
+    DeviceChoice, HostTensor, TensorFile, atomic_write, load_toml, write_safetensors,
+};
+use facetalk_diffusion::{
+    DiffusionConfig, DiffusionError, Manifest, TrainData, TrainEvent, train_run,
+};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use super::audio::Encoder;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Manifest (TOML) listing the sequences: `[[sequence]] codes = ..., audio = ... | features
+    /// = ..., validation = true|false`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Diffusion settings (TOML, see configs/diffusion.toml) [default: the paper's].
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run folder: checkpoint.safetensors, loss.csv, config.toml, features/ (cache). A run
+    /// folder with a checkpoint resumes where it stopped.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Train until this many steps in all [config: training.steps].
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// wav2vec 2.0 folder for manifest entries given as audio [default: the bundled demo].
+    #[arg(long)]
+    pub wav2vec2: Option<PathBuf>,
+    #[arg(long, default_value = "flex")]
+    pub device: DeviceChoice,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut config: DiffusionConfig = match &args.config {
+        Some(path) => load_toml(path)?,
+        None => DiffusionConfig::default(),
+    };
+    if let Some(steps) = args.steps {
+        config.training.steps = steps;
+    }
+    let device = args.device.device();
+    let manifest = Manifest::load(&args.data)?;
+    let cache = args.output.join("features");
+    std::fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
+    let needs_audio = manifest.sequences.iter().any(|e| e.audio.is_some());
+    let encoder = needs_audio
+        .then(|| Encoder::load(args.wav2vec2.as_deref(), &device))
+        .transpose()?;
+    let mut features = |wav: &Path, frames: usize| -> facetalk_diffusion::Result<HostTensor> {
+        let encoder = encoder
+            .as_ref()
+            .expect("loaded when the manifest has audio");
+        cached_features(encoder, wav, frames, &cache)
+            .map_err(|e| DiffusionError::Features(format!("{e:#}")))
+    };
+    let mut data = TrainData::load(
+        &manifest,
+        config.training.validation_fraction,
+        &mut features,
+    )
+    .with_context(|| format!("reading the sequences of {}", args.data.display()))?;
+    data.audio_encoder = encoder.as_ref().map(|e| e.name.clone());
+    tracing::info!(
+        train = data.train.len(),
+        validation = data.validation.len(),
+        frames = data.train.iter().map(|s| s.frames()).sum::<usize>(),
+        "training data"
+    );
+    let text = toml::to_string(&config).context("serialising the config")?;
+    atomic_write(args.output.join("config.toml"), |w| {
+        std::io::Write::write_all(w, text.as_bytes())
+    })?;
+
+    let bar = ProgressBar::new(config.training.steps as u64).with_style(
+        ProgressStyle::with_template(
+            "training [{bar:40}] {pos}/{len} steps, {msg} {elapsed} (eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    let trainer = train_run(&args.output, config, &data, &device.autodiff(), &mut |event| match event {
+        TrainEvent::Resumed { step } => {
+            bar.set_position(*step as u64);
+            tracing::info!(step, "resumed from the run's checkpoint");
+        }
+        TrainEvent::Step { step, loss } => {
+            bar.set_position(*step as u64);
+            bar.set_message(format!("loss {loss:.4}"));
+        }
+        TrainEvent::Validation { step, loss, ema_loss } => {
+            bar.suspend(|| tracing::info!(step, validation = ?loss, validation_ema = ?ema_loss, "validation loss"));
+        }
+        TrainEvent::Checkpoint { step } => tracing::debug!(step, "checkpoint written"),
+    })
+    .with_context(|| format!("training into {}", args.output.display()))?;
+    bar.finish_and_clear();
+    tracing::info!(
+        step = trainer.step,
+        checkpoint = %args.output.join("checkpoint.safetensors").display(),
+        "training finished"
+    );
+    Ok(())
+}
+
+/// Features of `wav` at exactly `frames` frames, from the run's cache when there.
+fn cached_features(
+    encoder: &Encoder,
+    wav: &Path,
+    frames: usize,
+    cache: &Path,
+) -> Result<HostTensor> {
+    let mut hasher = DefaultHasher::new();
+    (
+        wav.canonicalize().unwrap_or(wav.to_path_buf()),
+        frames,
+        &encoder.name,
+    )
+        .hash(&mut hasher);
+    let stem = wav
+        .file_stem()
+        .map_or("audio".into(), |s| s.to_string_lossy());
+    let path = cache.join(format!("{stem}-{:016x}.safetensors", hasher.finish()));
+    if path.exists()
+        && let Ok(file) = TensorFile::open(&path)
+        && let Some(t) = file.tensors.get("features")
+        && t.shape.first() == Some(&frames)
+    {
+        return Ok(t.clone());
+    }
+    let (features, _) = encoder.encode(wav, FrameRate::Frames(frames), &WindowConfig::default())?;
+    let metadata = [
+        ("source".to_string(), wav.display().to_string()),
+        ("model".into(), encoder.name.clone()),
+        ("frames".into(), frames.to_string()),
+    ]
+    .into_iter()
+    .collect();
+    write_safetensors(&path, &[("features", &features)], metadata)?;
+    Ok(features)
+}

@@ -1,0 +1,294 @@
+//! `facetalk train`, `sample` and `animate` through the binary.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use facetalk_core::{HostTensor, SeededRng, TensorFile, write_safetensors};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn facetalk(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args(args)
+        .output()
+        .expect("run facetalk")
+}
+
+fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "facetalk failed:\n{err}");
+    err
+}
+
+fn speech() -> String {
+    root().join("examples/speech.wav").display().to_string()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Two sequences with precomputed features, one with audio (encoded by the demo encoder).
+fn dataset(dir: &Path) -> PathBuf {
+    let mut rng = SeededRng::new(1);
+    let mut manifest = String::new();
+    for (i, frames) in [(0, 60usize), (1, 50)] {
+        let codes = dir.join(format!("seq{i}.codes.safetensors"));
+        let features = dir.join(format!("seq{i}.features.safetensors"));
+        let meta = BTreeMap::from([("model".to_string(), "test head".to_string())]);
+        write_safetensors(
+            &codes,
+            &[(
+                "expression",
+                &HostTensor::new(vec![frames, 4], rng.normal_vec(frames * 4, 0.3)),
+            )],
+            meta,
+        )
+        .unwrap();
+        write_safetensors(
+            &features,
+            &[(
+                "features",
+                &HostTensor::new(vec![frames, 64], rng.normal_vec(frames * 64, 1.0)),
+            )],
+            BTreeMap::new(),
+        )
+        .unwrap();
+        manifest += &format!(
+            "[[sequence]]\ncodes = \"seq{i}.codes.safetensors\"\nfeatures = \"seq{i}.features.safetensors\"\n"
+        );
+    }
+    // examples/speech.wav is 5 s: 120 frames at 24 fps.
+    write_safetensors(
+        &dir.join("speech.codes.safetensors"),
+        &[(
+            "expression",
+            &HostTensor::new(vec![120, 4], rng.normal_vec(480, 0.3)),
+        )],
+        BTreeMap::new(),
+    )
+    .unwrap();
+    manifest += &format!(
+        "[[sequence]]\ncodes = \"speech.codes.safetensors\"\naudio = \"{}\"\nvalidation = true\n",
+        speech()
+    );
+    let path = dir.join("data.toml");
+    std::fs::write(&path, manifest).unwrap();
+    path
+}
+
+fn config(dir: &Path) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    std::fs::write(
+        &path,
+        "[model]\nexpression_dim = 4\naudio_dim = 64\nd_model = 16\nn_layers = 1\nn_heads = 2\n\
+         d_ff = 32\n[training]\nclip_frames = 24\nbatch_size = 4\nsteps = 20\n\
+         checkpoint_every = 10\nlog_every = 5\n",
+    )
+    .unwrap();
+    path
+}
+
+#[test]
+fn trains_resumes_and_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, cfg, run) = (
+        dataset(dir.path()),
+        config(dir.path()),
+        dir.path().join("run"),
+    );
+    let train = |steps: &str| {
+        facetalk(&[
+            "train",
+            "--data",
+            s(&data),
+            "--config",
+            s(&cfg),
+            "-o",
+            s(&run),
+            "--steps",
+            steps,
+        ])
+    };
+    ok(&train("20"));
+    for f in [
+        "checkpoint.safetensors",
+        "model.safetensors",
+        "loss.csv",
+        "config.toml",
+    ] {
+        assert!(run.join(f).exists(), "{f}");
+    }
+    let cached: Vec<_> = std::fs::read_dir(run.join("features")).unwrap().collect();
+    assert_eq!(cached.len(), 1, "the audio entry's features are cached");
+    let log = ok(&train("30"));
+    assert!(log.contains("resumed"), "{log}");
+    let csv = std::fs::read_to_string(run.join("loss.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 30 / 5, "{csv}");
+    let checkpoint = TensorFile::open(run.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(checkpoint.metadata["step"], "30");
+    assert_eq!(checkpoint.metadata["head_model"], "test head");
+
+    // Sampling: K samples, reproducible with --seed, any length (here 120 frames).
+    let out = dir.path().join("codes.safetensors");
+    let model = run.join("model.safetensors");
+    let sample = |seed: &str| {
+        ok(&facetalk(&[
+            "sample",
+            &speech(),
+            "--model",
+            s(&model),
+            "-o",
+            s(&out),
+            "--samples",
+            "2",
+            "--sampler",
+            "dpm",
+            "--steps",
+            "10",
+            "--guidance",
+            "2",
+            "--seed",
+            seed,
+        ]));
+        ["codes.0.safetensors", "codes.1.safetensors"]
+            .map(|f| TensorFile::open(dir.path().join(f)).unwrap())
+    };
+    let [a0, a1] = sample("3");
+    assert_eq!(a0.tensors["expression"].shape, [120, 4]);
+    assert_eq!(a0.metadata["model"], "test head");
+    assert_eq!(a0.metadata["sampler"], "dpm");
+    assert_eq!(a0.metadata["seed"], "3");
+    assert_ne!(a0.tensors["expression"], a1.tensors["expression"]);
+    let [b0, _] = sample("3");
+    assert_eq!(a0.tensors["expression"], b0.tensors["expression"]);
+
+    // Precomputed features of the wrong width: a clear error, nothing written.
+    let bad = dir.path().join("bad.features.safetensors");
+    write_safetensors(
+        &bad,
+        &[("features", &HostTensor::new(vec![10, 7], vec![0.0; 70]))],
+        BTreeMap::new(),
+    )
+    .unwrap();
+    let o = facetalk(&[
+        "sample",
+        "--features",
+        s(&bad),
+        "--model",
+        s(&model),
+        "-o",
+        s(&dir.path().join("x.safetensors")),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("[10, 7]") && err.contains("[frames, 64]"),
+        "{err}"
+    );
+    assert!(!dir.path().join("x.safetensors").exists());
+
+    // A diffusion model for 4-d codes cannot drive the demo head model (16-d).
+    let o = facetalk(&[
+        "animate",
+        &speech(),
+        "--id",
+        s(&root().join("assets/demo/identity.bin")),
+        "--model",
+        s(&model),
+        "-o",
+        s(&dir.path().join("anim")),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("4-d expression codes") && err.contains("expects 16"),
+        "{err}"
+    );
+}
+
+/// A 16-bit mono WAV of a rising tone.
+fn write_tone(path: &Path, seconds: f64) {
+    let rate = 16_000u32;
+    let n = (seconds * rate as f64) as u32;
+    let mut bytes = Vec::new();
+    bytes.extend_from_slice(b"RIFF");
+    bytes.extend_from_slice(&(36 + 2 * n).to_le_bytes());
+    bytes.extend_from_slice(b"WAVEfmt ");
+    bytes.extend_from_slice(&16u32.to_le_bytes());
+    bytes.extend_from_slice(&1u16.to_le_bytes());
+    bytes.extend_from_slice(&1u16.to_le_bytes());
+    bytes.extend_from_slice(&rate.to_le_bytes());
+    bytes.extend_from_slice(&(2 * rate).to_le_bytes());
+    bytes.extend_from_slice(&2u16.to_le_bytes());
+    bytes.extend_from_slice(&16u16.to_le_bytes());
+    bytes.extend_from_slice(b"data");
+    bytes.extend_from_slice(&(2 * n).to_le_bytes());
+    for i in 0..n {
+        let t = i as f64 / rate as f64;
+        let v = (0.4 * (std::f64::consts::TAU * (200.0 + 300.0 * t) * t).sin() * 32767.0) as i16;
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("tone.wav");
+    write_tone(&wav, 1.0);
+    let out = dir.path().join("anim");
+    let id = root().join("assets/demo/identity.bin");
+    let run = || {
+        ok(&facetalk(&[
+            "animate",
+            s(&wav),
+            "--id",
+            s(&id),
+            "-o",
+            s(&out),
+            "--resolution",
+            "40",
+        ]))
+    };
+    run();
+    let codes = TensorFile::open(out.join("codes.safetensors")).unwrap();
+    assert_eq!(codes.tensors["expression"].shape, [24, 16]);
+    let read = |f: usize| {
+        let (models, _) = tobj::load_obj(
+            out.join(format!("frame_{f:05}.obj")),
+            &tobj::LoadOptions::default(),
+        )
+        .unwrap();
+        models.into_iter().next().unwrap().mesh
+    };
+    let (first, last) = (read(0), read(23));
+    assert!(!first.indices.is_empty());
+    // The forward demo head keeps one topology and moves its vertices with the codes.
+    assert_eq!(first.indices, last.indices);
+    assert_ne!(first.positions, last.positions);
+    assert!(out.join("frame_00023.obj").exists() && !out.join("frame_00024.obj").exists());
+
+    // Resume: a removed frame is rewritten from the kept codes, the others are left alone.
+    std::fs::remove_file(out.join("frame_00010.obj")).unwrap();
+    let before = std::fs::metadata(out.join("frame_00011.obj"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    run();
+    assert!(out.join("frame_00010.obj").exists());
+    assert_eq!(
+        std::fs::metadata(out.join("frame_00011.obj"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        before
+    );
+    assert_eq!(
+        TensorFile::open(out.join("codes.safetensors"))
+            .unwrap()
+            .tensors,
+        codes.tensors
+    );
+}
