@@ -63,7 +63,7 @@ fn dataset(dir: &Path) -> PathBuf {
     }
     // examples/speech.wav is 5 s: 120 frames at 24 fps.
     write_safetensors(
-        &dir.join("speech.codes.safetensors"),
+        dir.join("speech.codes.safetensors"),
         &[(
             "expression",
             &HostTensor::new(vec![120, 4], rng.normal_vec(480, 0.3)),

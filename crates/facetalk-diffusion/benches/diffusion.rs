@@ -47,7 +47,10 @@ fn main() {
     let mut rng = SeededRng::new(1);
     let sequence = |rng: &mut SeededRng, n: usize| Sequence {
         name: "random".into(),
-        codes: HostTensor::new(vec![n, m.expression_dim], rng.normal_vec(n * m.expression_dim, 0.3)),
+        codes: HostTensor::new(
+            vec![n, m.expression_dim],
+            rng.normal_vec(n * m.expression_dim, 0.3),
+        ),
         audio: HostTensor::new(vec![n, m.audio_dim], rng.normal_vec(n * m.audio_dim, 1.0)),
     };
     let data = TrainData {
@@ -103,7 +106,11 @@ fn main() {
             .sample(&audio, 1, &sampling, &Device::flex(), &mut |_, _| {})
             .unwrap();
         let elapsed = t.elapsed().as_secs_f64();
-        let calls = if sampler == SamplerKind::Ddpm { 1000 } else { steps };
+        let calls = if sampler == SamplerKind::Ddpm {
+            1000
+        } else {
+            steps
+        };
         let flop = calls as f64 * 2.0 * n as f64 * denoise_flop_per_frame(m, n);
         println!(
             "{:<22} {:7.3} s per second of audio ({n} frames in {elapsed:.2} s), {:.1} GFLOP/s",

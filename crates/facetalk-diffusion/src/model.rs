@@ -223,7 +223,7 @@ impl DenoiserConfig {
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(format!("model.{name} must be positive"));
         }
-        if self.d_model % self.n_heads != 0 || self.d_model % 2 != 0 {
+        if !self.d_model.is_multiple_of(self.n_heads) || !self.d_model.is_multiple_of(2) {
             return Err(format!(
                 "model.d_model ({}) must be even and divisible by model.n_heads ({})",
                 self.d_model, self.n_heads

@@ -311,7 +311,7 @@ impl Trainer {
         )
         .expect("same structure")
         .valid();
-        let mut rng = SeededRng::new(tc.seed ^ 0x5EED_0F_DA7A);
+        let mut rng = SeededRng::new(tc.seed ^ 0x005E_ED0F_DA7A);
         let clips = tc.validation_clips.max(1);
         let (mut total, mut count) = (0.0, 0usize);
         for s in usable {

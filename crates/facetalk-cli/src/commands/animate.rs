@@ -134,7 +134,7 @@ pub fn run(args: Args) -> Result<()> {
             &head,
             identity.clone(),
             c,
-            mesh_config.clone(),
+            mesh_config,
             folder,
             ext,
             &device,
