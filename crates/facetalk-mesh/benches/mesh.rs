@@ -36,6 +36,28 @@ fn head_like(p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
         .collect())
 }
 
+/// Grid points that are corners of a cell with corners of both signs.
+fn surface_corners(grid: &Grid, values: &[f32]) -> usize {
+    let r = grid.resolution;
+    let mut corner = vec![false; values.len()];
+    for i in 0..r - 1 {
+        for j in 0..r - 1 {
+            for k in 0..r - 1 {
+                let idx: Vec<usize> = (0..8)
+                    .map(|n| grid.index(i + (n & 1), j + (n >> 1 & 1), k + (n >> 2 & 1)))
+                    .collect();
+                let inside = idx.iter().filter(|&&x| values[x] < 0.0).count();
+                if inside > 0 && inside < 8 {
+                    for x in idx {
+                        corner[x] = true;
+                    }
+                }
+            }
+        }
+    }
+    corner.into_iter().filter(|&c| c).count()
+}
+
 fn main() {
     for resolution in [128, 256] {
         let grid = Grid {
@@ -66,6 +88,28 @@ fn main() {
             stats.grid_points as f64 / stats.evaluated as f64,
             mesh.faces.len()
         );
+        // No exact method can query fewer points than the corners of the cells the surface
+        // crosses (marching cubes reads all of them).
+        let floor = surface_corners(&grid, &dense);
+        let (_, tight) = evaluate_narrow_band(
+            &grid,
+            &NarrowBand {
+                safety: 1.0,
+                ..NarrowBand::default()
+            },
+            &mut |p| head_like(p),
+        )
+        .unwrap();
+        println!(
+            "  lower bound: {floor} corners of surface cells ({:.1}x fewer than dense); \
+             safety 1 (exact for true SDFs): {} queries ({:.1}x fewer)",
+            stats.grid_points as f64 / floor as f64,
+            tight.evaluated,
+            stats.grid_points as f64 / tight.evaluated as f64
+        );
+    }
+    if std::env::args().any(|a| a == "--analytic-only") {
+        return;
     }
 
     let dev = Device::flex();
