@@ -260,16 +260,13 @@ pub fn run_sampler(
             }
             Ok(x)
         }
-        SamplerKind::Ddim => {
-            let pairs = schedule.strided(config.steps);
-            let total = pairs.len();
-            for (done, &(t, next)) in pairs.iter().enumerate() {
-                let x0 = denoiser.x0(&x, t as usize)?;
-                progress(done + 1, total);
-                if next < 0 {
-                    return Ok(x0);
-                }
-                let (abar, abar_next) = (schedule.alpha_bar(t), schedule.alpha_bar(next));
+        SamplerKind::Ddim => strided(
+            denoiser,
+            schedule,
+            config.steps,
+            x,
+            progress,
+            |x, x0, abar, abar_next| {
                 let sigma = config.eta
                     * ((1.0 - abar / abar_next) * (1.0 - abar_next) / (1.0 - abar)).sqrt();
                 let c = (1.0 - abar_next - sigma * sigma).max(0.0).sqrt();
@@ -282,49 +279,65 @@ pub fn run_sampler(
                     }
                     *xi = v as f32;
                 }
-            }
-            Ok(x)
-        }
+            },
+        ),
         SamplerKind::Dpm => {
-            let pairs = schedule.strided(config.steps);
-            let total = pairs.len();
-            let lambda = |t: i64| {
-                let abar = schedule.alpha_bar(t);
-                0.5 * (abar / (1.0 - abar)).ln()
-            };
+            let lambda = |abar: f64| 0.5 * (abar / (1.0 - abar)).ln();
             let mut previous: Option<(Vec<f32>, f64)> = None;
-            for (done, &(t, next)) in pairs.iter().enumerate() {
-                let x0 = denoiser.x0(&x, t as usize)?;
-                progress(done + 1, total);
-                if next < 0 {
-                    return Ok(x0);
-                }
-                let (abar, abar_next) = (schedule.alpha_bar(t), schedule.alpha_bar(next));
-                let h = lambda(next) - lambda(t);
-                let ratio = ((1.0 - abar_next) / (1.0 - abar)).sqrt();
-                let gain = abar_next.sqrt() * (1.0 - (-h).exp());
-                match &previous {
-                    // First step: first order (DDIM with eta = 0).
-                    None => {
-                        for (xi, &d) in x.iter_mut().zip(&x0) {
-                            *xi = (ratio * *xi as f64 + gain * d as f64) as f32;
+            strided(
+                denoiser,
+                schedule,
+                config.steps,
+                x,
+                progress,
+                |x, x0, abar, abar_next| {
+                    let h = lambda(abar_next) - lambda(abar);
+                    let ratio = ((1.0 - abar_next) / (1.0 - abar)).sqrt();
+                    let gain = abar_next.sqrt() * (1.0 - (-h).exp());
+                    match &previous {
+                        // First step: first order (DDIM with eta = 0).
+                        None => {
+                            for (xi, &d) in x.iter_mut().zip(&x0) {
+                                *xi = (ratio * *xi as f64 + gain * d as f64) as f32;
+                            }
+                        }
+                        // Multistep second order: D = (1 + 1/2r) x0_i - (1/2r) x0_{i-1}.
+                        Some((x0_prev, h_prev)) => {
+                            let r = h_prev / h;
+                            let (c0, c1) = (1.0 + 0.5 / r, 0.5 / r);
+                            for ((xi, &d), &dp) in x.iter_mut().zip(&x0).zip(x0_prev) {
+                                let d2 = c0 * d as f64 - c1 * dp as f64;
+                                *xi = (ratio * *xi as f64 + gain * d2) as f32;
+                            }
                         }
                     }
-                    // Multistep second order: D = (1 + 1/2r) x0_i - (1/2r) x0_{i-1}.
-                    Some((x0_prev, h_prev)) => {
-                        let r = h_prev / h;
-                        let (c0, c1) = (1.0 + 0.5 / r, 0.5 / r);
-                        for ((xi, &d), &dp) in x.iter_mut().zip(&x0).zip(x0_prev) {
-                            let d2 = c0 * d as f64 - c1 * dp as f64;
-                            *xi = (ratio * *xi as f64 + gain * d2) as f32;
-                        }
-                    }
-                }
-                previous = Some((x0, h));
-            }
-            Ok(x)
+                    previous = Some((x0, h));
+                },
+            )
         }
     }
+}
+
+/// The loop of the few-step samplers: over `schedule.strided(steps)`, predict x0 at t, then
+/// `update(x, x0, abar_t, abar_next)`; the last pair steps to the clean data, i.e. x0 itself.
+fn strided(
+    denoiser: &GuidedDenoiser<'_>,
+    schedule: &CosineSchedule,
+    steps: usize,
+    mut x: Vec<f32>,
+    progress: &mut dyn FnMut(usize, usize),
+    mut update: impl FnMut(&mut [f32], Vec<f32>, f64, f64),
+) -> Result<Vec<f32>> {
+    let pairs = schedule.strided(steps);
+    for (done, &(t, next)) in pairs.iter().enumerate() {
+        let x0 = denoiser.x0(&x, t as usize)?;
+        progress(done + 1, pairs.len());
+        if next < 0 {
+            return Ok(x0);
+        }
+        update(&mut x, x0, schedule.alpha_bar(t), schedule.alpha_bar(next));
+    }
+    Ok(x)
 }
 
 #[cfg(test)]

@@ -34,6 +34,7 @@ fn step_rng(seed: u64, step: usize, stream: u64) -> SeededRng {
 }
 
 /// One batch: noisy clips, their clean targets, timesteps and which keep their audio.
+#[derive(Default)]
 struct Batch {
     x_t: Vec<f32>,
     x0: Vec<f32>,
@@ -162,53 +163,61 @@ impl Trainer {
     /// Random clips for step `self.step` (Eq. 3 forward process, Eq. 8 augmentation).
     fn batch(&self, sequences: &[Sequence]) -> Batch {
         let tc = &self.config.training;
-        let (len, d, a) = (
-            tc.clip_frames,
-            self.config.model.expression_dim,
-            self.config.model.audio_dim,
-        );
+        let (len, d) = (tc.clip_frames, self.config.model.expression_dim);
         let mut rng = step_rng(tc.seed, self.step, 1);
         // Clip starts are uniform over every valid position of every sequence.
         let positions: Vec<usize> = sequences.iter().map(|s| s.frames() + 1 - len).collect();
         let total: usize = positions.iter().sum();
-        let mut batch = Batch {
-            x_t: vec![0.0; tc.batch_size * len * d],
-            x0: Vec::with_capacity(tc.batch_size * len * d),
-            audio: Vec::with_capacity(tc.batch_size * len * a),
-            t: Vec::with_capacity(tc.batch_size),
-            keep: Vec::with_capacity(tc.batch_size),
-            batch: tc.batch_size,
-        };
-        for b in 0..tc.batch_size {
+        let mut batch = Batch::default();
+        for _ in 0..tc.batch_size {
             let mut pick = (rng.uniform() * total as f64) as usize % total;
             let mut s = 0;
             while pick >= positions[s] {
                 pick -= positions[s];
                 s += 1;
             }
-            let seq = &sequences[s];
             let r = (tc.augment_min + (tc.augment_max - tc.augment_min) * rng.uniform()) as f32;
-            let mut clip: Vec<f32> = seq.codes.data[pick * d..(pick + len) * d]
-                .iter()
-                .map(|v| v * r)
-                .collect();
-            self.normalization.normalize(&mut clip);
             let t = (rng.uniform() * self.schedule.timesteps() as f64) as usize;
             let eps = rng.normal_vec(len * d, 1.0);
-            self.schedule.noise(
-                &clip,
-                &eps,
-                t,
-                &mut batch.x_t[b * len * d..(b + 1) * len * d],
-            );
-            batch.x0.extend_from_slice(&clip);
-            batch
-                .audio
-                .extend_from_slice(&seq.audio.data[pick * a..(pick + len) * a]);
-            batch.t.push(t);
-            batch.keep.push(rng.uniform() >= tc.null_audio_probability);
+            let keep = rng.uniform() >= tc.null_audio_probability;
+            self.push_clip(&mut batch, &sequences[s], pick, r, t, &eps, keep);
         }
         batch
+    }
+
+    /// Appends the clip of `seq` starting at frame `start`: its codes scaled by `scale` and
+    /// normalised (the target x0), noised to timestep `t` with `eps` (x_t), and its audio.
+    #[allow(clippy::too_many_arguments)]
+    fn push_clip(
+        &self,
+        batch: &mut Batch,
+        seq: &Sequence,
+        start: usize,
+        scale: f32,
+        t: usize,
+        eps: &[f32],
+        keep: bool,
+    ) {
+        let (len, d, a) = (
+            self.config.training.clip_frames,
+            self.config.model.expression_dim,
+            self.config.model.audio_dim,
+        );
+        let mut clip: Vec<f32> = seq.codes.data[start * d..(start + len) * d]
+            .iter()
+            .map(|v| v * scale)
+            .collect();
+        self.normalization.normalize(&mut clip);
+        let mut noisy = vec![0.0; clip.len()];
+        self.schedule.noise(&clip, eps, t, &mut noisy);
+        batch.x_t.extend_from_slice(&noisy);
+        batch.x0.extend_from_slice(&clip);
+        batch
+            .audio
+            .extend_from_slice(&seq.audio.data[start * a..(start + len) * a]);
+        batch.t.push(t);
+        batch.keep.push(keep);
+        batch.batch += 1;
     }
 
     /// Mean squared error of x0_hat (Eq. 4) on `batch` with `model`.
@@ -315,37 +324,17 @@ impl Trainer {
         let clips = tc.validation_clips.max(1);
         let (mut total, mut count) = (0.0, 0usize);
         for s in usable {
-            let mut batch = Batch {
-                x_t: vec![0.0; clips * len * d],
-                x0: Vec::new(),
-                audio: Vec::new(),
-                t: Vec::new(),
-                keep: vec![true; clips],
-                batch: clips,
-            };
-            let a = s.audio.shape[1];
+            let mut batch = Batch::default();
             for c in 0..clips {
                 let start = if clips == 1 {
                     0
                 } else {
                     (s.frames() - len) * c / (clips - 1)
                 };
-                let mut clip = s.codes.data[start * d..(start + len) * d].to_vec();
-                self.normalization.normalize(&mut clip);
                 // Timesteps spread evenly over the schedule, so the loss covers every noise level.
                 let t = (c * self.schedule.timesteps() + self.schedule.timesteps() / 2) / clips;
                 let eps = rng.normal_vec(len * d, 1.0);
-                self.schedule.noise(
-                    &clip,
-                    &eps,
-                    t,
-                    &mut batch.x_t[c * len * d..(c + 1) * len * d],
-                );
-                batch.x0.extend_from_slice(&clip);
-                batch
-                    .audio
-                    .extend_from_slice(&s.audio.data[start * a..(start + len) * a]);
-                batch.t.push(t);
+                self.push_clip(&mut batch, s, start, 1.0, t, &eps, true);
             }
             total += self.loss(&model, &batch, &device)?.into_scalar::<f32>() as f64;
             count += 1;

@@ -4,12 +4,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use facetalk_core::{CodeKind, DeviceChoice, TensorFile, load_toml};
-use facetalk_mesh::HeadMeshConfig;
+use facetalk_core::{CodeKind, DeviceChoice, TensorFile};
 use facetalk_nphm::HeadModel;
 
 use super::audio::Encoder;
-use super::mesh::mesh_frames;
+use super::mesh::{MeshArgs, mesh_frames};
 use super::sample::{SamplerArgs, audio_features, load_model, sample_codes, write_codes};
 use super::{code_tensor, load_head_model};
 use crate::demo;
@@ -41,38 +40,25 @@ pub struct Args {
     /// sample_0/, ...). Rerunning resumes: sampled codes and written frames are kept.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Mesh settings (TOML, see configs/mesh.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Grid points per axis [config default: 256; 128 for the demo head model].
-    #[arg(long)]
-    pub resolution: Option<usize>,
-    /// Write binary PLY instead of OBJ.
-    #[arg(long)]
-    pub ply: bool,
+    /// Meshing flags; without a config, the demo head model is meshed at 128 points per axis.
+    #[command(flatten)]
+    pub mesh: MeshArgs,
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
 }
 
 pub fn run(args: Args) -> Result<()> {
     let device = args.device.device();
-    let mut mesh_config: HeadMeshConfig = match &args.config {
-        Some(path) => load_toml(path)?,
-        None => HeadMeshConfig::default(),
-    };
     let head = match &args.nphm {
         Some(path) => load_head_model(path, &device)?,
         None => {
             tracing::warn!("no --nphm given: using the {}", demo::HEAD_MODEL_NAME);
-            if args.resolution.is_none() && args.config.is_none() {
-                mesh_config.grid.resolution = DEMO_RESOLUTION;
-            }
             demo::head_model(&device)?
         }
     };
-    if let Some(r) = args.resolution {
-        mesh_config.grid.resolution = r;
-    }
+    let mesh_config = args
+        .mesh
+        .settings(args.nphm.is_none().then_some(DEMO_RESOLUTION))?;
     let (diffusion, model_path) = match &args.model {
         Some(path) => (load_model(path, &device)?, path.clone()),
         None => {
@@ -128,7 +114,7 @@ pub fn run(args: Args) -> Result<()> {
             write_codes(path, c, &diffusion, &model_path, &args.audio, &args.sampler)?;
         }
     }
-    let ext = if args.ply { "ply" } else { "obj" };
+    let ext = args.mesh.extension();
     for (folder, c) in folders.iter().zip(&codes) {
         mesh_frames(
             &head,

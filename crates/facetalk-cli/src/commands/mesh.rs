@@ -25,7 +25,16 @@ pub struct Args {
     /// Output folder for frame_00000.obj, ...; frames already there are skipped (resume).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Mesh settings (TOML, see configs/mesh.toml); the flags below override it.
+    #[command(flatten)]
+    pub mesh: MeshArgs,
+    #[arg(long, default_value = "flex")]
+    pub device: DeviceChoice,
+}
+
+/// The meshing flags, shared with `animate`.
+#[derive(clap::Args, Debug)]
+pub struct MeshArgs {
+    /// Mesh settings (TOML, see configs/mesh.toml); --resolution overrides it.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Grid points per axis [config default: 256].
@@ -34,18 +43,31 @@ pub struct Args {
     /// Write binary PLY instead of OBJ.
     #[arg(long)]
     pub ply: bool,
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+}
+
+impl MeshArgs {
+    /// The config file (or the defaults, with `default_resolution` if given) and the flags.
+    pub fn settings(&self, default_resolution: Option<usize>) -> Result<HeadMeshConfig> {
+        let mut config: HeadMeshConfig = match &self.config {
+            Some(path) => load_toml(path)?,
+            None => HeadMeshConfig::default(),
+        };
+        if let (None, Some(r)) = (&self.config, default_resolution) {
+            config.grid.resolution = r;
+        }
+        if let Some(r) = self.resolution {
+            config.grid.resolution = r;
+        }
+        Ok(config)
+    }
+
+    pub fn extension(&self) -> &'static str {
+        if self.ply { "ply" } else { "obj" }
+    }
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut config: HeadMeshConfig = match &args.config {
-        Some(path) => load_toml(path)?,
-        None => HeadMeshConfig::default(),
-    };
-    if let Some(r) = args.resolution {
-        config.grid.resolution = r;
-    }
+    let config = args.mesh.settings(None)?;
     let device = args.device.device();
     let model = load_head_model(&args.nphm, &device)?;
     let info = model.info().clone();
@@ -69,8 +91,15 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
-    let ext = if args.ply { "ply" } else { "obj" };
-    mesh_frames(&model, identity, codes, config, &args.output, ext, &device)?;
+    mesh_frames(
+        &model,
+        identity,
+        codes,
+        config,
+        &args.output,
+        args.mesh.extension(),
+        &device,
+    )?;
     Ok(())
 }
 

@@ -30,6 +30,7 @@ pub struct SamplerArgs {
     /// [config: sampling.guidance].
     #[arg(long)]
     pub guidance: Option<f64>,
+    /// Seeds the noise: the same seed gives the same codes [config: sampling.seed].
     #[arg(long)]
     pub seed: Option<u64>,
     /// Sequences to draw for the same audio (diversity).
