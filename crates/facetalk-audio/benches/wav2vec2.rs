@@ -155,8 +155,8 @@ fn window_difference(dev: &Device, seconds: f64) {
         (pair[1]..pair[0] + win).for_each(|t| in_overlap[t] = true);
     }
     let (mut diff, mut norm) = ([0.0f64; 2], [0.0f64; 2]);
-    for t in 0..frames {
-        let k = in_overlap[t] as usize;
+    for (t, &overlapping) in in_overlap.iter().enumerate() {
+        let k = overlapping as usize;
         for c in 0..h {
             let (a, b) = (
                 windowed.data[t * h + c] as f64,

@@ -32,7 +32,9 @@ fn torus(p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
         .collect())
 }
 
-fn mesh_of(grid: &Grid, f: fn(&[[f32; 3]]) -> Result<Vec<f32>, Infallible>) -> Mesh {
+type Sdf = fn(&[[f32; 3]]) -> Result<Vec<f32>, Infallible>;
+
+fn mesh_of(grid: &Grid, f: Sdf) -> Mesh {
     let values = evaluate_dense(grid, &mut |p| f(p)).unwrap();
     marching_cubes(grid, &values).unwrap()
 }
@@ -147,8 +149,8 @@ fn obj_and_ply_round_trip() {
     assert_eq!(read.positions.len(), 3 * m.positions.len());
     assert_eq!(read.indices.len(), 3 * m.faces.len());
     for (i, p) in m.positions.iter().enumerate() {
-        for a in 0..3 {
-            assert!((read.positions[3 * i + a] - p[a]).abs() < 1e-6);
+        for (a, v) in p.iter().enumerate() {
+            assert!((read.positions[3 * i + a] - v).abs() < 1e-6);
         }
     }
     let faces: Vec<u32> = m.faces.iter().flatten().copied().collect();
