@@ -24,13 +24,13 @@ use crate::model::Denoiser;
 use crate::schedule::CosineSchedule;
 use crate::{DiffusionError, Result};
 
-/// A generator for one purpose at one step, independent of every other.
+/// A generator for one purpose (`stream`) at one step: seeded by a SplitMix64 output of
+/// (seed, stream, step), so no two share a sequence and none depends on earlier steps.
 fn step_rng(seed: u64, step: usize, stream: u64) -> SeededRng {
-    let mut mix = SeededRng::new(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    for _ in 0..(step % 7) {
-        mix.next_u64();
-    }
-    SeededRng::new(mix.next_u64() ^ (step as u64).wrapping_mul(0xD1B5_4A32_D192_ED03))
+    let key = seed
+        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (step as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+    SeededRng::new(SeededRng::new(key).next_u64())
 }
 
 /// One batch: noisy clips, their clean targets, timesteps and which keep their audio.
@@ -165,8 +165,12 @@ impl Trainer {
         let tc = &self.config.training;
         let (len, d) = (tc.clip_frames, self.config.model.expression_dim);
         let mut rng = step_rng(tc.seed, self.step, 1);
-        // Clip starts are uniform over every valid position of every sequence.
-        let positions: Vec<usize> = sequences.iter().map(|s| s.frames() + 1 - len).collect();
+        // Clip starts are uniform over every valid position of every sequence (none in one
+        // shorter than a clip).
+        let positions: Vec<usize> = sequences
+            .iter()
+            .map(|s| (s.frames() + 1).saturating_sub(len))
+            .collect();
         let total: usize = positions.iter().sum();
         let mut batch = Batch::default();
         for _ in 0..tc.batch_size {
@@ -419,16 +423,6 @@ pub fn train_run(
     std::fs::create_dir_all(run_dir).map_err(|e| DiffusionError::io(run_dir, e))?;
     let checkpoint_path = run_dir.join("checkpoint.safetensors");
     let log_path = run_dir.join("loss.csv");
-    // Training only sequences that hold a whole clip.
-    let data = TrainData {
-        train: data
-            .train
-            .iter()
-            .filter(|s| s.frames() >= config.training.clip_frames)
-            .cloned()
-            .collect(),
-        ..data.clone()
-    };
     let mut trainer = if checkpoint_path.exists() {
         let mut checkpoint = Checkpoint::load(&checkpoint_path)?;
         // The run's length may be extended on resume; everything else comes from the checkpoint.
