@@ -21,16 +21,65 @@
 //! equivalence with masked attention is a test.
 
 use burn::module::Param;
-use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{mish, silu, softmax};
 use facetalk_core::activation::gelu;
+use facetalk_core::{HostTensor, SeededRng, assign_params, named_params};
 
 use crate::DiffusionError;
 use crate::config::DenoiserConfig;
 
 /// Scores of blocked attention pairs; exp() of it is exactly 0 in f32.
 const BLOCKED: f32 = -1e9;
+
+/// Training-time dropout with masks from a host generator, so a training step is reproducible
+/// from its seed whatever else draws from the device's generator (other threads included).
+pub struct Dropout {
+    probability: f32,
+    rng: RefCell<SeededRng>,
+}
+
+impl Dropout {
+    pub fn new(probability: f64, seed: u64) -> Self {
+        Self {
+            probability: probability as f32,
+            rng: RefCell::new(SeededRng::new(seed)),
+        }
+    }
+
+    /// Zeroes each element with the probability and scales the kept ones by 1 / (1 - p).
+    fn apply<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        if self.probability <= 0.0 {
+            return x;
+        }
+        let shape = x.shape();
+        let keep = 1.0 / (1.0 - self.probability);
+        let mut rng = self.rng.borrow_mut();
+        let mask: Vec<f32> = (0..shape.num_elements())
+            .map(|_| {
+                if (rng.uniform() as f32) < self.probability {
+                    0.0
+                } else {
+                    keep
+                }
+            })
+            .collect();
+        let mask = Tensor::from_data(TensorData::new(mask, shape), &x.device());
+        x * mask
+    }
+}
+
+/// Applies dropout when training, nothing otherwise.
+fn drop<const D: usize>(dropout: Option<&Dropout>, x: Tensor<D>) -> Tensor<D> {
+    match dropout {
+        Some(d) => d.apply(x),
+        None => x,
+    }
+}
 
 #[derive(Module, Debug)]
 pub struct Film {
@@ -90,13 +139,12 @@ impl AlignedCrossAttention {
 pub struct FeedForward {
     inner: Linear,
     outer: Linear,
-    dropout: Dropout,
 }
 
 impl FeedForward {
-    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+    fn forward(&self, x: Tensor<3>, dropout: Option<&Dropout>) -> Tensor<3> {
         self.outer
-            .forward(self.dropout.forward(gelu(self.inner.forward(x))))
+            .forward(drop(dropout, gelu(self.inner.forward(x))))
     }
 }
 
@@ -110,7 +158,6 @@ pub struct DecoderBlock {
     norm_ff: LayerNorm,
     feed_forward: FeedForward,
     film_ff: Film,
-    dropout: Dropout,
 }
 
 impl DecoderBlock {
@@ -120,18 +167,17 @@ impl DecoderBlock {
         temb: Tensor<2>,
         cross: Tensor<3>,
         bias: Tensor<3>,
+        dropout: Option<&Dropout>,
     ) -> Tensor<3> {
         let a = self
             .self_attention
             .forward(self.norm_self.forward(h.clone()), bias);
-        let h = h + self
-            .film_self
-            .forward(self.dropout.forward(a), temb.clone());
-        let h = h + self
-            .film_cross
-            .forward(self.dropout.forward(cross), temb.clone());
-        let f = self.feed_forward.forward(self.norm_ff.forward(h.clone()));
-        h + self.film_ff.forward(self.dropout.forward(f), temb)
+        let h = h + self.film_self.forward(drop(dropout, a), temb.clone());
+        let h = h + self.film_cross.forward(drop(dropout, cross), temb.clone());
+        let f = self
+            .feed_forward
+            .forward(self.norm_ff.forward(h.clone()), dropout);
+        h + self.film_ff.forward(drop(dropout, f), temb)
     }
 }
 
@@ -160,13 +206,39 @@ pub struct AudioContext {
 }
 
 impl DenoiserConfig {
-    /// A denoiser with Burn's default initialisation, drawn from `device`'s generator (seed it
-    /// first for reproducible weights).
+    /// A denoiser with seeded random weights: Linear weights and biases U(-1/sqrt(fan_in),
+    /// 1/sqrt(fan_in)) (PyTorch's and Burn's default), LayerNorm 1 / 0, null condition 0. Drawn
+    /// from a host generator, so the same seed gives the same weights on any device or thread.
+    pub fn init_seeded(&self, seed: u64, device: &Device) -> Denoiser {
+        let model = self.init(device);
+        let mut rng = SeededRng::new(seed);
+        let shapes = named_params(&model);
+        let mut values = BTreeMap::new();
+        for (name, t) in &shapes {
+            let n = t.data.len();
+            let data = if name.ends_with(".gamma") {
+                vec![1.0; n]
+            } else if name.ends_with(".beta") || name == "null_audio" {
+                vec![0.0; n]
+            } else {
+                // Linear: weight [in, out], bias [out]; the fan-in is the weight's first dim.
+                let prefix = name.rsplit_once('.').map_or("", |(p, _)| p);
+                let fan_in = shapes[&format!("{prefix}.weight")].shape[0] as f64;
+                let bound = 1.0 / fan_in.sqrt();
+                (0..n)
+                    .map(|_| ((2.0 * rng.uniform() - 1.0) * bound) as f32)
+                    .collect()
+            };
+            values.insert(name.clone(), HostTensor::new(t.shape.clone(), data));
+        }
+        assign_params(model, &values).expect("the model's own parameter names")
+    }
+
+    /// The module structure (weights to be assigned: a checkpoint, or [`Self::init_seeded`]).
     pub fn init(&self, device: &Device) -> Denoiser {
         let d = self.d_model;
         let linear = |i: usize, o: usize| LinearConfig::new(i, o).init(device);
         let norm = || LayerNormConfig::new(d).with_epsilon(1e-5).init(device);
-        let dropout = || DropoutConfig::new(self.dropout).init();
         let film = || Film {
             linear: linear(d, 2 * d),
         };
@@ -190,10 +262,8 @@ impl DenoiserConfig {
                 feed_forward: FeedForward {
                     inner: linear(d, self.d_ff),
                     outer: linear(self.d_ff, d),
-                    dropout: dropout(),
                 },
                 film_ff: film(),
-                dropout: dropout(),
             })
             .collect();
         Denoiser {
@@ -240,6 +310,11 @@ impl DenoiserConfig {
 }
 
 impl Denoiser {
+    /// Floats per frame of an [`AudioContext`] (every block's cross-attention output).
+    pub fn context_width(&self) -> usize {
+        self.blocks.len() * self.d_model
+    }
+
     /// The audio context of a batch: `audio` [B, N, audio_dim]; `keep[b]` false replaces
     /// sequence b's audio by the null condition.
     pub fn audio_context(&self, audio: Tensor<3>, keep: &[bool]) -> AudioContext {
@@ -269,6 +344,17 @@ impl Denoiser {
         t: &[usize],
         context: &AudioContext,
     ) -> Result<Tensor<3>, DiffusionError> {
+        self.denoise_with_dropout(x_t, t, context, None)
+    }
+
+    /// [`Self::denoise`] with training-time dropout.
+    pub fn denoise_with_dropout(
+        &self,
+        x_t: Tensor<3>,
+        t: &[usize],
+        context: &AudioContext,
+        dropout: Option<&Dropout>,
+    ) -> Result<Tensor<3>, DiffusionError> {
         let [batch, frames, _] = x_t.dims();
         if frames != context.frames || batch != context.batch || t.len() != batch {
             return Err(DiffusionError::Shape(format!(
@@ -290,7 +376,7 @@ impl Denoiser {
         let bias = self_attention_bias(frames, self.n_heads, self.alibi_period, &device);
         let mut h = self.expression_in.forward(x_t);
         for (block, cross) in self.blocks.iter().zip(&context.per_block) {
-            h = block.forward(h, temb.clone(), cross.clone(), bias.clone());
+            h = block.forward(h, temb.clone(), cross.clone(), bias.clone(), dropout);
         }
         Ok(self.expression_out.forward(h))
     }
@@ -529,6 +615,25 @@ mod tests {
         let a2 = Tensor::<3>::random([1, 9, 5], burn::tensor::Distribution::Default, &device);
         assert_eq!(run(a1.clone(), false), run(a2.clone(), false));
         assert_ne!(run(a1, true), run(a2, true));
+    }
+
+    #[test]
+    fn seeded_weights_do_not_depend_on_the_device_generator() {
+        let device = Device::flex();
+        device.seed(1);
+        let a = named_params(&small().init_seeded(7, &device));
+        device.seed(2);
+        let b = named_params(&small().init_seeded(7, &device));
+        assert_eq!(a, b);
+        assert_ne!(a, named_params(&small().init_seeded(8, &device)));
+        // Linear weights within +-1/sqrt(fan_in); LayerNorm starts as the identity.
+        let w = &a["blocks.0.feed_forward.outer.weight"];
+        let bound = 1.0 / (32f32).sqrt();
+        assert!(
+            w.data.iter().all(|v| v.abs() <= bound) && w.data.iter().any(|v| v.abs() > 0.5 * bound)
+        );
+        assert!(a["blocks.1.norm_ff.gamma"].data.iter().all(|&v| v == 1.0));
+        assert!(a["null_audio"].data.iter().all(|&v| v == 0.0));
     }
 
     #[test]

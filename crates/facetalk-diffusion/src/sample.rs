@@ -74,6 +74,11 @@ enum Passes {
 }
 
 impl Passes {
+    /// Rows per sequence in a network call.
+    fn copies(self) -> usize {
+        if matches!(self, Self::Both(_)) { 2 } else { 1 }
+    }
+
     fn of(w: f64) -> Self {
         if w == 1.0 {
             Self::Conditional
@@ -85,15 +90,21 @@ impl Passes {
     }
 }
 
-/// A group of windows evaluated in one network call, with its audio context.
+/// Audio contexts are kept across steps while they fit in this many bytes (at the paper's size
+/// with guidance about 40 minutes of audio per sample); beyond, each step recomputes them, so
+/// memory stays at the features, the state and `windows_per_batch` windows.
+const CONTEXT_CACHE_BYTES: usize = 1 << 29;
+
+/// A group of windows evaluated in one network call, with its audio context when cached.
 struct Group {
     windows: Vec<(Window, Vec<f32>)>,
-    context: AudioContext,
+    context: Option<AudioContext>,
 }
 
 /// The guided x0 prediction for a whole [K, N, d] state, window by window.
 pub struct GuidedDenoiser<'a> {
     model: &'a Denoiser,
+    audio: &'a HostTensor,
     device: Device,
     passes: Passes,
     samples: usize,
@@ -106,13 +117,13 @@ impl<'a> GuidedDenoiser<'a> {
     /// `audio` [N, audio_dim]; `samples` sequences are denoised together.
     pub fn new(
         model: &'a Denoiser,
-        audio: &HostTensor,
+        audio: &'a HostTensor,
         expression_dim: usize,
         samples: usize,
         config: &SampleConfig,
         device: &Device,
     ) -> Result<Self> {
-        let [frames, audio_dim] = audio.shape[..] else {
+        let [frames, _] = audio.shape[..] else {
             return Err(DiffusionError::Shape(format!(
                 "audio features must be [frames, dim], found {:?}",
                 audio.shape
@@ -125,48 +136,66 @@ impl<'a> GuidedDenoiser<'a> {
         }
         let passes = Passes::of(config.guidance);
         let all = windows(frames, config.window_frames, config.overlap_frames);
-        let mut groups = Vec::new();
-        for chunk in all.chunks(config.windows_per_batch.max(1)) {
-            let len = chunk[0].len;
-            let mut rows = Vec::new();
-            let mut keep = Vec::new();
-            let mut push_rows = |flag: bool| {
-                for w in chunk {
-                    let slice = &audio.data[w.start * audio_dim..(w.start + w.len) * audio_dim];
-                    for _ in 0..samples {
-                        rows.extend_from_slice(slice);
-                        keep.push(flag);
-                    }
-                }
-            };
-            match passes {
-                Passes::Conditional => push_rows(true),
-                Passes::Unconditional => push_rows(false),
-                Passes::Both(_) => {
-                    push_rows(true);
-                    push_rows(false);
-                }
-            }
-            let batch = keep.len();
-            let audio_batch =
-                Tensor::<3>::from_data(TensorData::new(rows, [batch, len, audio_dim]), device);
-            groups.push(Group {
-                windows: chunk
-                    .iter()
-                    .map(|&w| (w, blend_weights(w, frames, config.overlap_frames)))
-                    .collect(),
-                context: model.audio_context(audio_batch, &keep),
-            });
-        }
-        Ok(Self {
+        let covered: usize = all.iter().map(|w| w.len).sum();
+        let context_bytes = covered
+            * samples
+            * passes.copies()
+            * model.context_width()
+            * std::mem::size_of::<f32>();
+        let mut this = Self {
             model,
+            audio,
             device: device.clone(),
             passes,
             samples,
             frames,
             dim: expression_dim,
-            groups,
-        })
+            groups: Vec::new(),
+        };
+        for chunk in all.chunks(config.windows_per_batch.max(1)) {
+            let windows: Vec<(Window, Vec<f32>)> = chunk
+                .iter()
+                .map(|&w| (w, blend_weights(w, frames, config.overlap_frames)))
+                .collect();
+            let context = (context_bytes <= CONTEXT_CACHE_BYTES).then(|| this.context(&windows));
+            this.groups.push(Group { windows, context });
+        }
+        Ok(this)
+    }
+
+    /// Drops the cached audio contexts: every step recomputes them (what long audio does).
+    pub fn without_context_cache(mut self) -> Self {
+        for g in &mut self.groups {
+            g.context = None;
+        }
+        self
+    }
+
+    /// The audio context of a group's rows: conditional rows (window by window, each repeated
+    /// for the K samples), then null rows, as the passes need.
+    fn context(&self, windows: &[(Window, Vec<f32>)]) -> AudioContext {
+        let audio_dim = self.audio.shape[1];
+        let len = windows[0].0.len;
+        let mut rows = Vec::new();
+        let mut keep = Vec::new();
+        let flags: &[bool] = match self.passes {
+            Passes::Conditional => &[true],
+            Passes::Unconditional => &[false],
+            Passes::Both(_) => &[true, false],
+        };
+        for &flag in flags {
+            for (w, _) in windows {
+                let slice = &self.audio.data[w.start * audio_dim..(w.start + w.len) * audio_dim];
+                for _ in 0..self.samples {
+                    rows.extend_from_slice(slice);
+                    keep.push(flag);
+                }
+            }
+        }
+        let batch = keep.len();
+        let audio =
+            Tensor::<3>::from_data(TensorData::new(rows, [batch, len, audio_dim]), &self.device);
+        self.model.audio_context(audio, &keep)
     }
 
     /// Guided x0_hat = u + w (c - u) (Eq. 10) of the state `x` [K, N, d] at timestep `t`.
@@ -176,11 +205,7 @@ impl<'a> GuidedDenoiser<'a> {
         let mut weight_sum = vec![0.0f32; n];
         for group in &self.groups {
             let len = group.windows[0].0.len;
-            let copies = if matches!(self.passes, Passes::Both(_)) {
-                2
-            } else {
-                1
-            };
+            let copies = self.passes.copies();
             let mut rows = Vec::with_capacity(copies * group.windows.len() * k * len * d);
             for _ in 0..copies {
                 for (w, _) in &group.windows {
@@ -193,7 +218,13 @@ impl<'a> GuidedDenoiser<'a> {
             let batch = rows.len() / (len * d);
             let input =
                 Tensor::<3>::from_data(TensorData::new(rows, [batch, len, d]), &self.device);
-            let out = self.model.denoise(input, &vec![t; batch], &group.context)?;
+            let out = match &group.context {
+                Some(context) => self.model.denoise(input, &vec![t; batch], context)?,
+                None => {
+                    let context = self.context(&group.windows);
+                    self.model.denoise(input, &vec![t; batch], &context)?
+                }
+            };
             let out = HostTensor::from_tensor(out).data;
             let half = batch / copies * len * d;
             for (wi, (w, weights)) in group.windows.iter().enumerate() {

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::DiffusionConfig;
 use crate::data::{Sequence, TrainData};
-use crate::model::Denoiser;
+use crate::model::{Denoiser, Dropout};
 use crate::schedule::CosineSchedule;
 use crate::{DiffusionError, Result};
 
@@ -65,8 +65,7 @@ impl Trainer {
     /// `device` must be an autodiff device.
     pub fn new(config: DiffusionConfig, data: &TrainData, device: &Device) -> Result<Self> {
         validate(&config, data)?;
-        device.seed(config.training.seed);
-        let model = config.model.init(device);
+        let model = config.model.init_seeded(config.training.seed, device);
         let weights = named_params(&model);
         let zeros = |w: &BTreeMap<String, HostTensor>| {
             w.iter()
@@ -225,7 +224,13 @@ impl Trainer {
     }
 
     /// Mean squared error of x0_hat (Eq. 4) on `batch` with `model`.
-    fn loss(&self, model: &Denoiser, batch: &Batch, device: &Device) -> Result<Tensor<1>> {
+    fn loss(
+        &self,
+        model: &Denoiser,
+        batch: &Batch,
+        device: &Device,
+        dropout: Option<&Dropout>,
+    ) -> Result<Tensor<1>> {
         let tc = &self.config.training;
         let (len, d, a) = (
             tc.clip_frames,
@@ -236,17 +241,19 @@ impl Trainer {
         let tensor =
             |v: &Vec<f32>, w| Tensor::<3>::from_data(TensorData::new(v.clone(), shape(w)), device);
         let context = model.audio_context(tensor(&batch.audio, a), &batch.keep);
-        let x0_hat = model.denoise(tensor(&batch.x_t, d), &batch.t, &context)?;
+        let x0_hat =
+            model.denoise_with_dropout(tensor(&batch.x_t, d), &batch.t, &context, dropout)?;
         Ok((x0_hat - tensor(&batch.x0, d)).powf_scalar(2.0).mean())
     }
 
     /// One optimiser step; returns the batch loss.
     pub fn train_step(&mut self, data: &TrainData) -> Result<f64> {
         let batch = self.batch(&data.train);
-        // Dropout draws from the device generator: seed it per step for exact resumption.
-        self.device
-            .seed(step_rng(self.config.training.seed, self.step, 2).next_u64());
-        let loss = self.loss(&self.model, &batch, &self.device)?;
+        let dropout = Dropout::new(
+            self.config.model.dropout,
+            step_rng(self.config.training.seed, self.step, 2).next_u64(),
+        );
+        let loss = self.loss(&self.model, &batch, &self.device, Some(&dropout))?;
         let value = loss.clone().into_scalar::<f32>() as f64;
         if !value.is_finite() {
             return Err(DiffusionError::Shape(format!(
@@ -340,7 +347,9 @@ impl Trainer {
                 let eps = rng.normal_vec(len * d, 1.0);
                 self.push_clip(&mut batch, s, start, 1.0, t, &eps, true);
             }
-            total += self.loss(&model, &batch, &device)?.into_scalar::<f32>() as f64;
+            total += self
+                .loss(&model, &batch, &device, None)?
+                .into_scalar::<f32>() as f64;
             count += 1;
         }
         Ok(Some(total / count as f64))

@@ -188,6 +188,15 @@ fn long_sequences_use_overlapping_windows_that_agree() {
         .map(|(x, y)| (x - y).abs())
         .fold(0.0f32, f32::max);
     assert!(max < 1e-4, "{max}");
+
+    // Without the context cache (long audio) each step recomputes the same contexts.
+    let guided = |cached: bool| {
+        let g = GuidedDenoiser::new(&m.denoiser, &a, 4, 2, &config, &Device::flex()).unwrap();
+        let g = if cached { g } else { g.without_context_cache() };
+        g.x0(&SeededRng::new(8).normal_vec(2 * 100 * 4, 1.0), 300)
+            .unwrap()
+    };
+    assert_eq!(guided(true), guided(false));
 }
 
 #[test]
