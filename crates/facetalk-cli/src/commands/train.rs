@@ -75,10 +75,13 @@ pub fn run(args: Args) -> Result<()> {
         frames = data.train.iter().map(|s| s.frames()).sum::<usize>(),
         "training data"
     );
-    let text = toml::to_string(&config).context("serialising the config")?;
-    atomic_write(args.output.join("config.toml"), |w| {
-        std::io::Write::write_all(w, text.as_bytes())
-    })?;
+    // A resumed run keeps its checkpoint's config; the file records what a fresh run started with.
+    if !args.output.join("checkpoint.safetensors").exists() {
+        let text = toml::to_string(&config).context("serialising the config")?;
+        atomic_write(args.output.join("config.toml"), |w| {
+            std::io::Write::write_all(w, text.as_bytes())
+        })?;
+    }
 
     let bar = ProgressBar::new(config.training.steps as u64).with_style(
         ProgressStyle::with_template(
@@ -86,7 +89,8 @@ pub fn run(args: Args) -> Result<()> {
         )
         .expect("valid template"),
     );
-    let trainer = train_run(&args.output, config, &data, &device.autodiff(), &mut |event| match event {
+    let mut report = |event: &TrainEvent| {
+        match event {
         TrainEvent::Resumed { step } => {
             bar.set_position(*step as u64);
             tracing::info!(step, "resumed from the run's checkpoint");
@@ -95,12 +99,18 @@ pub fn run(args: Args) -> Result<()> {
             bar.set_position(*step as u64);
             bar.set_message(format!("loss {loss:.4}"));
         }
-        TrainEvent::Validation { step, loss, ema_loss } => {
-            bar.suspend(|| tracing::info!(step, validation = ?loss, validation_ema = ?ema_loss, "validation loss"));
-        }
+        TrainEvent::Validation {
+            step,
+            loss,
+            ema_loss,
+        } => bar.suspend(|| {
+            tracing::info!(step, validation = ?loss, validation_ema = ?ema_loss, "validation loss")
+        }),
         TrainEvent::Checkpoint { step } => tracing::debug!(step, "checkpoint written"),
-    })
-    .with_context(|| format!("training into {}", args.output.display()))?;
+    }
+    };
+    let trainer = train_run(&args.output, config, &data, &device.autodiff(), &mut report)
+        .with_context(|| format!("training into {}", args.output.display()))?;
     bar.finish_and_clear();
     tracing::info!(
         step = trainer.step,
