@@ -436,11 +436,11 @@ pub fn train_run(
         let mut checkpoint = Checkpoint::load(&checkpoint_path)?;
         // The run's length may be extended on resume; everything else comes from the checkpoint.
         checkpoint.config.training.steps = config.training.steps;
-        let trainer = Trainer::resume(checkpoint, &data, device)?;
+        let trainer = Trainer::resume(checkpoint, data, device)?;
         on_event(&TrainEvent::Resumed { step: trainer.step });
         trainer
     } else {
-        Trainer::new(config, &data, device)?
+        Trainer::new(config, data, device)?
     };
     let mut log = read_log(&log_path, trainer.step)?;
     if log.is_empty() {
@@ -450,7 +450,7 @@ pub fn train_run(
     let started = Instant::now();
     let mut window = (0.0, 0usize);
     while trainer.step < tc.steps {
-        let loss = trainer.train_step(&data)?;
+        let loss = trainer.train_step(data)?;
         let step = trainer.step;
         on_event(&TrainEvent::Step { step, loss });
         window = (window.0 + loss, window.1 + 1);
