@@ -246,6 +246,39 @@ impl TrainData {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use facetalk_core::write_safetensors;
+
+    #[test]
+    fn features_must_have_one_frame_per_code_frame() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, key: &str, shape: [usize; 2]| {
+            let t = HostTensor::new(shape.to_vec(), vec![0.5; shape[0] * shape[1]]);
+            write_safetensors(dir.path().join(name), &[(key, &t)], Default::default()).unwrap();
+        };
+        write("a.codes.safetensors", "expression", [50, 4]);
+        write("a.features.safetensors", "features", [49, 8]);
+        let path = dir.path().join("data.toml");
+        std::fs::write(
+            &path,
+            "[[sequence]]\ncodes = \"a.codes.safetensors\"\nfeatures = \"a.features.safetensors\"\n",
+        )
+        .unwrap();
+        let manifest = Manifest::load(&path).unwrap();
+        let mut no_audio = |_: &Path, _: usize| -> Result<HostTensor> { unreachable!() };
+        let err = TrainData::load(&manifest, 0.1, &mut no_audio)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("a.features.safetensors has 49 frames")
+                && err.contains("have 50")
+                && err.contains("--frames 50"),
+            "{err}"
+        );
+        write("a.features.safetensors", "features", [50, 8]);
+        let data = TrainData::load(&manifest, 0.1, &mut no_audio).unwrap();
+        assert_eq!((data.train.len(), data.validation.len()), (1, 0));
+        assert_eq!((data.expression_dim(), data.audio_dim()), (4, 8));
+    }
 
     #[test]
     fn manifest_entries_resolve_and_need_one_audio_source() {
