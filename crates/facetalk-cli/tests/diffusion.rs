@@ -1,21 +1,13 @@
 //! `facetalk train`, `sample` and `animate` through the binary.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
+use common::{facetalk, root};
 use facetalk_core::{HostTensor, SeededRng, TensorFile, write_safetensors};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn facetalk(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facetalk"))
-        .args(args)
-        .output()
-        .expect("run facetalk")
-}
 
 fn ok(o: &Output) -> String {
     let err = String::from_utf8_lossy(&o.stderr).to_string();

@@ -1,20 +1,11 @@
 //! `facetalk features` end to end, through the binary.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::Path;
+
+use common::{facetalk, root};
 use facetalk_core::TensorFile;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn facetalk(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facetalk"))
-        .args(args)
-        .output()
-        .expect("run facetalk")
-}
 
 fn features(out: &Path) -> (Vec<usize>, TensorFile) {
     let f = TensorFile::open(out).expect("output is a safetensors file");

@@ -1,23 +1,11 @@
 //! `facetalk fit` through the binary: dataset sharding, outputs, errors.
 
+mod common;
+
 use std::collections::BTreeMap;
-use std::path::PathBuf;
-use std::process::{Command, Output};
 
+use common::{facetalk, fixture};
 use facetalk_core::{HostTensor, TensorFile, write_npy, write_safetensors};
-
-fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures/nphm")
-        .join(name)
-}
-
-fn facetalk(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facetalk"))
-        .args(args)
-        .output()
-        .expect("run facetalk")
-}
 
 #[test]
 fn fits_a_sharded_dataset_and_reports_each_frame() {

@@ -1,22 +1,11 @@
 //! `facetalk query` and `facetalk info` through the binary, on the NPHM fixtures.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::Path;
+
+use common::{facetalk, fixture};
 use facetalk_core::{HostTensor, TensorFile, write_npy};
-
-fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures/nphm")
-        .join(name)
-}
-
-fn facetalk(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_facetalk"))
-        .args(args)
-        .output()
-        .expect("run facetalk")
-}
 
 fn write_bin(path: &Path, v: &[f32]) {
     std::fs::write(

@@ -1,0 +1,23 @@
+//! What the CLI tests share: the binary and the repository's files.
+#![allow(dead_code)] // each test file uses a subset
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// The repository root (examples/, assets/, tests/fixtures/).
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// A head-model fixture.
+pub fn fixture(name: &str) -> PathBuf {
+    root().join("tests/fixtures/nphm").join(name)
+}
+
+/// Runs the `facetalk` binary with `args`.
+pub fn facetalk(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args(args)
+        .output()
+        .expect("run facetalk")
+}
