@@ -3,8 +3,10 @@
 //!   cargo bench -p facetalk-mesh --bench mesh
 //!
 //! An analytic head-like SDF (ellipsoid head, neck cylinder, nose) at 128^3 and 256^3, dense and
-//! coarse-to-fine; then the full-size backward head model (random weights, real anchors) at
-//! 128^3 coarse to fine, two frames (the second reuses the identity-only SDF).
+//! coarse-to-fine; a sequence of it at 256^3 with a moving jaw and brows under the facial
+//! smoothing, coarse to fine vs tracked from the previous frame; then the full-size backward head
+//! model (random weights, real anchors) at 128^3, two frames (the second tracked, reusing the
+//! identity-only SDF).
 
 use std::convert::Infallible;
 use std::time::Instant;
@@ -12,8 +14,8 @@ use std::time::Instant;
 use burn::prelude::*;
 use facetalk_core::{SeededRng, TensorFile};
 use facetalk_mesh::{
-    Grid, HeadMeshConfig, HeadMesher, NarrowBand, evaluate_dense, evaluate_narrow_band,
-    marching_cubes,
+    FacialSmoothing, Grid, HeadMeshConfig, HeadMesher, NarrowBand, crossing_cells, evaluate_dense,
+    evaluate_narrow_band, evaluate_tracked, marching_cubes,
 };
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, HeadModel, NphmModel};
@@ -34,6 +36,97 @@ fn head_like(p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
             head.min(neck).min(nose)
         })
         .collect())
+}
+
+/// Default smoothing of the NPHM mean anchors (docs/meshing.md).
+const SMOOTHING: FacialSmoothing = FacialSmoothing {
+    center: [0.0, -0.063, 0.163],
+    sigma: [0.31, 0.46, 0.18],
+};
+
+/// Frame `t` of the analytic head: the jaw opens and closes (period 12 frames, up to 0.03 =
+/// 7.5 mm, ~3 cells per frame at 256^3) and the brows rise (period 8), through the smoothing
+/// weight like a backward model: F(x + w(x) d_t(x)).
+fn moving_head(grid: &Grid, t: usize, p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
+    let phase = |period: f32| (std::f32::consts::TAU * t as f32 / period).sin();
+    let (jaw, brow) = (0.03 * phase(12.0), 0.01 * phase(8.0));
+    let bump = |q: &[f32; 3], c: [f32; 3], s: f32| {
+        (-((q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2)) / (2.0 * s * s))
+            .exp()
+    };
+    let w = SMOOTHING.weights(grid, p);
+    let moved: Vec<[f32; 3]> = p
+        .iter()
+        .zip(&w)
+        .map(|(q, &w)| {
+            let dy =
+                jaw * bump(q, [0.0, -0.12, 0.22], 0.07) + brow * bump(q, [0.0, 0.15, 0.2], 0.06);
+            [q[0], q[1] + w * dy, q[2]]
+        })
+        .collect();
+    head_like(&moved)
+}
+
+/// Coarse to fine vs tracking over a sequence of the moving head.
+fn sequence(grid: &Grid, frames: usize) {
+    let mut seeds = Vec::new();
+    let (mut band_total, mut tracked_total) = (0usize, 0usize);
+    let (mut t_band, mut t_tracked) = (0.0, 0.0);
+    let thresholds = [1e-5f32, 1e-3, 1e-2, 5e-2];
+    let mut reusable = [0usize; 4];
+    for t in 0..frames {
+        let mut sdf = |p: &[[f32; 3]]| moving_head(grid, t, p);
+        let clock = Instant::now();
+        let (values, band) = evaluate_narrow_band(grid, &NarrowBand::default(), &mut sdf).unwrap();
+        t_band += clock.elapsed().as_secs_f64();
+        let want = marching_cubes(grid, &values).unwrap();
+        if t == 0 {
+            seeds = crossing_cells(grid, &values);
+            continue;
+        }
+        // Which of the tracked queries would read the cached identity SDF at each threshold.
+        let mut counting = |p: &[[f32; 3]]| {
+            for w in SMOOTHING.weights(grid, p) {
+                for (c, &thr) in reusable.iter_mut().zip(&thresholds) {
+                    *c += usize::from(w < thr);
+                }
+            }
+            moving_head(grid, t, p)
+        };
+        let clock = Instant::now();
+        let tracked = evaluate_tracked(grid, &seeds, &mut counting)
+            .unwrap()
+            .expect("tracked");
+        t_tracked += clock.elapsed().as_secs_f64();
+        assert_eq!(
+            marching_cubes(grid, &tracked.values).unwrap(),
+            want,
+            "frame {t}"
+        );
+        band_total += band.evaluated;
+        tracked_total += tracked.stats.evaluated;
+        seeds = tracked.crossing;
+    }
+    let n = (frames - 1) as f64;
+    let dense = grid.len() as f64;
+    let (band, tracked) = (band_total as f64 / n, tracked_total as f64 / n);
+    println!(
+        "moving head {}^3, frames 1-{}: coarse to fine {band:.0} queries per frame ({:.1}x fewer than dense) \
+         {:.2} s; tracked {tracked:.0} ({:.1}x) {:.2} s",
+        grid.resolution,
+        frames - 1,
+        dense / band,
+        t_band / frames as f64,
+        dense / tracked,
+        t_tracked / n
+    );
+    for (thr, c) in thresholds.iter().zip(reusable) {
+        let left = tracked - c as f64 / n;
+        println!(
+            "  identity SDF reused below weight {thr:e}: {left:.0} full queries per tracked frame ({:.1}x)",
+            dense / left
+        );
+    }
 }
 
 /// Grid points that are corners of a cell with corners of both signs.
@@ -107,7 +200,14 @@ fn main() {
             tight.evaluated,
             stats.grid_points as f64 / tight.evaluated as f64
         );
+        // A forward model moves the canonical mesh's vertices: one deformation query each.
+        println!(
+            "  forward model per frame: {} vertex queries ({:.1}x fewer than dense)",
+            mesh.positions.len(),
+            stats.grid_points as f64 / mesh.positions.len() as f64
+        );
     }
+    sequence(&Grid::default(), 13);
     if std::env::args().any(|a| a == "--analytic-only") {
         return;
     }

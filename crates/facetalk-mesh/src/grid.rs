@@ -33,6 +33,13 @@ impl Grid {
                 self.resolution
             )));
         }
+        if self.resolution > 1600 {
+            // Flat point indices are kept in 32 bits.
+            return Err(MeshError::InvalidGrid(format!(
+                "resolution {} > 1600",
+                self.resolution
+            )));
+        }
         // Also rejects NaN bounds.
         let ordered =
             |a: usize| self.max[a].partial_cmp(&self.min[a]) == Some(std::cmp::Ordering::Greater);

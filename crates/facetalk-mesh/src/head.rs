@@ -4,6 +4,8 @@
 //! facial smoothing weight w(x) (Eq. 15; offsets and hyper coordinates alike), meshed coarse to
 //! fine. Where w(x) is below `reuse_below`, the deformation is dropped and the identity-only SDF
 //! F_id([x, 0]) is used: it does not change between frames, so it is cached per grid point.
+//! Between keyframes only the cells the surface crosses are evaluated, found by tracking it from
+//! the previous frame ([`crate::tracking`]).
 //! Forward models: the canonical mesh once per identity, then each frame moves its vertices by
 //! w(v) x E(v) (constant topology: every frame shares the faces).
 
@@ -11,9 +13,9 @@ use burn::prelude::*;
 use facetalk_nphm::{ExpressionState, HeadModel, IdentityState, NphmError, Variant};
 use serde::{Deserialize, Serialize};
 
-use crate::sampling::BandStats;
 use crate::{
-    FacialSmoothing, Grid, Mesh, MeshError, NarrowBand, evaluate_narrow_band, marching_cubes,
+    FacialSmoothing, Grid, Mesh, MeshError, NarrowBand, crossing_cells, evaluate_narrow_band,
+    evaluate_tracked, marching_cubes,
 };
 
 /// Settings of head meshing (`configs/mesh.toml`).
@@ -26,6 +28,10 @@ pub struct HeadMeshConfig {
     pub smoothing: Option<FacialSmoothing>,
     /// Backward models: below this smoothing weight the identity-only SDF is reused (0: never).
     pub reuse_below: f32,
+    /// Backward models: every this many frames a keyframe is meshed coarse to fine; the frames
+    /// between follow the previous frame's surface. 1: every frame coarse to fine; 0: only the
+    /// first frame (and frames where tracking loses the surface).
+    pub keyframe_every: usize,
 }
 
 impl Default for HeadMeshConfig {
@@ -35,6 +41,7 @@ impl Default for HeadMeshConfig {
             band: NarrowBand::default(),
             smoothing: None,
             reuse_below: 1e-5,
+            keyframe_every: 24,
         }
     }
 }
@@ -85,6 +92,9 @@ pub struct HeadMesher<'m, M: HeadModel> {
     identity_sdf: Vec<f32>,
     /// Forward models: the canonical mesh, extracted once.
     canonical: Option<Mesh>,
+    /// Backward models: the cells the last frame's surface crossed, and frames since a keyframe.
+    crossing: Vec<usize>,
+    since_keyframe: usize,
 }
 
 /// Per-frame cost.
@@ -95,6 +105,8 @@ pub struct FrameStats {
     /// Identity-only queries (cached afterwards).
     pub identity_queries: usize,
     pub grid_points: usize,
+    /// The frame followed the previous frame's surface (not a coarse-to-fine keyframe).
+    pub tracked: bool,
 }
 
 impl<'m, M: HeadModel> HeadMesher<'m, M> {
@@ -120,6 +132,8 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
             device: device.clone(),
             identity_sdf: Vec::new(),
             canonical: None,
+            crossing: Vec::new(),
+            since_keyframe: 0,
         })
     }
 
@@ -233,10 +247,32 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 }
                 Ok(out)
             };
-            evaluate_narrow_band(&grid, &this.config.band, &mut sdf)
+            let keyframe_every = this.config.keyframe_every;
+            let keyframe = this.crossing.is_empty()
+                || keyframe_every == 1
+                || (keyframe_every > 1 && this.since_keyframe + 1 >= keyframe_every);
+            let tracked = match keyframe {
+                true => None,
+                false => evaluate_tracked(&grid, &this.crossing, &mut sdf)?,
+            };
+            match tracked {
+                Some(t) => Ok((t.values, Some(t.crossing))),
+                None => {
+                    if !keyframe {
+                        tracing::debug!(
+                            "surface tracking lost the surface; meshing coarse to fine"
+                        );
+                    }
+                    evaluate_narrow_band(&grid, &this.config.band, &mut sdf)
+                        .map(|(values, _)| (values, None))
+                }
+            }
         };
         self.identity_sdf = cache;
-        let (values, _): (Vec<f32>, BandStats) = result?;
+        let (values, crossing): (Vec<f32>, Option<Vec<usize>>) = result?;
+        let tracked = crossing.is_some();
+        self.crossing = crossing.unwrap_or_else(|| crossing_cells(&grid, &values));
+        self.since_keyframe = if tracked { self.since_keyframe + 1 } else { 0 };
         let mesh = marching_cubes(&grid, &values)?;
         Ok((
             mesh,
@@ -244,6 +280,7 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 deformed_queries,
                 identity_queries,
                 grid_points: grid.len(),
+                tracked,
             },
         ))
     }
@@ -287,6 +324,7 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 deformed_queries,
                 identity_queries,
                 grid_points: grid.len(),
+                tracked: false,
             },
         ))
     }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::Grid;
 
 /// Points per SDF call.
-const BATCH: usize = 65_536;
+pub(crate) const BATCH: usize = 65_536;
 
 /// Evaluates `sdf` at every grid point, in batches; C order, x slowest.
 pub fn evaluate_dense<E>(

@@ -4,7 +4,7 @@ use burn::prelude::*;
 use facetalk_core::TensorFile;
 use facetalk_mesh::head::smoothing_from_anchors;
 use facetalk_mesh::{Grid, HeadMeshConfig, HeadMesher};
-use facetalk_nphm::{HeadModel, NphmModel, load};
+use facetalk_nphm::{HeadModel, IdentityState, NphmModel, load};
 
 fn fixture(name: &str) -> (NphmModel, TensorFile) {
     let path = format!(
@@ -15,6 +15,16 @@ fn fixture(name: &str) -> (NphmModel, TensorFile) {
         load(&path, &Device::flex()).unwrap(),
         TensorFile::open(&path).unwrap(),
     )
+}
+
+/// The backward fixture model, its identity and its expression code.
+fn backward(dev: &Device) -> (NphmModel, IdentityState, Tensor<1>) {
+    let (model, io) = fixture("backward_small.safetensors");
+    let id = model
+        .identity(io.tensors["in.z_geo"].to_tensor(dev).unwrap())
+        .unwrap();
+    let code = io.tensors["in.z_exp"].to_tensor::<1>(dev).unwrap();
+    (model, id, code)
 }
 
 fn config(reuse_below: f32) -> HeadMeshConfig {
@@ -28,20 +38,22 @@ fn config(reuse_below: f32) -> HeadMeshConfig {
     }
 }
 
+fn max_difference(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .flat_map(|(p, q)| (0..3).map(move |i| (p[i] - q[i]).abs()))
+        .fold(0.0f32, f32::max)
+}
+
 #[test]
 fn reusing_the_identity_sdf_changes_vertices_by_less_than_1e4_at_the_default_threshold() {
     let dev = Device::flex();
-    let (model, io) = fixture("backward_small.safetensors");
-    let code = io.tensors["in.z_exp"].to_tensor::<1>(&dev).unwrap();
-    let id = || {
-        model
-            .identity(io.tensors["in.z_geo"].to_tensor(&dev).unwrap())
-            .unwrap()
-    };
-    let mut exact = HeadMesher::new(&model, id(), config(0.0), &dev).unwrap();
+    let (model, id, code) = backward(&dev);
+    let mut exact = HeadMesher::new(&model, id.clone(), config(0.0), &dev).unwrap();
     let mut reuse = HeadMesher::new(
         &model,
-        id(),
+        id.clone(),
         config(HeadMeshConfig::default().reuse_below),
         &dev,
     )
@@ -51,12 +63,7 @@ fn reusing_the_identity_sdf_changes_vertices_by_less_than_1e4_at_the_default_thr
     assert_eq!(sa.identity_queries, 0);
     assert!(sb.identity_queries > 0 && sb.deformed_queries < sa.deformed_queries);
     assert_eq!(a.faces, b.faces, "same triangles");
-    let max = a
-        .positions
-        .iter()
-        .zip(&b.positions)
-        .flat_map(|(p, q)| (0..3).map(move |i| (p[i] - q[i]).abs()))
-        .fold(0.0f32, f32::max);
+    let max = max_difference(&a.positions, &b.positions);
     eprintln!("reuse: max vertex difference {max:.2e}; frame 1 {sb:?}");
     assert!(max <= 1e-4, "{max}");
     // The second frame reads the cached identity SDF instead of querying it again.
@@ -66,6 +73,36 @@ fn reusing_the_identity_sdf_changes_vertices_by_less_than_1e4_at_the_default_thr
         second.identity_queries < sb.identity_queries / 4,
         "{second:?}"
     );
+}
+
+#[test]
+fn tracked_frames_equal_coarse_to_fine_frames_on_the_backward_fixture() {
+    let dev = Device::flex();
+    let (model, id, code) = backward(&dev);
+    let with_keyframes = |keyframe_every| HeadMeshConfig {
+        keyframe_every,
+        ..config(1e-5)
+    };
+    let mut every_frame = HeadMesher::new(&model, id.clone(), with_keyframes(1), &dev).unwrap();
+    let mut tracking = HeadMesher::new(&model, id.clone(), with_keyframes(3), &dev).unwrap();
+    let mut tracked_frames = 0;
+    // Codes change by 3 % of the fixture code per frame, smoothly as in an animation.
+    for (t, scale) in [1.0f32, 0.97, 0.94, 0.91, 0.88].into_iter().enumerate() {
+        let (want, full) = every_frame.frame(code.clone() * scale).unwrap();
+        let (got, stats) = tracking.frame(code.clone() * scale).unwrap();
+        eprintln!("frame {t}: coarse to fine {full:?}, tracking {stats:?}");
+        assert!(!full.tracked);
+        assert_eq!(stats.tracked, t % 3 != 0, "keyframes at frames 0 and 3");
+        // Same triangles; positions up to the last bits of batch-size dependent matmuls.
+        assert!(got.faces == want.faces, "frame {t}: same triangles");
+        let max = max_difference(&got.positions, &want.positions);
+        assert!(max <= 1e-6, "frame {t}: vertices differ by {max:.1e}");
+        if stats.tracked {
+            tracked_frames += 1;
+            assert!(stats.deformed_queries < full.deformed_queries);
+        }
+    }
+    assert_eq!(tracked_frames, 3);
 }
 
 #[test]

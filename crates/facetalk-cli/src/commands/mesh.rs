@@ -34,12 +34,16 @@ pub struct Args {
 /// The meshing flags, shared with `animate`.
 #[derive(clap::Args, Debug)]
 pub struct MeshArgs {
-    /// Mesh settings (TOML, see configs/mesh.toml); --resolution overrides it.
+    /// Mesh settings (TOML, see configs/mesh.toml); the flags below override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Grid points per axis [config default: 256].
     #[arg(long)]
     pub resolution: Option<usize>,
+    /// Backward models: a coarse-to-fine keyframe every N frames, the frames between follow
+    /// the previous frame's surface (1: every frame coarse to fine) [config default: 24].
+    #[arg(long, value_name = "N")]
+    pub keyframe_every: Option<usize>,
     /// Write binary PLY instead of OBJ.
     #[arg(long)]
     pub ply: bool,
@@ -57,6 +61,9 @@ impl MeshArgs {
         }
         if let Some(r) = self.resolution {
             config.grid.resolution = r;
+        }
+        if let Some(n) = self.keyframe_every {
+            config.keyframe_every = n;
         }
         Ok(config)
     }
