@@ -13,7 +13,7 @@ use burn::prelude::*;
 use facetalk_core::SeededRng;
 use facetalk_fitting::{FitConfig, Frame, fit_sequence};
 use facetalk_nphm::loader::random;
-use facetalk_nphm::{Architecture, HeadModel};
+use facetalk_nphm::{Architecture, EvalOptions, HeadModel};
 
 fn arg(name: &str, default: usize) -> usize {
     let args: Vec<String> = std::env::args().collect();
@@ -27,7 +27,11 @@ fn main() {
     let iterations = arg("--iterations", 3);
     let points = arg("--points", 5000);
     let device = Device::flex().autodiff();
-    let model = random(&Architecture::dphm_backward(), 1, &device).valid();
+    let mut model = random(&Architecture::dphm_backward(), 1, &device).valid();
+    model.set_options(EvalOptions {
+        chunk_points: arg("--chunk", EvalOptions::default().chunk_points),
+        ..EvalOptions::default()
+    });
     let info = model.info().clone();
     let mut rng = SeededRng::new(2);
     let identity = model

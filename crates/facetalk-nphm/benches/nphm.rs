@@ -1,6 +1,6 @@
 //! Cost of the full-size head models on this CPU (random weights, real mean anchors).
 //!
-//!   cargo bench -p facetalk-nphm --bench nphm [-- --points 25000 --repeats 3]
+//!   cargo bench -p facetalk-nphm --bench nphm [-- --points 25000 --repeats 3 --chunk 4096]
 //!
 //! Per-query times and achieved GFLOP/s (FLOPs of the original's computation: all 40 members for the forward identity net) for
 //! the forward identity net (every member, and with negligible members skipped), the forward
@@ -48,6 +48,10 @@ fn model(arch: Architecture, dev: &Device) -> NphmModel {
         NphmModel::Forward(f) => f.anchor_mlp.mean_anchors = anchors,
         NphmModel::Backward(b) => b.anchor_mlp.mean_anchors = anchors,
     }
+    m.set_options(EvalOptions {
+        chunk_points: arg("--chunk", EvalOptions::default().chunk_points),
+        ..EvalOptions::default()
+    });
     m
 }
 
@@ -104,6 +108,7 @@ fn main() {
         let mut m = model(Architecture::nphm_forward(256), &dev);
         m.set_options(EvalOptions {
             member_weight_threshold: threshold,
+            chunk_points: arg("--chunk", EvalOptions::default().chunk_points),
             ..EvalOptions::default()
         });
         let s = median_seconds(repeats, || sync(m.canonical_sdf(x.clone(), &id).unwrap()));

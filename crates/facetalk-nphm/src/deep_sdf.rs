@@ -2,7 +2,6 @@
 
 use burn::nn::Linear;
 use burn::prelude::*;
-use burn::tensor::activation::softplus;
 use facetalk_core::activation::map_fused;
 
 /// Softplus with beta = 100 and torch's threshold 20 (x where 100x > 20), the activation of
@@ -10,10 +9,25 @@ use facetalk_core::activation::map_fused;
 ///
 /// On the CPU, when no gradient is being recorded, it runs as one fused parallel pass
 /// ([`map_fused`]): Burn's composition (7 element-wise passes, single-threaded transcendentals)
-/// cost three times the matmuls of the same MLP. Otherwise Burn's version, whose clamped unused
-/// branch keeps gradients finite.
+/// cost three times the matmuls of the same MLP. Otherwise the composed version below.
 pub fn softplus100<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    map_fused(x, softplus100_scalar, |x| softplus(x, 100.0))
+    map_fused(x, softplus100_scalar, softplus100_composed)
+}
+
+/// Softplus(100) from Burn ops for the autodiff tape: Burn's composition (x where 100x > 20,
+/// the unused branch clamped so its gradient stays finite) with ln(1 + .) for log1p: glibc's
+/// `log1pf` was a fifth of a fitting iteration. Where e^100x < 6e-8 the value rounds to 0
+/// (absolute error below 6e-10); the gradient, e^z / (1 + e^z) through the tape, stays exact.
+fn softplus100_composed<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let z = x.clone().mul_scalar(100.0);
+    let linear = z.clone().greater_elem(20.0);
+    let curved = z
+        .mask_fill(linear.clone(), 20.0)
+        .exp()
+        .add_scalar(1.0)
+        .log()
+        .div_scalar(100.0);
+    curved.mask_where(linear, x)
 }
 
 /// Scalar Softplus(100). glibc's `log1pf` is slow (it was over half the run time of the

@@ -47,7 +47,7 @@ pub struct EvalOptions {
 impl Default for EvalOptions {
     fn default() -> Self {
         Self {
-            chunk_points: 16_384,
+            chunk_points: 4096,
             member_weight_threshold: 1e-7,
             forward_eval_quirk: false,
         }
@@ -331,14 +331,25 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
         let conditions =
             self.expression_net
                 .conditions(identity.code.clone(), identity.anchors.clone(), codes);
-        let out = self
-            .expression_net
-            .forward_frames(points.clone(), frame, conditions);
-        Ok(chunked(
-            canonical_queries(points, out),
-            self.options.chunk_points,
-            |q| self.identity_net.sdf(q, identity, &self.options),
-        ))
+        // One chunk at a time through both networks: smaller tensors are also reused by the
+        // allocator instead of being mapped fresh (and zeroed by the kernel) every call.
+        let [p, _] = points.dims();
+        let chunk = self.options.chunk_points.max(1);
+        let parts: Vec<Tensor<1>> = (0..p)
+            .step_by(chunk)
+            .map(|s| {
+                let e = (s + chunk).min(p);
+                let x = points.clone().slice([s..e, 0..3]);
+                let out = self.expression_net.forward_frames(
+                    x.clone(),
+                    frame.clone().slice(s..e),
+                    conditions.clone(),
+                );
+                self.identity_net
+                    .sdf(canonical_queries(x, out), identity, &self.options)
+            })
+            .collect();
+        Ok(Tensor::cat(parts, 0))
     }
 }
 

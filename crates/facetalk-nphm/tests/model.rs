@@ -174,20 +174,43 @@ fn bad_files_name_the_key_with_expected_and_found_shapes() {
 }
 
 #[test]
-fn fast_softplus_matches_the_reference_formula() {
-    use facetalk_nphm::deep_sdf::softplus100_scalar;
-    let mut max = 0.0f64;
-    for i in -40_000..=40_000 {
-        let x = i as f64 * 1e-5; // [-0.4, 0.4]: both thresholds and the smooth part
-        let reference = if 100.0 * x > 20.0 {
+fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
+    use facetalk_nphm::deep_sdf::{softplus100, softplus100_scalar};
+    // [-0.4, 0.4]: both thresholds and the smooth part.
+    let xs: Vec<f64> = (-40_000..=40_000).map(|i| i as f64 * 1e-5).collect();
+    let reference = |x: f64| {
+        if 100.0 * x > 20.0 {
             x
         } else {
             (100.0 * x).exp().ln_1p() / 100.0
-        };
-        max = max.max((softplus100_scalar(x as f32) as f64 - reference).abs());
-    }
+        }
+    };
+    let max = xs
+        .iter()
+        .map(|&x| (softplus100_scalar(x as f32) as f64 - reference(x)).abs())
+        .fold(0.0f64, f64::max);
     // A few f32 ulps of the output (|x| <= 0.4 has an ulp of 3e-8).
     assert!(max < 1e-7, "max abs error {max:e}");
+
+    // Recorded for autodiff, the composed Burn version runs; its derivative is sigmoid(100 x).
+    let dev = Device::flex().autodiff();
+    let x32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
+    let x = Tensor::<1>::from_data(TensorData::new(x32, [xs.len()]), &dev).require_grad();
+    let y = softplus100(x.clone());
+    let grad: Vec<f32> = x
+        .grad(&y.clone().sum().backward())
+        .unwrap()
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    let y: Vec<f32> = y.into_data().try_to_vec().unwrap();
+    let (mut value, mut slope) = (0.0f64, 0.0f64);
+    for ((&x, &y), &g) in xs.iter().zip(&y).zip(&grad) {
+        value = value.max((y as f64 - reference(x)).abs());
+        slope = slope.max((g as f64 - 1.0 / (1.0 + (-100.0 * x).exp())).abs());
+    }
+    assert!(value < 1e-7, "taped value: max abs error {value:e}");
+    assert!(slope < 1e-6, "taped gradient: max abs error {slope:e}");
 }
 
 #[test]
