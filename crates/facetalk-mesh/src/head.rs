@@ -247,13 +247,13 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 }
                 Ok(out)
             };
-            let keyframe_every = this.config.keyframe_every;
-            let keyframe = this.crossing.is_empty()
-                || keyframe_every == 1
-                || (keyframe_every > 1 && this.since_keyframe + 1 >= keyframe_every);
-            let tracked = match keyframe {
-                true => None,
-                false => evaluate_tracked(&grid, &this.crossing, &mut sdf)?,
+            let every = this.config.keyframe_every;
+            let keyframe =
+                this.crossing.is_empty() || (every > 0 && this.since_keyframe + 1 >= every);
+            let tracked = if keyframe {
+                None
+            } else {
+                evaluate_tracked(&grid, &this.crossing, &mut sdf)?
             };
             match tracked {
                 Some(t) => Ok((t.values, Some(t.crossing))),

@@ -1,5 +1,6 @@
 //! Meshes from signed distance fields: grids over the NPHM box, dense and coarse-to-fine
-//! evaluation, surface tracking between frames, marching cubes, the paper's facial smoothing weights (Eq. 11-15), OBJ / PLY output.
+//! evaluation, surface tracking between frames, marching cubes, the paper's facial smoothing
+//! weights (Eq. 11-15), OBJ / PLY output.
 //!
 //! The SDF is any batched function of points (negative inside), so this crate knows nothing of
 //! the head models; the CLI connects them.

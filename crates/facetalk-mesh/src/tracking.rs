@@ -20,13 +20,14 @@ use crate::sampling::{BATCH, BandStats};
 pub fn crossing_cells(grid: &Grid, values: &[f32]) -> Vec<usize> {
     let r = grid.resolution;
     let inside: Vec<bool> = values.iter().map(|&v| v < 0.0).collect();
+    let corners = corner_offsets(r);
     let mut cells = Vec::new();
     for i in 0..r - 1 {
         for j in 0..r - 1 {
             for k in 0..r - 1 {
                 let c = grid.index(i, j, k);
                 let first = inside[c];
-                if corner_offsets(r).iter().any(|&o| inside[c + o] != first) {
+                if corners.iter().any(|&o| inside[c + o] != first) {
                     cells.push(c);
                 }
             }
