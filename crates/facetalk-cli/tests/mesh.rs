@@ -1,53 +1,79 @@
-//! `facetalk mesh` through the binary: one file per frame, resume.
+//! `facetalk mesh` through the binary: one file per frame, resume, keyframes.
+
+mod common;
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use common::fixture;
 use facetalk_core::{HostTensor, TensorFile, write_safetensors};
 
-#[test]
-fn meshes_every_frame_and_resumes() {
-    let dir = tempfile::tempdir().unwrap();
-    let model = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures/nphm/backward_small.safetensors");
+/// Writes the backward fixture's expression code scaled by each of `scales` (one frame each) and
+/// its identity code into `dir`; returns the model, the codes and the identity file.
+fn sequence(dir: &Path, scales: &[f32]) -> [PathBuf; 3] {
+    let model = fixture("backward_small.safetensors");
     let io = TensorFile::open(&model).unwrap();
     let z = &io.tensors["in.z_exp"].data;
-    let codes: Vec<f32> = [1.0f32, 0.5, 0.0]
+    let codes: Vec<f32> = scales
         .iter()
         .flat_map(|s| z.iter().map(move |v| v * s))
         .collect();
-    let seq = dir.path().join("codes.safetensors");
+    let seq = dir.join("codes.safetensors");
     write_safetensors(
         &seq,
-        &[("expression", &HostTensor::new(vec![3, 16], codes))],
+        &[(
+            "expression",
+            &HostTensor::new(vec![scales.len(), z.len()], codes),
+        )],
         BTreeMap::new(),
     )
     .unwrap();
-    let id = dir.path().join("id.safetensors");
+    let id = dir.join("id.safetensors");
     write_safetensors(
         &id,
         &[("identity", &io.tensors["in.z_geo"])],
         BTreeMap::new(),
     )
     .unwrap();
+    [model, seq, id]
+}
+
+/// Runs `facetalk mesh` at 33^3 with debug logging; returns how many frames were tracked.
+fn mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> usize {
+    let [model, seq, id] = files.each_ref().map(|p| p.to_str().unwrap());
+    let o = Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args([
+            "mesh",
+            seq,
+            "--nphm",
+            model,
+            "--id",
+            id,
+            "--resolution",
+            "33",
+        ])
+        .args(extra)
+        .args(["-o", out.to_str().unwrap()])
+        .env("RUST_LOG", "facetalk=debug")
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    log.matches("tracked: true").count()
+}
+
+fn load(path: &Path) -> tobj::Mesh {
+    let (models, _) = tobj::load_obj(path, &tobj::LoadOptions::default()).unwrap();
+    models.into_iter().next().unwrap().mesh
+}
+
+#[test]
+fn meshes_every_frame_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = sequence(dir.path(), &[1.0, 0.5, 0.0]);
     let out = dir.path().join("meshes");
-    let run = || {
-        Command::new(env!("CARGO_BIN_EXE_facetalk"))
-            .args([
-                "mesh",
-                seq.to_str().unwrap(),
-                "--nphm",
-                model.to_str().unwrap(),
-                "--id",
-                id.to_str().unwrap(),
-            ])
-            .args(["--resolution", "33", "-o", out.to_str().unwrap()])
-            .output()
-            .unwrap()
-    };
-    let o = run();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    mesh(&files, &out, &[]);
     let names: Vec<String> = {
         let mut v: Vec<String> = std::fs::read_dir(&out)
             .unwrap()
@@ -61,21 +87,39 @@ fn meshes_every_frame_and_resumes() {
         ["frame_00000.obj", "frame_00001.obj", "frame_00002.obj"]
     );
     // Resume: delete one frame; only it is written again, the others are left untouched.
-    let kept = std::fs::metadata(out.join("frame_00000.obj"))
-        .unwrap()
-        .modified()
-        .unwrap();
-    std::fs::remove_file(out.join("frame_00001.obj")).unwrap();
-    assert!(run().status.success());
-    assert!(out.join("frame_00001.obj").exists());
-    assert_eq!(
-        std::fs::metadata(out.join("frame_00000.obj"))
+    let modified = |name: &str| {
+        std::fs::metadata(out.join(name))
             .unwrap()
             .modified()
-            .unwrap(),
-        kept
-    );
-    let (models, _) =
-        tobj::load_obj(out.join("frame_00001.obj"), &tobj::LoadOptions::default()).unwrap();
-    assert!(!models[0].mesh.indices.is_empty());
+            .unwrap()
+    };
+    let kept = modified("frame_00000.obj");
+    std::fs::remove_file(out.join("frame_00001.obj")).unwrap();
+    mesh(&files, &out, &[]);
+    assert!(out.join("frame_00001.obj").exists());
+    assert_eq!(modified("frame_00000.obj"), kept);
+    assert!(!load(&out.join("frame_00001.obj")).indices.is_empty());
+}
+
+#[test]
+fn tracked_frames_equal_keyframes_through_the_binary() {
+    let dir = tempfile::tempdir().unwrap();
+    // Codes changing smoothly, as in an animation.
+    let files = sequence(dir.path(), &[1.0, 0.97, 0.94]);
+    let (tracked, keyframes) = (dir.path().join("tracked"), dir.path().join("keyframes"));
+    assert_eq!(mesh(&files, &tracked, &[]), 2, "frames 1 and 2 tracked");
+    assert_eq!(mesh(&files, &keyframes, &["--keyframe-every", "1"]), 0);
+    for f in 0..3 {
+        let name = format!("frame_{f:05}.obj");
+        let (a, b) = (load(&tracked.join(&name)), load(&keyframes.join(&name)));
+        assert!(!a.indices.is_empty());
+        assert_eq!(a.indices, b.indices, "{name}: same triangles");
+        let max = a
+            .positions
+            .iter()
+            .zip(&b.positions)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(max <= 1e-5, "{name}: vertices differ by {max:e}");
+    }
 }
