@@ -137,6 +137,7 @@ pub fn mesh_frames(
             .expect("valid template"),
     );
     bar.set_message("meshing");
+    let (mut queries, mut tracked, mut meshed) = (0usize, 0usize, 0usize);
     for f in 0..frames {
         let path = out.join(format!("frame_{f:05}.{ext}"));
         if path.exists() {
@@ -150,6 +151,9 @@ pub fn mesh_frames(
         );
         let (mesh, stats) = mesher.frame(code).with_context(|| format!("frame {f}"))?;
         write_mesh(&mesh, &path)?;
+        queries += stats.deformed_queries + stats.identity_queries;
+        tracked += usize::from(stats.tracked);
+        meshed += 1;
         tracing::debug!(
             frame = f,
             ?stats,
@@ -159,6 +163,13 @@ pub fn mesh_frames(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    tracing::info!(frames, output = %out.display(), "meshes written");
+    tracing::info!(
+        frames,
+        meshed,
+        tracked,
+        queries_per_frame = queries / meshed.max(1),
+        output = %out.display(),
+        "meshes written"
+    );
     Ok(())
 }
