@@ -17,7 +17,7 @@ use facetalk_audio::wav2vec2::{
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use std::time::Instant;
 
-use facetalk_core::timing::median_seconds;
+use facetalk_core::timing::{bench_arg, median_seconds};
 use facetalk_core::{DeviceChoice, HostTensor};
 
 struct Options {
@@ -29,31 +29,12 @@ struct Options {
 }
 
 fn options() -> Options {
-    let mut o = Options {
-        seconds: 10.0,
-        window_check_s: 0.0,
-        repeats: 3,
-        device: DeviceChoice::Flex,
-    };
-    let args: Vec<String> = std::env::args().collect();
-    let mut i = 1;
-    while i < args.len() {
-        let value = args.get(i + 1).cloned().unwrap_or_default();
-        match args[i].as_str() {
-            "--seconds" => o.seconds = value.parse().expect("--seconds takes a number"),
-            "--window-check" => {
-                o.window_check_s = value.parse().expect("--window-check takes seconds")
-            }
-            "--repeats" => o.repeats = value.parse().expect("--repeats takes a count"),
-            "--device" => o.device = value.parse().expect("unknown --device"),
-            _ => {
-                i += 1; // cargo bench passes `--bench`
-                continue;
-            }
-        }
-        i += 2;
+    Options {
+        seconds: bench_arg("--seconds", 10.0),
+        window_check_s: bench_arg("--window-check", 0.0),
+        repeats: bench_arg("--repeats", 3),
+        device: bench_arg("--device", DeviceChoice::Flex),
     }
-    o
 }
 
 fn sync(t: Tensor<2>) {

@@ -10,19 +10,12 @@
 use std::time::Instant;
 
 use burn::prelude::*;
+use facetalk_core::timing::bench_arg;
 use facetalk_core::{HostTensor, SeededRng};
 use facetalk_diffusion::{
     DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig, SamplerKind, Sequence,
     TrainData, Trainer,
 };
-
-fn arg(name: &str, default: f64) -> f64 {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map_or(default, |v| v.parse().expect("a number"))
-}
 
 /// FLOPs of one denoising call per frame of a sequence of `n` frames (the audio side, computed
 /// once per sampling run, excluded).
@@ -40,8 +33,8 @@ fn train_flop_per_frame(c: &DenoiserConfig, n: usize) -> f64 {
 }
 
 fn main() {
-    let seconds = arg("--seconds", 4.0);
-    let train_steps = arg("--train-steps", 3.0) as usize;
+    let seconds = bench_arg("--seconds", 4.0f64);
+    let train_steps = bench_arg("--train-steps", 3usize);
     let config = DiffusionConfig::default();
     let m = &config.model;
     let mut rng = SeededRng::new(1);

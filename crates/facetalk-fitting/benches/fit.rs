@@ -11,25 +11,18 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use facetalk_core::SeededRng;
+use facetalk_core::timing::bench_arg;
 use facetalk_fitting::{FitConfig, Frame, fit_sequence};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, EvalOptions, HeadModel};
 
-fn arg(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map_or(default, |v| v.parse().expect("a count"))
-}
-
 fn main() {
-    let iterations = arg("--iterations", 3);
-    let points = arg("--points", 5000);
+    let iterations = bench_arg("--iterations", 3);
+    let points = bench_arg("--points", 5000);
     let device = Device::flex().autodiff();
     let mut model = random(&Architecture::dphm_backward(), 1, &device).valid();
     model.set_options(EvalOptions {
-        chunk_points: arg("--chunk", EvalOptions::default().chunk_points),
+        chunk_points: bench_arg("--chunk", EvalOptions::default().chunk_points),
         ..EvalOptions::default()
     });
     let info = model.info().clone();

@@ -9,19 +9,11 @@
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use facetalk_core::timing::median_seconds;
+use facetalk_core::timing::{bench_arg, median_seconds};
 use facetalk_core::{SeededRng, TensorFile};
 use facetalk_nphm::ensemble::nearest_anchors;
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, EvalOptions, HeadModel, NphmModel};
-
-fn arg(name: &str, default: usize) -> usize {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .map_or(default, |v| v.parse().expect("a count"))
-}
 
 fn report(what: &str, seconds: f64, points: usize, flop_per_point: f64) {
     println!(
@@ -49,15 +41,15 @@ fn model(arch: Architecture, dev: &Device) -> NphmModel {
         NphmModel::Backward(b) => b.anchor_mlp.mean_anchors = anchors,
     }
     m.set_options(EvalOptions {
-        chunk_points: arg("--chunk", EvalOptions::default().chunk_points),
+        chunk_points: bench_arg("--chunk", EvalOptions::default().chunk_points),
         ..EvalOptions::default()
     });
     m
 }
 
 fn main() {
-    let points = arg("--points", 25_000);
-    let repeats = arg("--repeats", 3);
+    let points = bench_arg("--points", 25_000);
+    let repeats = bench_arg("--repeats", 3);
     let dev = Device::flex();
     let mut rng = SeededRng::new(3);
     // Uniform in the NPHM mesh-extraction box: the points a grid evaluation queries.
@@ -108,7 +100,7 @@ fn main() {
         let mut m = model(Architecture::nphm_forward(256), &dev);
         m.set_options(EvalOptions {
             member_weight_threshold: threshold,
-            chunk_points: arg("--chunk", EvalOptions::default().chunk_points),
+            chunk_points: bench_arg("--chunk", EvalOptions::default().chunk_points),
             ..EvalOptions::default()
         });
         let s = median_seconds(repeats, || sync(m.canonical_sdf(x.clone(), &id).unwrap()));
