@@ -32,6 +32,10 @@ enum Command {
     Sample(commands::sample::Args),
     /// Mesh an expression-code sequence, one file per frame (resumes where it stopped).
     Mesh(commands::mesh::Args),
+    /// Synthetic captures with ground truth: speech, parametric-head motion, scans per frame.
+    Synth(commands::synth::Args),
+    /// Preview a mesh sequence: one frame or a contact sheet, as PNG.
+    Render(commands::render::Args),
     /// Mesh the zero level set of a signed-distance grid (.npy) with marching cubes.
     Isosurface(commands::isosurface::Args),
 }
@@ -58,5 +62,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Mesh(args) => commands::mesh::run(args),
         Command::Train(args) => commands::train::run(args),
         Command::Sample(args) => commands::sample::run(args),
+        Command::Synth(args) => commands::synth::run(args),
+        Command::Render(args) => commands::render::run(args),
     }
 }

@@ -62,7 +62,7 @@ fn main() {
     .unwrap();
     let per_iteration = started.elapsed().as_secs_f64() / iterations as f64;
     let stride = config.window - config.overlap;
-    let per_frame = per_iteration * FitConfig::default().iterations as f64 / stride as f64;
+    let per_frame = per_iteration * FitConfig::paper().iterations as f64 / stride as f64;
     let macs = (info.identity_macs + info.expression_macs) as f64;
     let flop = 2.0 * 2.0 * macs * (points * config.window) as f64;
     println!(

@@ -51,11 +51,11 @@ impl Default for FitConfig {
         Self {
             window: 10,
             overlap: 2,
-            points_per_frame: 5000,
-            iterations: 500,
-            learning_rate: 1e-3,
-            late_learning_rate: 1e-4,
-            late_after: 300,
+            points_per_frame: 2000,
+            iterations: 100,
+            learning_rate: 3e-2,
+            late_learning_rate: 3e-3,
+            late_after: 60,
             lambda_sdf: 10.0,
             lambda_temp: 0.1,
             lambda_reg: 0.0025,
@@ -66,6 +66,19 @@ impl Default for FitConfig {
 }
 
 impl FitConfig {
+    /// The paper's schedule (Sec. 5 implementation details): 5,000 points per frame, 500
+    /// iterations, Adam step 1e-3, 1e-4 after iteration 300 (`configs/fitting-paper.toml`).
+    pub fn paper() -> Self {
+        Self {
+            points_per_frame: 5000,
+            iterations: 500,
+            learning_rate: 1e-3,
+            late_learning_rate: 1e-4,
+            late_after: 300,
+            ..Self::default()
+        }
+    }
+
     /// `[start, end)` of each window.
     pub fn windows(&self, frames: usize) -> Vec<(usize, usize)> {
         let step = self.window.saturating_sub(self.overlap).max(1);

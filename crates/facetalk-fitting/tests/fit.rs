@@ -333,4 +333,10 @@ fn shipped_fitting_config_is_the_default() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/fitting.toml");
     let config: FitConfig = facetalk_core::load_toml(path).unwrap();
     assert_eq!(config, FitConfig::default());
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/fitting-paper.toml"
+    );
+    let paper: FitConfig = facetalk_core::load_toml(path).unwrap();
+    assert_eq!(paper, FitConfig::paper());
 }

@@ -16,6 +16,8 @@ pub enum MeshError {
     InvalidGrid(String),
     #[error(transparent)]
     Model(#[from] facetalk_nphm::NphmError),
+    #[error("{path}: {message}")]
+    Read { path: PathBuf, message: String },
     #[error("marching cubes failed: {0}")]
     MarchingCubes(String),
 }

@@ -10,7 +10,7 @@
 //! w(v) x E(v) (constant topology: every frame shares the faces).
 
 use burn::prelude::*;
-use facetalk_nphm::{ExpressionState, HeadModel, IdentityState, NphmError, Variant};
+use facetalk_nphm::{ExpressionState, HeadModel, IdentityState, NphmError};
 use serde::{Deserialize, Serialize};
 
 use crate::{
@@ -156,9 +156,10 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
     /// The mesh of one frame with expression code `code`.
     pub fn frame(&mut self, code: Tensor<1>) -> Result<(Mesh, FrameStats), MeshError> {
         let expression = self.model.expression(&self.identity, code)?;
-        match self.model.info().variant {
-            Variant::Backward => self.backward_frame(&expression),
-            Variant::Forward => self.forward_frame(&expression),
+        if self.model.info().variant.constant_topology() {
+            self.forward_frame(&expression)
+        } else {
+            self.backward_frame(&expression)
         }
     }
 

@@ -28,7 +28,7 @@ fn narrow_band_equals_dense_on_both_fixture_models() {
             let flat: Vec<f32> = points.iter().flatten().copied().collect();
             let x = Tensor::<2>::from_data(TensorData::new(flat, [points.len(), 3]), &dev);
             let s = match model.info().variant {
-                Variant::Backward => model.posed_sdf(x, &id, &ex)?,
+                Variant::Backward | Variant::Parametric => model.posed_sdf(x, &id, &ex)?,
                 Variant::Forward => model.canonical_sdf(x, &id)?,
             };
             Ok(s.into_data().try_to_vec::<f32>().expect("f32"))

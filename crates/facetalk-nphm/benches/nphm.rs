@@ -39,6 +39,8 @@ fn model(arch: Architecture, dev: &Device) -> NphmModel {
     match &mut m {
         NphmModel::Forward(f) => f.anchor_mlp.mean_anchors = anchors,
         NphmModel::Backward(b) => b.anchor_mlp.mean_anchors = anchors,
+        // `random` builds NPHMs only; the parametric head has no anchor network.
+        NphmModel::Parametric(_) => {}
     }
     m.set_options(EvalOptions {
         chunk_points: bench_arg("--chunk", EvalOptions::default().chunk_points),

@@ -6,6 +6,9 @@
 //! - [`ForwardNphm`]: the released NPHM (CVPR'23), canonical -> posed deformation and a dense
 //!   mirrored ensemble; meshes are extracted once in canonical space, vertices moved per frame.
 //!
+//! - [`ParametricHead`]: an analytic head with named identity and expression parameters, the
+//!   synthetic world's ground truth (docs/synthetic.md).
+//!
 //! Fitting and meshing use the [`HeadModel`] trait and do not need to know which it is.
 
 pub mod anchors;
@@ -15,6 +18,7 @@ pub mod ensemble;
 pub mod error;
 pub mod loader;
 pub mod model;
+pub mod parametric;
 
 pub use error::{NphmError, Result};
 pub use loader::{Architecture, load};
@@ -22,3 +26,4 @@ pub use model::{
     BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState,
     ModelInfo, NphmModel, Variant,
 };
+pub use parametric::ParametricHead;

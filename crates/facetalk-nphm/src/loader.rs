@@ -88,14 +88,16 @@ impl Architecture {
     fn member_d_in(&self) -> usize {
         match self.variant {
             Variant::Forward => 3 + self.lat_glob + self.lat_loc,
-            Variant::Backward => self.lat_glob + self.lat_loc + 3 + self.n_hyper,
+            Variant::Backward | Variant::Parametric => {
+                self.lat_glob + self.lat_loc + 3 + self.n_hyper
+            }
         }
     }
 
     fn member_skip(&self) -> Option<usize> {
         match self.variant {
             Variant::Forward => Some((self.id_layers - 1) / 2),
-            Variant::Backward => None,
+            Variant::Backward | Variant::Parametric => None,
         }
     }
 
@@ -128,6 +130,12 @@ fn layer_shapes(
             (input, output)
         })
         .collect()
+}
+
+/// The `variant` key of the `config` metadata: set for the parametric head only.
+#[derive(Debug, Deserialize)]
+struct VariantTag {
+    variant: Option<String>,
 }
 
 /// Metadata `config` keys the weights cannot tell.
@@ -224,7 +232,7 @@ pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
                 count_layers(file, |i| format!("id.ensembled_deep_sdf.lin{i}.weight")),
             )
         }
-        Variant::Backward => {
+        Variant::Backward | Variant::Parametric => {
             let s = shape(file, "id.deepSDFensemble.layers.0.layers.0.weight")?;
             let [hidden, d_in] = s
                 .try_into()
@@ -243,7 +251,7 @@ pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
         .ok_or_else(|| not_a_model(format!("{slots} member MLPs for {n_anchors} anchors")))?;
     let non_local = match variant {
         Variant::Forward => 3 + lat_glob,
-        Variant::Backward => lat_glob + 3 + n_hyper,
+        Variant::Backward | Variant::Parametric => lat_glob + 3 + n_hyper,
     };
     let lat_loc = member_d_in
         .checked_sub(non_local)
@@ -406,7 +414,7 @@ fn build(params: &mut ParamSource, a: &Architecture, options: EvalOptions) -> Np
                 options,
             })
         }
-        Variant::Backward => {
+        Variant::Backward | Variant::Parametric => {
             let identity_net = KnnEnsemble {
                 types: (0..a.slots())
                     .map(|t| {
@@ -446,6 +454,14 @@ pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<NphmModel> {
 }
 
 pub fn from_tensor_file(file: &TensorFile, device: &Device) -> Result<NphmModel> {
+    if let Some(config) = file.metadata.get("config")
+        && serde_json::from_str::<VariantTag>(config)
+            .is_ok_and(|t| t.variant.as_deref() == Some("parametric"))
+    {
+        return Ok(NphmModel::Parametric(crate::parametric::from_file_config(
+            file, config, device,
+        )?));
+    }
     let arch = infer_architecture(file)?;
     let mut params = ParamSource::file(file, "", device);
     let model = build(&mut params, &arch, EvalOptions::default());

@@ -12,12 +12,15 @@ use crate::anchors::AnchorMlp;
 use crate::deformation::DeformationNetwork;
 use crate::ensemble::{DenseEnsemble, KnnEnsemble};
 use crate::error::{NphmError, Result};
+use crate::parametric::ParametricHead;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Variant {
     Forward,
     Backward,
+    /// The analytic head of the synthetic world (`parametric`): posed SDF and forward motion.
+    Parametric,
 }
 
 impl Variant {
@@ -25,6 +28,15 @@ impl Variant {
         match self {
             Self::Forward => "forward",
             Self::Backward => "backward",
+            Self::Parametric => "parametric",
+        }
+    }
+
+    /// Whether meshes share one topology (the canonical mesh with moved vertices).
+    pub fn constant_topology(self) -> bool {
+        match self {
+            Self::Forward | Self::Parametric => true,
+            Self::Backward => false,
         }
     }
 }
@@ -228,7 +240,7 @@ impl<I: Module + IdentityNetwork> Nphm<I> {
     /// posed ones; inverting it would need an iterative solve).
     fn require_posed_sdf(&self) -> Result<()> {
         match self.info.variant {
-            Variant::Backward => Ok(()),
+            Variant::Backward | Variant::Parametric => Ok(()),
             Variant::Forward => Err(NphmError::Unsupported(
                 "forward",
                 "a posed SDF (its deformation maps canonical to posed points); use a backward model",
@@ -358,6 +370,7 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
 pub enum NphmModel {
     Forward(ForwardNphm),
     Backward(BackwardNphm),
+    Parametric(ParametricHead),
 }
 
 impl NphmModel {
@@ -365,6 +378,7 @@ impl NphmModel {
         match self {
             Self::Forward(m) => m,
             Self::Backward(m) => m,
+            Self::Parametric(m) => m,
         }
     }
 
@@ -372,6 +386,7 @@ impl NphmModel {
         match self {
             Self::Forward(m) => m.options = options,
             Self::Backward(m) => m.options = options,
+            Self::Parametric(m) => m.options = options,
         }
     }
 
@@ -381,6 +396,7 @@ impl NphmModel {
         match self {
             Self::Forward(m) => Self::Forward(m.valid()),
             Self::Backward(m) => Self::Backward(m.valid()),
+            Self::Parametric(m) => Self::Parametric(m.clone()),
         }
     }
 
@@ -388,6 +404,7 @@ impl NphmModel {
         match self {
             Self::Forward(m) => m.options,
             Self::Backward(m) => m.options,
+            Self::Parametric(m) => m.options,
         }
     }
 }

@@ -210,6 +210,66 @@ fn write_outputs(
     facetalk_core::atomic_write(out.with_extension("report.json"), |w| {
         std::io::Write::write_all(w, &json)
     })?;
+    if let Some(truth) = truth_error(model, dir, codes)? {
+        let json = serde_json::to_vec_pretty(&truth)?;
+        facetalk_core::atomic_write(out.with_extension("truth.json"), |w| {
+            std::io::Write::write_all(w, &json)
+        })?;
+        tracing::info!(
+            sequence = %dir.display(),
+            "error against the truth: {}",
+            truth
+                .parameters
+                .iter()
+                .zip(&truth.mean_absolute_error)
+                .map(|(n, e)| format!("{n} {e:.3}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     write_safetensors(out, &[("expression", &expression)], metadata)?;
     Ok(())
+}
+
+/// Per-parameter error of fitted codes against a synthetic sequence's truth.
+#[derive(Serialize)]
+struct TruthError {
+    frames: usize,
+    parameters: Vec<String>,
+    mean_absolute_error: Vec<f32>,
+    max_absolute_error: Vec<f32>,
+}
+
+/// Compares with `truth.safetensors` (`expression` [N, d]) beside the frames, as `facetalk synth`
+/// writes it; `None` when there is none.
+fn truth_error(model: &NphmModel, dir: &Path, codes: &[Vec<f32>]) -> Result<Option<TruthError>> {
+    let path = dir.join("truth.safetensors");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let file = facetalk_core::TensorFile::open(&path)?;
+    let d = codes[0].len();
+    let truth = file.get("expression", &[codes.len(), d])?;
+    let parameters = if model.info().variant == facetalk_nphm::Variant::Parametric {
+        facetalk_nphm::parametric::EXPRESSION_PARAMETERS
+            .map(String::from)
+            .to_vec()
+    } else {
+        (0..d).map(|k| format!("dim_{k}")).collect()
+    };
+    let mut mean = vec![0.0f32; d];
+    let mut max = vec![0.0f32; d];
+    for (row, code) in truth.data.chunks_exact(d).zip(codes) {
+        for k in 0..d {
+            let e = (row[k] - code[k]).abs();
+            mean[k] += e / codes.len() as f32;
+            max[k] = max[k].max(e);
+        }
+    }
+    Ok(Some(TruthError {
+        frames: codes.len(),
+        parameters,
+        mean_absolute_error: mean,
+        max_absolute_error: max,
+    }))
 }

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use burn::prelude::Device;
-use facetalk_nphm::HeadModel;
+use facetalk_nphm::parametric::{EXPRESSION_PARAMETERS, IDENTITY_PARAMETERS};
+use facetalk_nphm::{HeadModel, Variant};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -15,6 +16,28 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let model = super::load_head_model(&args.model, &Device::flex())?;
     let i = model.info();
+    if i.variant == Variant::Parametric {
+        println!(
+            "{}: parametric head model (analytic SDF)",
+            args.model.display()
+        );
+        println!(
+            "  identity code      {} = {}",
+            i.identity_dim,
+            IDENTITY_PARAMETERS.join(", ")
+        );
+        println!(
+            "  expression code    {} = {}",
+            i.expression_dim,
+            EXPRESSION_PARAMETERS.join(", ")
+        );
+        println!(
+            "  landmarks          {} (lip midpoints, mouth corners, face and head points)",
+            i.n_anchors
+        );
+        println!("  meshes             one canonical mesh, vertices moved per frame");
+        return Ok(());
+    }
     println!(
         "{}: NPHM {} head model",
         args.model.display(),

@@ -15,7 +15,9 @@ pub mod info;
 pub mod isosurface;
 pub mod mesh;
 pub mod query;
+pub mod render;
 pub mod sample;
+pub mod synth;
 pub mod train;
 
 /// Loads a head model file, naming it in the error.

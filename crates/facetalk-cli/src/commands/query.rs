@@ -71,7 +71,9 @@ pub fn run(args: Args) -> Result<()> {
     let expression = model.expression(&identity, ex_code)?;
     let deformation = model.deform(points.clone(), &expression)?;
     let sdf = match info.variant {
-        Variant::Backward => model.posed_sdf(points, &identity, &expression)?,
+        Variant::Backward | Variant::Parametric => {
+            model.posed_sdf(points, &identity, &expression)?
+        }
         Variant::Forward => model.canonical_sdf(points, &identity)?,
     };
     let anchors = HostTensor::from_tensor(identity.anchors);
@@ -83,7 +85,7 @@ pub fn run(args: Args) -> Result<()> {
         tensors.push(("hyper", h));
     }
     let sdf_meaning = match info.variant {
-        Variant::Backward => "posed SDF at the points",
+        Variant::Backward | Variant::Parametric => "posed SDF at the points",
         Variant::Forward => "canonical SDF at the points",
     };
     let metadata = BTreeMap::from([

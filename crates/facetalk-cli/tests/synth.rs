@@ -1,0 +1,155 @@
+//! `facetalk synth` and `fit` on its output: the dataset layout, the frame-count rule, scans,
+//! truth files, resume, and fitting that recovers the jaw from the scans.
+
+mod common;
+
+use std::path::Path;
+
+use common::facetalk;
+use facetalk_core::TensorFile;
+
+const CORPUS: &str = r#"
+generated = 0
+sentences = ["Bob may pay a bee by the map."]
+voices = ["en-us+m3"]
+rates = [165]
+pitches = [50]
+per_subject = 1
+"#;
+
+fn ply_vertices(path: &Path) -> usize {
+    let bytes = std::fs::read(path).unwrap();
+    let header = String::from_utf8_lossy(&bytes[..bytes.len().min(400)]).into_owned();
+    let line = header
+        .lines()
+        .find(|l| l.starts_with("element vertex"))
+        .unwrap();
+    assert!(header.contains("property float nx"), "scans carry normals");
+    line.rsplit(' ').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn synth_writes_a_dataset_that_fit_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("corpus.toml");
+    std::fs::write(&spec, CORPUS).unwrap();
+    let data = dir.path().join("data");
+    let args = [
+        "synth",
+        spec.to_str().unwrap(),
+        "-o",
+        data.to_str().unwrap(),
+        "--subjects",
+        "1",
+        "--resolution",
+        "64",
+        "--seed",
+        "3",
+    ];
+    let run = facetalk(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+
+    let seq = data.join("subject_000/seq_000");
+    let wav = hound::WavReader::open(seq.join("audio.wav")).unwrap();
+    let seconds = wav.duration() as f64 / wav.spec().sample_rate as f64;
+    let frames = (seconds * 24.0).round() as usize;
+    assert!((1.2..4.0).contains(&seconds), "{seconds} s");
+    let truth = TensorFile::open(seq.join("truth.safetensors")).unwrap();
+    assert_eq!(truth.tensors["expression"].shape, [frames, 8]);
+    assert_eq!(truth.tensors["identity"].shape, [10]);
+    assert_eq!(truth.metadata["fps"], "24");
+    let id = std::fs::read(data.join("subject_000/identity.bin")).unwrap();
+    let id: Vec<f32> = id
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    assert_eq!(id, truth.tensors["identity"].data);
+    let scans: Vec<_> = std::fs::read_dir(&seq)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "ply"))
+        .collect();
+    assert_eq!(scans.len(), frames);
+    assert_eq!(ply_vertices(&seq.join("frame_00000.ply")), 6000);
+    let phonemes = std::fs::read_to_string(seq.join("phonemes.tsv")).unwrap();
+    let bilabials = phonemes
+        .lines()
+        .filter(|l| matches!(l.split('\t').nth(1), Some("b" | "m" | "p")))
+        .count();
+    assert!(bilabials >= 4, "{phonemes}");
+
+    // A rerun keeps the finished sequence.
+    let before = std::fs::metadata(seq.join("truth.safetensors"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert!(facetalk(&args).status.success());
+    let after = std::fs::metadata(seq.join("truth.safetensors"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(before, after);
+
+    let info = facetalk(&["info", data.join("head.safetensors").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&info.stdout).contains("jaw_open"));
+
+    // Fitting with the default schedule recovers the jaw.
+    let codes = dir.path().join("codes");
+    let fit = facetalk(&[
+        "fit",
+        data.join("subject_000").to_str().unwrap(),
+        "--nphm",
+        data.join("head.safetensors").to_str().unwrap(),
+        "--id",
+        data.join("subject_000/identity.bin").to_str().unwrap(),
+        "-o",
+        codes.to_str().unwrap(),
+    ]);
+    assert!(
+        fit.status.success(),
+        "{}",
+        String::from_utf8_lossy(&fit.stderr)
+    );
+    let fitted = TensorFile::open(codes.join("seq_000.safetensors")).unwrap();
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(codes.join("seq_000.truth.json")).unwrap()).unwrap();
+    println!("error against the truth: {report}");
+    let (t, f) = (
+        &truth.tensors["expression"].data,
+        &fitted.tensors["expression"].data,
+    );
+    let jaw_mae: f32 = (0..frames)
+        .map(|i| (t[8 * i] - f[8 * i]).abs())
+        .sum::<f32>()
+        / frames as f32;
+    let jaw_max = (0..frames).map(|i| t[8 * i]).fold(0.0f32, f32::max);
+    println!("jaw_open: mean absolute error {jaw_mae:.4} (truth peaks at {jaw_max:.2})");
+    assert!(jaw_max > 0.5, "the sentence opens the jaw");
+    assert!(jaw_mae < 0.06, "jaw_open error {jaw_mae}");
+    let reported = report["mean_absolute_error"][0].as_f64().unwrap() as f32;
+    assert!((reported - jaw_mae).abs() < 1e-5, "{reported} vs {jaw_mae}");
+    assert_eq!(report["parameters"][0], "jaw_open");
+}
+
+#[test]
+fn an_unknown_voice_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("corpus.toml");
+    std::fs::write(&spec, CORPUS.replace("en-us+m3", "en-zz")).unwrap();
+    let run = facetalk(&[
+        "synth",
+        spec.to_str().unwrap(),
+        "-o",
+        dir.path().join("d").to_str().unwrap(),
+        "--resolution",
+        "32",
+    ]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("no voice `en-zz`"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}

@@ -1,0 +1,812 @@
+//! A parametric head: an analytic signed-distance head with named identity and expression
+//! parameters, behind the same [`HeadModel`] interface as the two NPHMs, so that every stage
+//! (fitting, meshing, animation) runs on it unchanged and is measured against exact truth
+//! (docs/synthetic.md).
+//!
+//! Canonical space is NPHM's (1 unit = 0.25 m, y up, the face looks along +z) and, as in NPHM,
+//! the canonical expression has the mouth slightly open, so that one canonical mesh has both
+//! lips and the fixed-topology path can open and close them. An expression is a deformation of
+//! canonical space built from three invertible pieces, each explicit posed -> canonical
+//! ([`backward`]):
+//! - local displacements (lip rounding, spreading, pressing, lower-lip tuck, brows), small and
+//!   smooth enough for a fixed-point inverse;
+//! - the jaw: a rotation about the hinge axis (x-parallel, in front of the ears) whose angle
+//!   depends on the angle around that axis: the lower face turns rigidly, a ramp across the lip
+//!   gap opens or closes it, the cheeks stretch over a wide ramp;
+//! - the eyelids: the same construction about each eyeball's axis, turning the upper lid over
+//!   the (rotation-invariant) eyeball.
+//!
+//! A twist keeps the distance from its axis and the coordinate along it, so its inverse is a 1-D
+//! monotone solve (Newton, [`forward`]). Posed SDF = canonical SDF at the backward-mapped points.
+
+pub mod sdf;
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{NphmError, Result};
+use crate::model::{
+    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
+};
+use sdf::{
+    Dual, Points, capsule, ellipsoid, plane, ramp, smax, smin, smoothstep, sphere, subtract,
+};
+
+/// Identity parameters, nominally in [-1, 1] (0: the average head).
+pub const IDENTITY_PARAMETERS: [&str; 10] = [
+    "head_width",
+    "head_length",
+    "head_height",
+    "jaw_width",
+    "chin_length",
+    "nose_length",
+    "nose_width",
+    "lip_thickness",
+    "eye_spacing",
+    "ear_size",
+];
+
+/// Expression parameters: [0, 1] except `brow_raise` in [-1, 1]; all zero is the relaxed face
+/// with closed lips and open eyes.
+pub const EXPRESSION_PARAMETERS: [&str; 8] = [
+    "jaw_open",
+    "lip_press",
+    "lip_round",
+    "lip_spread",
+    "lip_tuck",
+    "blink_left",
+    "blink_right",
+    "brow_raise",
+];
+
+pub const JAW_OPEN: usize = 0;
+pub const LIP_PRESS: usize = 1;
+pub const LIP_ROUND: usize = 2;
+pub const LIP_SPREAD: usize = 3;
+pub const LIP_TUCK: usize = 4;
+pub const BLINK_LEFT: usize = 5;
+pub const BLINK_RIGHT: usize = 6;
+pub const BROW_RAISE: usize = 7;
+
+/// Millimetres in NPHM units.
+pub const MM: f32 = 0.004;
+
+/// The jaw hinge axis (y, z), parallel to x.
+const HINGE: [f32; 2] = [-0.03, -0.02];
+/// Mouth line (upper lip's lower edge) at the front, closed pose.
+const MOUTH_Y: f32 = -0.21;
+const MOUTH_Z: f32 = 0.235;
+/// Distance of the lips' centres from the hinge (their fronts are ~7 mm further).
+const LIP_RADIUS: f32 = 0.285;
+/// Lip gap of the canonical expression at the lip front (mm), and posed at rest / pressed.
+const CANONICAL_GAP_MM: f32 = 10.0;
+const REST_GAP_MM: f32 = 1.2;
+const PRESSED_GAP_MM: f32 = 0.15;
+/// Most the lower lip turns against the jaw under `lip_press` (radians; ~15 mm at the lips):
+/// the chin ramp below the lip then keeps the twist monotone.
+const LIP_COMPENSATION_RAD: f32 = 0.05;
+/// Jaw rotation at `jaw_open` = 1 (radians; ~22 mm at the lips).
+const JAW_OPEN_RAD: f32 = 0.28;
+/// Eyes: radius, open upper-lid edge and lower-lid edge (angle about the eye's axis from +z
+/// towards +y).
+const EYE_RADIUS: f32 = 0.048;
+const LID_OPEN: f32 = 0.30;
+const LID_LOWER: f32 = -0.38;
+
+/// Identity-dependent dimensions (canonical space), from the identity parameters.
+#[derive(Debug, Clone, Copy)]
+pub struct Geometry {
+    head: [f32; 3],
+    jaw_width: f32,
+    chin_drop: f32,
+    nose_length: f32,
+    nose_width: f32,
+    lip_thickness: f32,
+    eye_x: f32,
+    ear_scale: f32,
+}
+
+impl Geometry {
+    pub fn new(p: &[f32]) -> Self {
+        let at = |i: usize| p.get(i).copied().unwrap_or(0.0);
+        Self {
+            head: [1.0 + 0.07 * at(0), 1.0 + 0.05 * at(2), 1.0 + 0.07 * at(1)],
+            jaw_width: 1.0 + 0.12 * at(3),
+            chin_drop: 0.02 * at(4),
+            nose_length: 0.018 * at(5),
+            nose_width: 1.0 + 0.15 * at(6),
+            lip_thickness: 1.0 + 0.2 * at(7),
+            eye_x: 0.122 * (1.0 + 0.06 * at(8)),
+            ear_scale: 1.0 + 0.15 * at(9),
+        }
+    }
+
+    fn eye_centre(&self, side: f32) -> [f32; 3] {
+        [side * self.eye_x, 0.072, 0.098]
+    }
+
+    fn mouth_half_width(&self) -> f32 {
+        0.068
+    }
+}
+
+/// Angle of the mouth line about the hinge, the lip front's distance from it, and the canonical
+/// gap as an angle.
+fn mouth_angles() -> (f32, f32, f32) {
+    let (dy, dz) = (MOUTH_Y - HINGE[0], MOUTH_Z - HINGE[1]);
+    let r = (dy * dy + dz * dz).sqrt();
+    (dy.atan2(dz), r, CANONICAL_GAP_MM * MM / r)
+}
+
+/// Rotates the (y, z) of `p` by `angle` (radians, from +z towards +y) about the x-parallel axis
+/// through (y, z) = `axis`.
+fn rotate_yz(p: &Points, axis: [f32; 2], angle: f32) -> Points {
+    let (s, c) = angle.sin_cos();
+    let (y, z) = (p.y.clone() - axis[0], p.z.clone() - axis[1]);
+    Points {
+        x: p.x.clone(),
+        y: y.clone() * c + z.clone() * s + axis[0],
+        z: z * c - y * s + axis[1],
+    }
+}
+
+/// Canonical SDF of the head with geometry `g` at `p` (negative inside).
+pub fn canonical_sdf(p: &Points, g: &Geometry) -> Tensor<1> {
+    let (_, _, gap) = mouth_angles();
+    let m = p.abs_x();
+    let [hw, hh, hl] = g.head;
+    let lt = g.lip_thickness;
+
+    // Upper head: cranium, brow ridge, cheekbones, midface, nose.
+    let cranium = ellipsoid(p, [0.0, 0.10, -0.19], [0.285 * hw, 0.37 * hh, 0.41 * hl]);
+    let brow = ellipsoid(p, [0.0, 0.145, 0.135], [0.17 * hw, 0.035, 0.065]);
+    let cheek = ellipsoid(&m, [0.14 * hw, -0.01, 0.085], [0.085, 0.07, 0.08]);
+    let midface = ellipsoid(p, [0.0, -0.07, 0.03], [0.23 * hw, 0.22, 0.195]);
+    let mut head = smin(cranium, brow, 0.03);
+    head = smin(head, midface, 0.04);
+    head = smin(head, cheek, 0.03);
+    let tip = [0.0, -0.035, 0.255 + g.nose_length];
+    let nose = smin(
+        capsule(p, [0.0, 0.05, 0.195], tip, 0.024),
+        sphere(p, tip, 0.028),
+        0.01,
+    );
+    let alar = ellipsoid(p, [0.0, -0.06, 0.215], [0.05 * g.nose_width, 0.028, 0.04]);
+    head = smin(head, smin(nose, alar, 0.015), 0.015);
+    // Lips: centred on the mouth line's ray from the hinge, so the cavity cuts each to a flat
+    // inner face on its edge of the gap band and closed lips meet along a seam.
+    let (phi_m, _, _) = mouth_angles();
+    let on_ray = |phi: f32, r: f32| [0.0, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()];
+    let lip_radii = [0.074, 0.019 * lt, 0.027 * lt];
+    let upper_lip = ellipsoid(p, on_ray(phi_m + 0.012, LIP_RADIUS), lip_radii);
+    head = smin(head, upper_lip, 0.012);
+
+    // Lower face, modelled closed and turned down by the canonical gap about the hinge.
+    let j = rotate_yz(p, HINGE, gap);
+    let jm = j.abs_x();
+    let jw = g.jaw_width;
+    let chin_y = -0.31 - g.chin_drop;
+    let jaw = capsule(
+        &jm,
+        [0.175 * jw, -0.13, -0.07],
+        [0.05, chin_y + 0.01, 0.08],
+        0.075,
+    );
+    let chin = ellipsoid(&j, [0.0, chin_y, 0.10], [0.072 * jw, 0.07, 0.07]);
+    let mentum = ellipsoid(
+        &j,
+        [0.0, -0.26 - 0.5 * g.chin_drop, 0.12],
+        [0.10, 0.07, 0.075],
+    );
+    let lower_lip = ellipsoid(&j, on_ray(phi_m - 0.012, LIP_RADIUS), lip_radii);
+    let lower = smin(smin(smin(jaw, chin, 0.04), mentum, 0.03), lower_lip, 0.012);
+    head = smin(head, lower, 0.03);
+
+    // Neck stump, cut flat above the box's floor.
+    let neck = capsule(p, [0.0, -0.15, -0.20], [0.0, -0.8, -0.24], 0.19);
+    head = smin(head, neck, 0.06);
+    head = smax(head, (p.y.clone() + 0.47).neg(), 0.01);
+
+    // Eye sockets, eyeballs, lids.
+    let ec = g.eye_centre(1.0);
+    let socket = ellipsoid(&m, [ec[0], 0.075, 0.17], [0.068, 0.046, 0.06]);
+    head = subtract(head, socket, 0.015);
+    let eyeball = sphere(&m, ec, EYE_RADIUS);
+    // Lids 3.5 mm thick: a closed lid stands out from the eyeball, as a blink does on a scan.
+    let shell = (sphere(&m, ec, EYE_RADIUS + 0.009)).abs() - 0.007;
+    let normal = |a: f32| [0.0, a.cos(), -a.sin()];
+    let upper_lid = smax(shell.clone(), plane(&m, ec, normal(LID_OPEN)).neg(), 0.003);
+    let lower_lid = smax(shell, plane(&m, ec, normal(LID_LOWER)), 0.003);
+    head = smin(head, eyeball, 0.002);
+    head = smin(head, smin(upper_lid, lower_lid, 0.002), 0.004);
+
+    // Ears with a concha.
+    let es = g.ear_scale;
+    let ear_x = 0.262 * hw;
+    let ear = subtract(
+        ellipsoid(&m, [ear_x, -0.02, -0.035], [0.022, 0.068 * es, 0.042 * es]),
+        ellipsoid(
+            &m,
+            [ear_x + 0.02, -0.03, -0.03],
+            [0.014, 0.03 * es, 0.022 * es],
+        ),
+        0.006,
+    );
+    head = smin(head, ear, 0.012);
+
+    // Oral cavity: the band between the lips (angles about the hinge), to a depth behind them.
+    let (dy, dz) = (p.y.clone() - HINGE[0], p.z.clone() - HINGE[1]);
+    let r = (dy.clone().powf_scalar(2.0) + dz.clone().powf_scalar(2.0)).sqrt();
+    let phi = dy.atan2(dz);
+    let cavity = smax(
+        smax(
+            r.clone() * (phi.clone() - phi_m),
+            r.clone() * (phi_m - gap - phi),
+            0.004,
+        ),
+        smax(0.22 - r, m.x.clone() - g.mouth_half_width(), 0.006),
+        0.004,
+    );
+    subtract(head, cavity, 0.003)
+}
+
+/// One column of per-point expression parameters.
+fn column(e: &Tensor<2>, k: usize) -> Tensor<1> {
+    let [p, _] = e.dims();
+    e.clone().slice([0..p, k..k + 1]).reshape([p])
+}
+
+fn gauss(p: &Points, c: [f32; 3], s: [f32; 3]) -> Tensor<1> {
+    let q = p.minus(c);
+    ((q.x / s[0]).powf_scalar(2.0) + (q.y / s[1]).powf_scalar(2.0) + (q.z / s[2]).powf_scalar(2.0))
+        .neg()
+        .exp()
+}
+
+/// The local displacement field D(x) (posed space) of the expression `e` [P, 8].
+fn local_displacement(p: &Points, e: &Tensor<2>) -> Points {
+    let mouth = gauss(p, [0.0, MOUTH_Y, 0.21], [0.10, 0.05, 0.07]);
+    let lower_lip = gauss(p, [0.0, MOUTH_Y - 0.022, 0.21], [0.08, 0.025, 0.05]);
+    let brows = gauss(p, [0.0, 0.15, 0.17], [0.16, 0.05, 0.08]);
+    let round = column(e, LIP_ROUND) * mouth.clone();
+    let spread = column(e, LIP_SPREAD) * mouth.clone();
+    let press = column(e, LIP_PRESS) * mouth;
+    let tuck = column(e, LIP_TUCK) * lower_lip;
+    let brow = column(e, BROW_RAISE) * brows;
+    Points {
+        x: p.x.clone() * (spread.clone() * 0.22 - round.clone() * 0.35),
+        y: spread.clone() * 0.004 + tuck.clone() * 0.008 + brow.clone() * 0.02,
+        z: round * 0.012 - spread * 0.006 - press * 0.005 - tuck * 0.014 + brow * 0.006,
+    }
+}
+
+/// A rotation about an x-parallel axis whose angle depends on the angle around the axis: the map
+/// keeps the distance from the axis and x, so it is a 1-D map of the angle.
+struct Twist {
+    axis: [f32; 2],
+    /// Per point: a bound on |angle| (brackets the inverse).
+    bound: Tensor<1>,
+    /// Rotation (radians) and its derivative at a posed angle.
+    angle: Box<dyn Fn(Tensor<1>) -> Dual>,
+}
+
+impl Twist {
+    fn polar(&self, p: &Points) -> (Tensor<1>, Tensor<1>) {
+        let (dy, dz) = (p.y.clone() - self.axis[0], p.z.clone() - self.axis[1]);
+        let r = (dy.clone().powf_scalar(2.0) + dz.clone().powf_scalar(2.0)).sqrt();
+        (r, dy.atan2(dz))
+    }
+
+    fn place(&self, p: &Points, r: Tensor<1>, angle: Tensor<1>) -> Points {
+        Points {
+            x: p.x.clone(),
+            y: r.clone() * angle.clone().sin() + self.axis[0],
+            z: r * angle.cos() + self.axis[1],
+        }
+    }
+
+    /// Posed -> canonical: a + angle(a).
+    fn backward(&self, p: &Points) -> Points {
+        let (r, a) = self.polar(p);
+        let turn = (self.angle)(a.clone()).v;
+        self.place(p, r, a + turn)
+    }
+
+    /// Canonical -> posed: solves f(a) = a + angle(a) - a_c = 0. The root lies in
+    /// [a_c - bound, a_c + bound] and f increases there, so Newton steps are kept in a bracket
+    /// that shrinks with every evaluation, bisecting where a step would leave it (plain Newton
+    /// cycles on the S-shaped ramps).
+    fn forward(&self, p: &Points, iterations: usize) -> Points {
+        let (r, target) = self.polar(p);
+        let mut lo = target.clone() - self.bound.clone();
+        let mut hi = target.clone() + self.bound.clone();
+        let mut a = target.clone();
+        for _ in 0..iterations {
+            let turn = (self.angle)(a.clone());
+            let f = a.clone() + turn.v - target.clone();
+            let above = f.clone().greater_elem(0.0);
+            hi = hi.mask_where(above.clone(), a.clone());
+            lo = lo.mask_where(above.bool_not(), a.clone());
+            let df = (turn.d + 1.0).clamp_min(0.05);
+            let step = a - f / df;
+            let outside = step
+                .clone()
+                .lower_equal(lo.clone())
+                .bool_or(step.clone().greater_equal(hi.clone()));
+            a = step.mask_where(outside, (lo.clone() + hi.clone()) * 0.5);
+        }
+        self.place(p, r, a)
+    }
+}
+
+/// The jaw twist of expression `e`. The lower face turns by the jaw angle J (plus the rest gap,
+/// less the canonical gap); `lip_press` turns the lower lip back up against it by C, bounded so
+/// the map stays monotone, leaving the lips a gap G = J + rest - C. A steep ramp across that gap
+/// at the mouth, a wide one over the cheeks, off at the throat.
+fn jaw_twist(p: &Points, e: &Tensor<2>) -> Twist {
+    let (phi_m, r_lip, gap_c) = mouth_angles();
+    let (rest, pressed) = (REST_GAP_MM * MM / r_lip, PRESSED_GAP_MM * MM / r_lip);
+    let jaw: Tensor<1> = column(e, JAW_OPEN) * JAW_OPEN_RAD + (rest - pressed);
+    let press =
+        (column(e, LIP_PRESS) * jaw.clone()).clamp(-LIP_COMPENSATION_RAD, LIP_COMPENSATION_RAD);
+    let gap = (jaw.clone() - press.clone() + pressed).clamp_min(0.5 * pressed);
+    let jaw = jaw + pressed - gap_c;
+    let ax = p.x.clone().abs();
+    let lateral = smoothstep(ax.clone(), 0.17, 0.26).complement().v;
+    let narrow = smoothstep(ax, 0.05, 0.10).complement().v;
+    let bound = (jaw.clone().abs() + press.clone().abs()) * lateral.clone();
+    let angle = move |phi: Tensor<1>| {
+        let band = ramp(phi.clone().neg(), -phi_m, gap.clone());
+        let band = Dual {
+            d: band.d.neg(),
+            v: band.v,
+        };
+        // 1 below the lower lip (posed), 0 over it and above.
+        let chin = smoothstep(phi.clone() - phi_m + gap.clone(), -0.07, -0.19);
+        let lips = band.times(
+            Dual {
+                v: jaw.clone() - press.clone(),
+                d: jaw.zeros_like(),
+            }
+            .plus(chin.scale(press.clone())),
+        );
+        let wide = smoothstep(phi.clone(), phi_m - 0.25, phi_m + 0.12)
+            .complement()
+            .scale(jaw.clone());
+        let mix = lips
+            .scale(narrow.clone())
+            .plus(wide.scale(1.0 - narrow.clone()));
+        smoothstep(phi, -1.78, -1.30)
+            .times(mix)
+            .scale(lateral.clone())
+    };
+    Twist {
+        axis: HINGE,
+        bound,
+        angle: Box::new(angle),
+    }
+}
+
+/// The upper-lid twist of one eye (`side` +1: the subject's left, +x).
+fn lid_twist(p: &Points, e: &Tensor<2>, g: &Geometry, side: f32) -> Twist {
+    let c = g.eye_centre(side);
+    let blink = column(e, if side > 0.0 { BLINK_LEFT } else { BLINK_RIGHT });
+    let travel = LID_OPEN - LID_LOWER - 0.02;
+    let band: Tensor<1> = (1.0 - blink.clone()) * travel + 0.02;
+    let (dy, dz) = (p.y.clone() - c[1], p.z.clone() - c[2]);
+    let r = (dy.powf_scalar(2.0) + dz.powf_scalar(2.0)).sqrt();
+    let radial = smoothstep(r, EYE_RADIUS + 0.018, EYE_RADIUS + 0.036).complement();
+    let lateral = smoothstep((p.x.clone() - c[0]).abs(), 0.055, 0.08).complement();
+    let amount = blink * travel * radial.v * lateral.v;
+    let bound = amount.clone().abs();
+    let angle = move |psi: Tensor<1>| {
+        // 0 below the lower lid, a ramp across the open eye, 1 over the lid, off behind the eye.
+        let back = smoothstep(psi.clone(), 2.2, 2.9).complement();
+        ramp(psi, LID_LOWER, band.clone())
+            .times(back)
+            .scale(amount.clone())
+    };
+    Twist {
+        axis: [c[1], c[2]],
+        bound,
+        angle: Box::new(angle),
+    }
+}
+
+/// Posed -> canonical points for expressions `e` [P, 8] (one row per point).
+pub fn backward(p: &Points, e: &Tensor<2>, g: &Geometry) -> Points {
+    let d = local_displacement(p, e);
+    let x1 = Points {
+        x: p.x.clone() - d.x,
+        y: p.y.clone() - d.y,
+        z: p.z.clone() - d.z,
+    };
+    let x2 = jaw_twist(&x1, e).backward(&x1);
+    let x3 = lid_twist(&x2, e, g, 1.0).backward(&x2);
+    lid_twist(&x3, e, g, -1.0).backward(&x3)
+}
+
+/// Canonical -> posed points (the inverse of [`backward`], iterated to float precision).
+pub fn forward(c: &Points, e: &Tensor<2>, g: &Geometry) -> Points {
+    const NEWTON: usize = 20;
+    const FIXED_POINT: usize = 24;
+    let x3 = lid_twist(c, e, g, -1.0).forward(c, NEWTON);
+    let x2 = lid_twist(&x3, e, g, 1.0).forward(&x3, NEWTON);
+    let x1 = jaw_twist(&x2, e).forward(&x2, NEWTON);
+    // x = x1 + D(x): a contraction (|grad D| < 0.6).
+    let mut x = x1.clone();
+    for _ in 0..FIXED_POINT {
+        let d = local_displacement(&x, e);
+        x = Points {
+            x: x1.x.clone() + d.x,
+            y: x1.y.clone() + d.y,
+            z: x1.z.clone() + d.z,
+        };
+    }
+    x
+}
+
+/// The parametric head as a model: dimensions, landmarks and evaluation options.
+#[derive(Debug, Clone)]
+pub struct ParametricHead {
+    pub info: ModelInfo,
+    pub options: EvalOptions,
+    device: Device,
+}
+
+/// Landmarks of the identity (canonical space): the lip midpoints and mouth corners first,
+/// then points over the face and head that play the NPHM anchors' role (facial smoothing).
+pub const LANDMARKS: [&str; 4] = [
+    "upper_lip",
+    "lower_lip",
+    "mouth_corner_left",
+    "mouth_corner_right",
+];
+
+impl ParametricHead {
+    pub fn new(device: &Device) -> Self {
+        let info = ModelInfo {
+            variant: Variant::Parametric,
+            identity_dim: IDENTITY_PARAMETERS.len(),
+            expression_dim: EXPRESSION_PARAMETERS.len(),
+            n_anchors: LANDMARKS.len() + ANCHOR_POINTS.len(),
+            n_symm: 0,
+            lat_glob: 0,
+            lat_loc: 0,
+            id_hidden: 0,
+            pos_mlp_dim: 0,
+            compressed_dim: 0,
+            ex_hidden: 0,
+            n_hyper: 0,
+            neighbours: None,
+            blend_std: None,
+            identity_params: 0,
+            expression_params: 0,
+            identity_macs: 0,
+            expression_macs: 0,
+        };
+        Self {
+            info,
+            options: EvalOptions::default(),
+            device: device.clone(),
+        }
+    }
+
+    /// The identity and expression codes of an expression state.
+    fn split(&self, expression: &ExpressionState) -> (IdentityState, Tensor<1>) {
+        let (ni, ne) = (self.info.identity_dim, self.info.expression_dim);
+        let c = expression.condition.clone();
+        let device = c.device();
+        (
+            IdentityState {
+                code: c.clone().slice(0..ni),
+                anchors: Tensor::zeros([1, 3], &device),
+            },
+            c.slice(ni..ni + ne),
+        )
+    }
+
+    fn geometry(&self, identity: &IdentityState) -> Geometry {
+        Geometry::new(&host(identity.code.clone()))
+    }
+
+    /// The posed SDF at `points` [P, 3] with per-point expressions `e` [P, 8], in chunks.
+    fn posed(&self, points: Tensor<2>, e: Tensor<2>, g: &Geometry) -> Tensor<1> {
+        let [p, _] = points.dims();
+        let n = self.info.expression_dim;
+        let chunk = self.options.chunk_points.max(1);
+        let parts: Vec<Tensor<1>> = (0..p)
+            .step_by(chunk)
+            .map(|s| {
+                let end = (s + chunk).min(p);
+                let x = Points::from_rows(points.clone().slice([s..end, 0..3]));
+                let ec = e.clone().slice([s..end, 0..n]);
+                canonical_sdf(&backward(&x, &ec, g), g)
+            })
+            .collect();
+        Tensor::cat(parts, 0)
+    }
+
+    /// Posed positions of canonical `points` [P, 3] under expression `code` [8].
+    pub fn forward_points(
+        &self,
+        points: Tensor<2>,
+        identity: &IdentityState,
+        code: Tensor<1>,
+    ) -> Tensor<2> {
+        let g = self.geometry(identity);
+        let [p, _] = points.dims();
+        let n = self.info.expression_dim;
+        let chunk = self.options.chunk_points.max(1);
+        let parts: Vec<Tensor<2>> = (0..p)
+            .step_by(chunk)
+            .map(|s| {
+                let end = (s + chunk).min(p);
+                let x = Points::from_rows(points.clone().slice([s..end, 0..3]));
+                let e = code.clone().reshape([1, n]).repeat_dim(0, end - s);
+                forward(&x, &e, &g).into_rows()
+            })
+            .collect();
+        Tensor::cat(parts, 0)
+    }
+
+    /// Lip midpoints and mouth corners (canonical space) of an identity: surface points found
+    /// along rays from the hinge, on the midline just above and below the gap and at the
+    /// cavity's edge.
+    fn mouth_landmarks(&self, g: &Geometry) -> [[f32; 3]; 4] {
+        let (phi_m, _, gap) = mouth_angles();
+        let delta = 0.5 * MM / 0.3;
+        let corner_x = g.mouth_half_width();
+        [
+            (0.0, phi_m + delta),
+            (0.0, phi_m - gap - delta),
+            (corner_x, phi_m - 0.5 * gap),
+            (-corner_x, phi_m - 0.5 * gap),
+        ]
+        .map(|(x, phi)| self.outermost_crossing(g, x, phi))
+    }
+
+    /// The outermost surface point along the ray from the hinge at angle `phi` in the plane x.
+    fn outermost_crossing(&self, g: &Geometry, x: f32, phi: f32) -> [f32; 3] {
+        const SAMPLES: usize = 512;
+        let (r0, r1) = (0.15f32, 0.5f32);
+        let at = |r: &[f32]| -> Vec<f32> {
+            let flat: Vec<f32> = r
+                .iter()
+                .flat_map(|&r| [x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()])
+                .collect();
+            let pts = Tensor::<2>::from_data(TensorData::new(flat, [r.len(), 3]), &self.device);
+            host(canonical_sdf(&Points::from_rows(pts), g))
+        };
+        let rs: Vec<f32> = (0..SAMPLES)
+            .map(|i| r0 + (r1 - r0) * i as f32 / (SAMPLES - 1) as f32)
+            .collect();
+        let v = at(&rs);
+        let i = (0..SAMPLES - 1)
+            .rev()
+            .find(|&i| v[i] <= 0.0 && v[i + 1] > 0.0)
+            .unwrap_or(0);
+        let (mut lo, mut hi) = (rs[i], rs[i + 1]);
+        for _ in 0..30 {
+            let mid = 0.5 * (lo + hi);
+            if at(&[mid])[0] <= 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let r = 0.5 * (lo + hi);
+        [x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()]
+    }
+
+    /// Landmarks of [`LANDMARKS`] posed by `code`, as [[x, y, z]; 4].
+    pub fn landmarks(&self, identity: &IdentityState, code: Tensor<1>) -> [[f32; 3]; 4] {
+        let g = self.geometry(identity);
+        let canon = self.mouth_landmarks(&g);
+        let flat: Vec<f32> = canon.iter().flatten().copied().collect();
+        let pts = Tensor::<2>::from_data(TensorData::new(flat, [4, 3]), &self.device);
+        let posed = host(self.forward_points(pts, identity, code.to_device(&self.device)));
+        std::array::from_fn(|i| [posed[3 * i], posed[3 * i + 1], posed[3 * i + 2]])
+    }
+}
+
+/// Further anchor-like points (average head) for the facial-smoothing default: eyes, nose,
+/// brows, chin, cheeks, ears, cranium, neck.
+const ANCHOR_POINTS: [[f32; 3]; 16] = [
+    [0.122, 0.072, 0.146],
+    [-0.122, 0.072, 0.146],
+    [0.0, -0.035, 0.283],
+    [0.0, 0.06, 0.22],
+    [0.12, 0.15, 0.19],
+    [-0.12, 0.15, 0.19],
+    [0.0, -0.375, 0.15],
+    [0.15, -0.08, 0.17],
+    [-0.15, -0.08, 0.17],
+    [0.28, -0.02, -0.035],
+    [-0.28, -0.02, -0.035],
+    [0.0, 0.47, -0.15],
+    [0.0, 0.2, -0.58],
+    [0.0, -0.2, -0.45],
+    [0.17, -0.42, -0.25],
+    [-0.17, -0.42, -0.25],
+];
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap_or_default()
+}
+
+fn check_len(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
+    let found = code.dims()[0];
+    if found != expected {
+        return Err(NphmError::CodeLength {
+            what,
+            expected,
+            found,
+        });
+    }
+    Ok(())
+}
+
+fn check_rows(points: &Tensor<2>) -> Result<usize> {
+    let [p, d] = points.dims();
+    if d != 3 {
+        return Err(NphmError::PointShape {
+            expected: 3,
+            found: vec![p, d],
+        });
+    }
+    Ok(p)
+}
+
+impl HeadModel for ParametricHead {
+    fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
+        check_len("identity", &code, self.info.identity_dim)?;
+        let device = code.device();
+        let mut id = IdentityState {
+            code: code.clone(),
+            anchors: Tensor::zeros([1, 3], &device),
+        };
+        let g = self.geometry(&id);
+        let mut points: Vec<f32> = self.mouth_landmarks(&g).iter().flatten().copied().collect();
+        points.extend(ANCHOR_POINTS.iter().flatten());
+        id.anchors = Tensor::from_data(TensorData::new(points, [self.info.n_anchors, 3]), &device);
+        Ok(id)
+    }
+
+    /// The condition is [identity code, expression code]: the deformation depends on both.
+    fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
+        check_len("expression", &code, self.info.expression_dim)?;
+        Ok(ExpressionState {
+            condition: Tensor::cat(vec![identity.code.clone(), code], 0),
+        })
+    }
+
+    /// Canonical -> posed offsets (the fixed-topology path moves canonical vertices by them).
+    fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
+        check_rows(&points)?;
+        let (identity, code) = self.split(expression);
+        let posed = self.forward_points(points.clone(), &identity, code);
+        Ok(Deformation {
+            offsets: posed - points,
+            hyper: None,
+        })
+    }
+
+    fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
+        let p = check_rows(&queries)?;
+        let g = self.geometry(identity);
+        let chunk = self.options.chunk_points.max(1);
+        let parts: Vec<Tensor<1>> = (0..p)
+            .step_by(chunk)
+            .map(|s| {
+                let end = (s + chunk).min(p);
+                canonical_sdf(
+                    &Points::from_rows(queries.clone().slice([s..end, 0..3])),
+                    &g,
+                )
+            })
+            .collect();
+        Ok(Tensor::cat(parts, 0))
+    }
+
+    fn posed_sdf(
+        &self,
+        points: Tensor<2>,
+        identity: &IdentityState,
+        expression: &ExpressionState,
+    ) -> Result<Tensor<1>> {
+        let p = check_rows(&points)?;
+        let n = self.info.expression_dim;
+        let (_, code) = self.split(expression);
+        let e = code.reshape([1, n]).repeat_dim(0, p);
+        Ok(self.posed(points, e, &self.geometry(identity)))
+    }
+
+    fn posed_sdf_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        identity: &IdentityState,
+        codes: Tensor<2>,
+    ) -> Result<Tensor<1>> {
+        check_rows(&points)?;
+        let [_, d] = codes.dims();
+        if d != self.info.expression_dim {
+            return Err(NphmError::CodeLength {
+                what: "expression",
+                expected: self.info.expression_dim,
+                found: d,
+            });
+        }
+        let e = codes.select(0, frame);
+        Ok(self.posed(points, e, &self.geometry(identity)))
+    }
+}
+
+/// `config` metadata of a parametric head file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileConfig {
+    pub variant: String,
+    pub identity_parameters: Vec<String>,
+    pub expression_parameters: Vec<String>,
+}
+
+impl FileConfig {
+    pub fn current() -> Self {
+        Self {
+            variant: "parametric".into(),
+            identity_parameters: IDENTITY_PARAMETERS.map(String::from).to_vec(),
+            expression_parameters: EXPRESSION_PARAMETERS.map(String::from).to_vec(),
+        }
+    }
+}
+
+/// Writes the parametric head as a model file: `config` metadata naming every parameter, and
+/// the average head's landmarks as `mean_anchors` (what `facetalk info` shows).
+pub fn write_model_file(path: &std::path::Path, device: &Device) -> Result<()> {
+    let head = ParametricHead::new(device);
+    let zero = Tensor::<1>::zeros([head.info.identity_dim], device);
+    let id = head.identity(zero)?;
+    let anchors = facetalk_core::HostTensor::from_tensor(id.anchors);
+    let config = serde_json::to_string(&FileConfig::current()).map_err(|e| NphmError::Config {
+        path: path.into(),
+        message: e.to_string(),
+    })?;
+    let meta = std::collections::BTreeMap::from([("config".to_string(), config)]);
+    facetalk_core::write_safetensors(path, &[("mean_anchors", &anchors)], meta)?;
+    Ok(())
+}
+
+/// The parametric head of a model file whose `config` says `"variant": "parametric"`; the
+/// parameter names must be this version's.
+pub fn from_file_config(
+    file: &facetalk_core::TensorFile,
+    config: &str,
+    device: &Device,
+) -> Result<ParametricHead> {
+    let found: FileConfig = serde_json::from_str(config).map_err(|e| NphmError::Config {
+        path: file.path.clone(),
+        message: e.to_string(),
+    })?;
+    let expected = FileConfig::current();
+    if found != expected {
+        return Err(NphmError::Config {
+            path: file.path.clone(),
+            message: format!(
+                "parametric head with parameters {:?} / {:?}; this version has {:?} / {:?}",
+                found.identity_parameters,
+                found.expression_parameters,
+                expected.identity_parameters,
+                expected.expression_parameters
+            ),
+        });
+    }
+    Ok(ParametricHead::new(device))
+}

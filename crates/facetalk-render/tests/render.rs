@@ -1,0 +1,77 @@
+//! The rasteriser on analytic shapes: silhouette area, shading direction, contact sheets.
+
+use facetalk_mesh::{Grid, Mesh, evaluate_dense, marching_cubes};
+use facetalk_render::{BACKGROUND, Camera, Image, View, contact_sheet, evenly_spaced, render};
+
+fn sphere(radius: f32) -> Mesh {
+    let grid = Grid {
+        min: [-0.5; 3],
+        max: [0.5; 3],
+        resolution: 96,
+    };
+    let mut sdf = |p: &[[f32; 3]]| -> Result<Vec<f32>, ()> {
+        Ok(p.iter()
+            .map(|q| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt() - radius)
+            .collect())
+    };
+    let mut mesh = marching_cubes(&grid, &evaluate_dense(&grid, &mut sdf).unwrap()).unwrap();
+    mesh.compute_normals();
+    mesh
+}
+
+fn covered(img: &Image) -> usize {
+    (0..img.height)
+        .flat_map(|y| (0..img.width).map(move |x| (x, y)))
+        .filter(|&(x, y)| img.pixel(x, y) != BACKGROUND)
+        .count()
+}
+
+fn luminance(img: &Image, x: usize, y: usize) -> f32 {
+    img.pixel(x, y).iter().map(|&c| c as f32).sum::<f32>() / 3.0
+}
+
+#[test]
+fn a_sphere_covers_its_disc_and_is_lit_from_the_upper_left() {
+    let r = 0.3;
+    let mesh = sphere(r);
+    for view in [View::Front, View::ThreeQuarter, View::Side] {
+        let camera = Camera::framing(view, 256, 256, [&mesh]).unwrap();
+        let img = render(&mesh, &camera);
+        let px = camera.pixel_size();
+        let expected = std::f32::consts::PI * r * r / (px * px);
+        let found = covered(&img) as f32;
+        assert!(
+            (found / expected - 1.0).abs() < 0.01,
+            "{view:?}: {found} pixels, disc {expected}"
+        );
+    }
+    let camera = Camera::framing(View::Front, 256, 256, [&mesh]).unwrap();
+    let img = render(&mesh, &camera);
+    let (c, d) = (128, 50);
+    let upper_left = luminance(&img, c - d, c - d);
+    let lower_right = luminance(&img, c + d, c + d);
+    assert!(
+        upper_left > lower_right + 40.0,
+        "{upper_left} vs {lower_right}"
+    );
+}
+
+#[test]
+fn contact_sheets_place_and_label_tiles_in_rows() {
+    let tile = |v: u8| Image::new(40, 30, [v, v, v]);
+    let tiles: Vec<(usize, Image)> = (0..5).map(|k| (k * 10, tile(60 + 30 * k as u8))).collect();
+    let sheet = contact_sheet(&tiles, 3).unwrap();
+    assert_eq!((sheet.width, sheet.height), (120, 60));
+    for (k, (_, t)) in tiles.iter().enumerate() {
+        let (x0, y0) = ((k % 3) * 40, (k / 3) * 30);
+        assert_eq!(sheet.pixel(x0 + 30, y0 + 25), t.pixel(0, 0), "tile {k}");
+        let label = (0..12)
+            .flat_map(|y| (0..20).map(move |x| (x, y)))
+            .filter(|&(x, y)| sheet.pixel(x0 + x, y0 + y) == [235, 235, 235])
+            .count();
+        assert!(label > 0, "tile {k} has its frame number");
+    }
+    assert_eq!(sheet.pixel(110, 50), BACKGROUND, "the empty sixth tile");
+    assert_eq!(evenly_spaced(120, 4), [0, 40, 79, 119]);
+    assert_eq!(evenly_spaced(3, 8), [0, 1, 2]);
+}

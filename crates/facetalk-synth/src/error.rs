@@ -1,0 +1,31 @@
+use std::path::PathBuf;
+
+/// Errors of the synthetic world.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    #[error(transparent)]
+    Core(#[from] facetalk_core::CoreError),
+    #[error(transparent)]
+    Model(#[from] facetalk_nphm::NphmError),
+    #[error(transparent)]
+    Mesh(#[from] facetalk_mesh::MeshError),
+    #[error(
+        "libespeak-ng could not be loaded ({0}); install the Debian packages espeak-ng and libespeak-ng1"
+    )]
+    EspeakMissing(String),
+    #[error("espeak-ng: {0}")]
+    Espeak(String),
+    #[error("espeak-ng has no voice `{0}` (see `espeak-ng --voices=en`)")]
+    UnknownVoice(String),
+    #[error("espeak-ng produced no speech for the sentence {0:?}")]
+    Unspeakable(String),
+    #[error("{path}: {message}")]
+    Corpus { path: PathBuf, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+pub type Result<T, E = SynthError> = std::result::Result<T, E>;

@@ -1,0 +1,156 @@
+//! The synthetic world's parts: espeak-ng timings, the articulation rule, the corpus.
+
+use facetalk_nphm::parametric::{BLINK_LEFT, BROW_RAISE, JAW_OPEN, LIP_PRESS, LIP_ROUND, LIP_TUCK};
+use facetalk_synth::articulation::{Class, articulate, classify, frame_count};
+use facetalk_synth::espeak::{Voice, speak};
+use facetalk_synth::{CorpusSpec, SynthError, corpus::generate_sentences};
+
+fn voice(name: &str) -> Voice {
+    Voice {
+        name: name.into(),
+        rate: 165,
+        pitch: 50,
+    }
+}
+
+#[test]
+fn espeak_gives_timed_phonemes() {
+    let u = speak("Bob made a map.", &voice("en-us")).unwrap();
+    assert_eq!(u.sample_rate, 22050);
+    assert!((0.8..3.0).contains(&u.seconds()), "{} s", u.seconds());
+    let names: Vec<&str> = u.phonemes.iter().map(|(_, p)| p.as_str()).collect();
+    for p in ["b", "m", "p"] {
+        assert!(names.contains(&p), "{p} missing from {names:?}");
+    }
+    assert!(
+        u.phonemes.windows(2).all(|w| w[0].0 <= w[1].0),
+        "times increase"
+    );
+    let last = u.phonemes.last().unwrap().0 as f64 / 1000.0;
+    assert!(last <= u.seconds() + 0.05, "phonemes end within the audio");
+}
+
+#[test]
+fn bad_voices_and_sentences_are_named() {
+    match speak("hello", &voice("en-xx-nonexistent")) {
+        Err(SynthError::UnknownVoice(v)) => assert_eq!(v, "en-xx-nonexistent"),
+        other => panic!("{other:?}"),
+    }
+    match speak("?!", &voice("en-us")) {
+        Err(SynthError::Unspeakable(s)) => assert_eq!(s, "?!"),
+        other => panic!("{other:?}"),
+    }
+}
+
+/// (start ms, phoneme) with a pause on both sides.
+fn timeline(phonemes: &[(&str, u32)]) -> (Vec<(u32, String)>, f64) {
+    let mut t = 300;
+    let mut out = vec![(0, "_:".to_string())];
+    for &(p, dur) in phonemes {
+        out.push((t, p.to_string()));
+        t += dur;
+    }
+    out.push((t, "_:".to_string()));
+    (out, (t + 300) as f64 / 1000.0)
+}
+
+#[test]
+fn bilabials_close_vowels_open_rounded_vowels_round() {
+    // "a ba ma fa oo" with 150 ms vowels and 80 ms consonants.
+    let (ph, secs) = timeline(&[
+        ("a", 150),
+        ("b", 80),
+        ("a", 150),
+        ("m", 80),
+        ("a", 150),
+        ("f", 80),
+        ("a", 150),
+        ("u:", 200),
+    ]);
+    let frames = articulate(&ph, secs, 24.0, 1);
+    assert_eq!(frames.len(), frame_count(secs, 24.0));
+    let at = |ms: f64| &frames[(ms * 24.0 / 1000.0).round() as usize];
+    for centre in [300.0 + 150.0 + 40.0, 300.0 + 380.0 + 40.0] {
+        let e = at(centre);
+        assert!(
+            e[LIP_PRESS] > 0.9 && e[JAW_OPEN] < 0.1,
+            "bilabial at {centre}: {e:?}"
+        );
+    }
+    let f = at(300.0 + 610.0 + 40.0);
+    assert!(f[LIP_TUCK] > 0.6, "f tucks the lower lip: {f:?}");
+    let a = at(300.0 + 75.0);
+    assert!(
+        a[JAW_OPEN] > 0.6 && a[LIP_PRESS] < 0.15,
+        "open vowel: {a:?}"
+    );
+    let u = at(300.0 + 840.0 + 100.0);
+    assert!(u[LIP_ROUND] > 0.6, "rounded vowel: {u:?}");
+    let pause = &frames[0];
+    assert!(
+        pause[JAW_OPEN] < 0.05 && pause[LIP_PRESS] < 0.05,
+        "silence relaxes: {pause:?}"
+    );
+    assert!(frames.iter().all(|e| e[BROW_RAISE].abs() <= 1.0));
+}
+
+#[test]
+fn blinks_come_about_seventeen_a_minute_and_last_100_to_200_ms() {
+    let (ph, _) = timeline(&[]);
+    let (mut blinks, mut closed_frames) = (0usize, 0usize);
+    let seeds = 20;
+    for seed in 0..seeds {
+        let frames = articulate(&ph, 60.0, 100.0, seed);
+        let closed: Vec<bool> = frames.iter().map(|e| e[BLINK_LEFT] > 0.5).collect();
+        blinks += closed.windows(2).filter(|w| !w[0] && w[1]).count();
+        closed_frames += closed.iter().filter(|&&c| c).count();
+    }
+    let per_minute = blinks as f64 / seeds as f64;
+    assert!(
+        (13.0..21.0).contains(&per_minute),
+        "{per_minute} blinks a minute"
+    );
+    // Closed beyond half for half of each blink: 50-100 ms at 100 fps.
+    let half_closed_ms = closed_frames as f64 * 10.0 / blinks as f64;
+    assert!(
+        (45.0..110.0).contains(&half_closed_ms),
+        "{half_closed_ms} ms"
+    );
+}
+
+#[test]
+fn the_corpus_has_500_distinct_sentences_and_20_voices() {
+    let spec = CorpusSpec::default();
+    let texts = spec.texts();
+    assert!(texts.len() >= 500);
+    let distinct: std::collections::HashSet<&String> = texts.iter().collect();
+    assert_eq!(distinct.len(), texts.len());
+    assert!(spec.voices.len() >= 20);
+    assert_eq!(
+        generate_sentences(50, 3),
+        generate_sentences(50, 3),
+        "seeded"
+    );
+    let bilabial = texts
+        .iter()
+        .filter(|t| t.contains('b') || t.contains('m'))
+        .count();
+    assert!(bilabial * 10 > texts.len() * 9, "rich in bilabials");
+    assert_eq!(classify("p"), Class::Bilabial);
+    assert_eq!(classify("'aI"), Class::OpenVowel);
+    let shipped: CorpusSpec = facetalk_core::load_toml(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/corpus.toml"
+    ))
+    .unwrap();
+    assert_eq!(shipped, spec, "configs/corpus.toml holds the defaults");
+}
+
+#[test]
+fn a_corpus_spec_with_no_voices_is_rejected_with_its_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("c.toml");
+    std::fs::write(&path, "voices = []\n").unwrap();
+    let e = CorpusSpec::load(&path).unwrap_err().to_string();
+    assert!(e.contains("c.toml") && e.contains("voices"), "{e}");
+}
