@@ -262,6 +262,34 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
     assert_ne!(first.positions, last.positions);
     assert!(out.join("frame_00023.obj").exists() && !out.join("frame_00024.obj").exists());
 
+    // The run report: inputs with hashes, frames, stages, real-time factor.
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["frames"], 24);
+    assert_eq!(report["audio_seconds"], 1.0);
+    assert_eq!(
+        report["inputs"]["audio"]["sha256"].as_str().unwrap().len(),
+        64
+    );
+    assert!(
+        report["inputs"]["head_model"]["sha256"].is_null(),
+        "bundled"
+    );
+    for stage in ["features", "sample", "mesh", "write", "total"] {
+        assert!(report["seconds"][stage].as_f64().unwrap() >= 0.0, "{stage}");
+    }
+    let rtf = report["real_time_factor"].as_f64().unwrap();
+    assert!((rtf - report["seconds"]["total"].as_f64().unwrap()).abs() < 1e-9);
+    assert_eq!(report["meshing"][0]["meshed"], 24);
+    assert_eq!(report["resumed"], false);
+    assert!(report["peak_memory_mb"].as_f64().unwrap() > 10.0);
+    let info = facetalk(&["info", s(&out.join("report.json"))]);
+    let printed = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        printed.contains("24 frames at 24.0 fps") && printed.contains("real-time factor"),
+        "{printed}"
+    );
+
     // Resume: a removed frame is rewritten from the kept codes, the others are left alone.
     std::fs::remove_file(out.join("frame_00010.obj")).unwrap();
     let before = std::fs::metadata(out.join("frame_00011.obj"))

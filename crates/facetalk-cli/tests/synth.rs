@@ -94,6 +94,21 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         .unwrap();
     assert_eq!(before, after);
 
+    // The same seed gives the same dataset, byte for byte.
+    let again = dir.path().join("again");
+    let mut args2 = args;
+    args2[3] = again.to_str().unwrap();
+    assert!(facetalk(&args2).status.success());
+    for file in ["audio.wav", "frame_00007.ply", "phonemes.tsv"] {
+        let a = std::fs::read(seq.join(file)).unwrap();
+        let b = std::fs::read(again.join("subject_000/seq_000").join(file)).unwrap();
+        assert!(a == b, "{file} differs between two runs with one seed");
+    }
+    // safetensors headers list metadata in hash order: compare the contents.
+    let other = TensorFile::open(again.join("subject_000/seq_000/truth.safetensors")).unwrap();
+    assert_eq!(other.tensors, truth.tensors);
+    assert_eq!(other.metadata, truth.metadata);
+
     let info = facetalk(&["info", data.join("head.safetensors").to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&info.stdout).contains("jaw_open"));
 

@@ -12,6 +12,7 @@ pub mod head;
 pub mod mesh;
 pub mod read;
 pub mod sampling;
+pub mod sequence;
 pub mod smoothing;
 pub mod tracking;
 
@@ -21,5 +22,6 @@ pub use grid::Grid;
 pub use head::{HeadMeshConfig, HeadMesher};
 pub use mesh::Mesh;
 pub use sampling::{NarrowBand, evaluate_dense, evaluate_narrow_band};
+pub use sequence::{SequenceFiles, SequenceFormat, SequenceWriter, sequence_files};
 pub use smoothing::FacialSmoothing;
 pub use tracking::{crossing_cells, evaluate_tracked};

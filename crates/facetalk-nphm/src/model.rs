@@ -152,7 +152,7 @@ pub trait HeadModel {
     ) -> Result<Tensor<1>>;
 }
 
-fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
+pub(crate) fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
     let found = code.dims()[0];
     if found != expected {
         return Err(NphmError::CodeLength {
@@ -164,7 +164,20 @@ fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<(
     Ok(())
 }
 
-fn check_points(points: &Tensor<2>, expected: usize) -> Result<usize> {
+/// Expression codes [W, d] of `expected` values each.
+pub(crate) fn check_code_rows(codes: &Tensor<2>, expected: usize) -> Result<()> {
+    let [_, found] = codes.dims();
+    if found != expected {
+        return Err(NphmError::CodeLength {
+            what: "expression",
+            expected,
+            found,
+        });
+    }
+    Ok(())
+}
+
+pub(crate) fn check_points(points: &Tensor<2>, expected: usize) -> Result<usize> {
     let [p, d] = points.dims();
     if d != expected {
         return Err(NphmError::PointShape {
@@ -176,7 +189,7 @@ fn check_points(points: &Tensor<2>, expected: usize) -> Result<usize> {
 }
 
 /// Applies `f` to chunks of `chunk` rows and concatenates the results.
-fn chunked<const D: usize>(
+pub(crate) fn chunked<const D: usize>(
     points: Tensor<2>,
     chunk: usize,
     f: impl Fn(Tensor<2>) -> Tensor<D>,
@@ -332,14 +345,7 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
     ) -> Result<Tensor<1>> {
         self.require_posed_sdf()?;
         check_points(&points, 3)?;
-        let [_, d] = codes.dims();
-        if d != self.info.expression_dim {
-            return Err(NphmError::CodeLength {
-                what: "expression",
-                expected: self.info.expression_dim,
-                found: d,
-            });
-        }
+        check_code_rows(&codes, self.info.expression_dim)?;
         let conditions =
             self.expression_net
                 .conditions(identity.code.clone(), identity.anchors.clone(), codes);

@@ -1,20 +1,35 @@
 //! Headless previews of head meshes: an orthographic z-buffer rasteriser with per-vertex
 //! normals, Lambert key light + ambient + a soft rim light, framed once for a whole sequence so
-//! the head does not jump between frames; PNG frames and labelled contact sheets.
+//! the head does not jump between frames; PNG frames, labelled contact sheets, GIF and MP4
+//! (with the speech) animations.
 
 use std::path::{Path, PathBuf};
 
 use facetalk_mesh::Mesh;
 use rayon::prelude::*;
 
+pub mod encode;
+pub mod preview;
+
+pub use encode::{ffmpeg_available, write_gif, write_mp4};
+pub use preview::{PreviewOptions, check_preview_path, preview};
+
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
     #[error(transparent)]
     Core(#[from] facetalk_core::CoreError),
+    #[error(transparent)]
+    Mesh(#[from] facetalk_mesh::MeshError),
     #[error("{path}: PNG encoding failed: {message}")]
     Png { path: PathBuf, message: String },
     #[error("nothing to render: {0}")]
     Empty(String),
+    #[error("{path}: {message}")]
+    Encode { path: PathBuf, message: String },
+    #[error(
+        "MP4 previews need ffmpeg on PATH (Debian package ffmpeg); PNG and GIF work without it"
+    )]
+    FfmpegMissing,
 }
 
 /// Camera direction around the head (the face looks along +z, y is up).

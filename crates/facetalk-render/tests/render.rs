@@ -75,3 +75,88 @@ fn contact_sheets_place_and_label_tiles_in_rows() {
     assert_eq!(evenly_spaced(120, 4), [0, 40, 79, 119]);
     assert_eq!(evenly_spaced(3, 8), [0, 1, 2]);
 }
+
+/// Five frames of a sphere moving right.
+fn moving_sphere_frames() -> Vec<Image> {
+    let base = sphere(0.2);
+    let meshes: Vec<Mesh> = (0..5)
+        .map(|k| Mesh {
+            positions: base
+                .positions
+                .iter()
+                .map(|p| [p[0] + 0.05 * k as f32, p[1], p[2]])
+                .collect(),
+            ..base.clone()
+        })
+        .collect();
+    let camera = Camera::framing(View::Front, 96, 64, &meshes).unwrap();
+    meshes.iter().map(|m| render(m, &camera)).collect()
+}
+
+#[test]
+fn gifs_hold_every_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.gif");
+    let frames = moving_sphere_frames();
+    facetalk_render::write_gif(&frames, 24.0, &path).unwrap();
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options
+        .read_info(std::fs::File::open(&path).unwrap())
+        .unwrap();
+    assert_eq!((decoder.width(), decoder.height()), (96, 64));
+    let mut n = 0;
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        assert_eq!(frame.delay, 4, "24 fps as GIF's 1/100 s");
+        n += 1;
+    }
+    assert_eq!(n, frames.len());
+}
+
+fn ffprobe(path: &std::path::Path, stream: &str, entry: &str) -> String {
+    let out = std::process::Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", stream, "-count_frames"])
+        .args([
+            "-show_entries",
+            &format!("stream={entry}"),
+            "-of",
+            "csv=p=0",
+        ])
+        .arg(path)
+        .output()
+        .expect("ffprobe (Debian package ffmpeg) runs");
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+#[test]
+fn mp4s_have_every_frame_and_the_speech() {
+    assert!(
+        facetalk_render::ffmpeg_available(),
+        "ffmpeg is needed for this test (Debian package ffmpeg; .ci/run installs it)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("a.wav");
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: 16000,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    let mut w = hound::WavWriter::create(&wav, spec).unwrap();
+    for i in 0..3400 {
+        w.write_sample(((i as f32 * 0.07).sin() * 8000.0) as i16)
+            .unwrap();
+    }
+    w.finalize().unwrap();
+    let frames = moving_sphere_frames();
+    let path = dir.path().join("a.mp4");
+    // 5 frames at 24 fps = 0.208 s; the speech is 0.2125 s and is cut to the video.
+    facetalk_render::write_mp4(&frames, 24.0, Some(&wav), &path).unwrap();
+    assert_eq!(ffprobe(&path, "v:0", "nb_read_frames"), "5");
+    assert_eq!(ffprobe(&path, "v:0", "codec_name"), "h264");
+    assert_eq!(ffprobe(&path, "a:0", "codec_name"), "aac");
+    let audio: f64 = ffprobe(&path, "a:0", "duration").parse().unwrap();
+    assert!((audio - 5.0 / 24.0).abs() < 0.03, "audio {audio} s");
+    let leftovers = std::fs::read_dir(dir.path()).unwrap().count();
+    assert_eq!(leftovers, 2, "only the WAV and the MP4, no temporary file");
+}

@@ -1,11 +1,14 @@
 //! `facetalk animate`: speech and a head identity to a mesh sequence, in one process
 //! (features -> diffusion sampling -> NPHM meshing), resumable.
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use facetalk_core::{CodeKind, DeviceChoice, TensorFile};
 use facetalk_nphm::HeadModel;
+use sha2::{Digest, Sha256};
 
 use super::audio::Encoder;
 use super::mesh::{MeshArgs, mesh_frames};
@@ -45,9 +48,22 @@ pub struct Args {
     pub mesh: MeshArgs,
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
+    /// Also write a preview of the animation: .mp4 (with the speech; needs ffmpeg), .gif or a
+    /// .png contact sheet (with several samples: one per sample, `NAME.k.EXT`).
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
+    #[command(flatten)]
+    pub preview_look: super::render::PreviewArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    let started = Instant::now();
+    let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
+    if let Some(p) = &args.preview {
+        // Checked before any work: a run of minutes must not fail at its last step.
+        facetalk_render::check_preview_path(p)?;
+        args.preview_look.options()?;
+    }
     let device = args.device.device();
     let head = match &args.nphm {
         Some(path) => load_head_model(path, &device)?,
@@ -94,7 +110,8 @@ pub fn run(args: Args) -> Result<()> {
         .map(|f| f.join("codes.safetensors"))
         .collect();
     let mut codes = Vec::new();
-    if code_paths.iter().all(|p| p.exists()) {
+    let codes_resumed = code_paths.iter().all(|p| p.exists());
+    if codes_resumed {
         for p in &code_paths {
             let file = TensorFile::open(p)?;
             let c = file
@@ -105,26 +122,190 @@ pub fn run(args: Args) -> Result<()> {
         }
         tracing::info!(output = %args.output.display(), "resuming: codes already sampled");
     } else {
+        let t = Instant::now();
         let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
         let features = audio_features(&encoder, &diffusion, &args.audio)?;
+        seconds.insert("features".into(), t.elapsed().as_secs_f64());
+        let t = Instant::now();
         codes = sample_codes(&diffusion, &model_path, &features, &args.sampler, &device)?;
+        seconds.insert("sample".into(), t.elapsed().as_secs_f64());
         for (folder, (path, c)) in folders.iter().zip(code_paths.iter().zip(&codes)) {
             std::fs::create_dir_all(folder)
                 .with_context(|| format!("creating {}", folder.display()))?;
             write_codes(path, c, &diffusion, &model_path, &args.audio, &args.sampler)?;
         }
     }
-    let ext = args.mesh.extension();
+    let format = args.mesh.format()?;
+    let mut runs = Vec::new();
     for (folder, c) in folders.iter().zip(&codes) {
-        mesh_frames(
+        let run = mesh_frames(
             &head,
             identity.clone(),
             c,
             mesh_config,
             folder,
-            ext,
+            format,
             &device,
         )?;
+        runs.push(run);
     }
+    seconds.insert("mesh".into(), runs.iter().map(|r| r.seconds_meshing).sum());
+    seconds.insert("write".into(), runs.iter().map(|r| r.seconds_writing).sum());
+    let t = Instant::now();
+    if let Some(preview) = &args.preview {
+        let options = facetalk_render::PreviewOptions {
+            frames: 12,
+            audio: Some(args.audio.clone()),
+            fps: diffusion.fps,
+            ..args.preview_look.options()?
+        };
+        for (k, folder) in folders.iter().enumerate() {
+            let path = if samples == 1 {
+                preview.clone()
+            } else {
+                numbered(preview, k)
+            };
+            let files = facetalk_mesh::sequence_files(folder)?;
+            facetalk_render::preview(&files, &path, &options)
+                .with_context(|| format!("writing the preview {}", path.display()))?;
+            tracing::info!("preview written to {}", path.display());
+        }
+        seconds.insert("preview".into(), t.elapsed().as_secs_f64());
+    }
+    let total = started.elapsed().as_secs_f64();
+    seconds.insert("total".into(), total);
+    let frames = codes.first().map_or(0, |c| c.shape[0]);
+    let audio_seconds = frames as f64 / diffusion.fps;
+    let report = Report {
+        producer: format!("facetalk {} animate", env!("CARGO_PKG_VERSION")),
+        inputs: Inputs {
+            audio: Input::file(&args.audio)?,
+            identity: Input::file(&args.id)?,
+            head_model: Input::given_or(args.nphm.as_deref(), demo::HEAD_MODEL_NAME)?,
+            diffusion_model: Input::given_or(args.model.as_deref(), demo::DIFFUSION_NAME)?,
+            wav2vec2: Input::given_or(args.wav2vec2.as_deref(), demo::WAV2VEC2_NAME)?,
+        },
+        frames,
+        fps: diffusion.fps,
+        audio_seconds,
+        samples,
+        sampler: args.sampler.apply(&diffusion.config.sampling),
+        mesh_resolution: mesh_config.grid.resolution,
+        mesh_format: format.name().to_string(),
+        seconds,
+        real_time_factor: total / audio_seconds.max(1e-9),
+        resumed: codes_resumed || runs.iter().any(|r| r.meshed < r.frames),
+        meshing: runs,
+        peak_memory_mb: peak_memory_mb(),
+    };
+    let path = args.output.join("report.json");
+    let json = serde_json::to_vec_pretty(&report)?;
+    facetalk_core::atomic_write(&path, |w| std::io::Write::write_all(w, &json))?;
+    tracing::info!(
+        real_time_factor = format!("{:.2}", report.real_time_factor),
+        "report written to {}",
+        path.display()
+    );
     Ok(())
+}
+
+/// `report.json`: what went in, what came out, where the time went.
+#[derive(serde::Serialize)]
+pub struct Report {
+    pub producer: String,
+    pub inputs: Inputs,
+    pub frames: usize,
+    pub fps: f64,
+    pub audio_seconds: f64,
+    pub samples: usize,
+    pub sampler: facetalk_diffusion::config::SampleConfig,
+    pub mesh_resolution: usize,
+    pub mesh_format: String,
+    /// Per stage (features, sample, mesh, write, preview; a resumed run lacks the skipped ones)
+    /// and in total.
+    pub seconds: BTreeMap<String, f64>,
+    /// Wall time over audio time (< 1: faster than real time).
+    pub real_time_factor: f64,
+    /// Whether codes or frames of an earlier run were kept (the times then cover less).
+    pub resumed: bool,
+    /// Per sample: frames meshed and tracked, queries per frame, meshing and writing seconds.
+    pub meshing: Vec<super::mesh::MeshRun>,
+    /// Peak resident memory of the process (Linux; 0 elsewhere).
+    pub peak_memory_mb: f64,
+}
+
+#[derive(serde::Serialize)]
+pub struct Inputs {
+    pub audio: Input,
+    pub identity: Input,
+    pub head_model: Input,
+    pub diffusion_model: Input,
+    pub wav2vec2: Input,
+}
+
+/// A file (or a model folder's `config.json` and `model.safetensors`) with its SHA-256, or a
+/// bundled model by name.
+#[derive(serde::Serialize)]
+pub struct Input {
+    pub path: String,
+    pub sha256: Option<String>,
+}
+
+impl Input {
+    fn file(path: &Path) -> Result<Self> {
+        let files: Vec<PathBuf> = if path.is_dir() {
+            ["config.json", "model.safetensors"]
+                .iter()
+                .map(|f| path.join(f))
+                .collect()
+        } else {
+            vec![path.to_path_buf()]
+        };
+        let mut hasher = Sha256::new();
+        for f in &files {
+            let mut file =
+                std::fs::File::open(f).with_context(|| format!("hashing {}", f.display()))?;
+            std::io::copy(&mut file, &mut hasher)
+                .with_context(|| format!("hashing {}", f.display()))?;
+        }
+        Ok(Self {
+            path: path.display().to_string(),
+            sha256: Some(format!("{:x}", hasher.finalize())),
+        })
+    }
+
+    fn given_or(path: Option<&Path>, bundled: &str) -> Result<Self> {
+        match path {
+            Some(p) => Self::file(p),
+            None => Ok(Self {
+                path: bundled.to_string(),
+                sha256: None,
+            }),
+        }
+    }
+}
+
+fn peak_memory_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// `NAME.EXT` -> `NAME.k.EXT`.
+fn numbered(path: &std::path::Path, k: usize) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    path.with_file_name(format!("{stem}.{k}{ext}"))
 }

@@ -9,11 +9,14 @@ use facetalk_nphm::{HeadModel, Variant};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A converted head model (`.safetensors`).
+    /// A head model (`.safetensors`), or an `animate` run's `report.json`.
     pub model: PathBuf,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.model.extension().is_some_and(|e| e == "json") {
+        return print_report(&args.model);
+    }
     let model = super::load_head_model(&args.model, &Device::flex())?;
     let i = model.info();
     if i.variant == Variant::Parametric {
@@ -70,6 +73,66 @@ pub fn run(args: Args) -> Result<()> {
         "  cost per query     identity {:.2} MFLOP, deformation {:.2} MFLOP",
         2.0 * i.identity_macs as f64 / 1e6,
         2.0 * i.expression_macs as f64 / 1e6
+    );
+    Ok(())
+}
+
+/// An `animate` run report, in a few lines.
+fn print_report(path: &std::path::Path) -> Result<()> {
+    use anyhow::Context;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let r: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let field = |k: &str| {
+        r.get(k)
+            .with_context(|| format!("{}: not an animate report (no `{k}`)", path.display()))
+    };
+    println!(
+        "{}: {}",
+        path.display(),
+        field("producer")?.as_str().unwrap_or("?")
+    );
+    println!(
+        "  {} frames at {} fps, {:.2} s of audio, {} sample(s)",
+        field("frames")?,
+        field("fps")?,
+        field("audio_seconds")?.as_f64().unwrap_or(0.0),
+        field("samples")?
+    );
+    if let Some(inputs) = field("inputs")?.as_object() {
+        for (name, input) in inputs {
+            let hash = input["sha256"].as_str().map_or("bundled".into(), |h| {
+                format!("sha256 {}", &h[..h.len().min(16)])
+            });
+            println!(
+                "  {name:<16} {} ({hash})",
+                input["path"].as_str().unwrap_or("?")
+            );
+        }
+    }
+    println!("  sampler          {}", field("sampler")?);
+    println!(
+        "  mesh             {}^3, {}",
+        field("mesh_resolution")?,
+        field("mesh_format")?.as_str().unwrap_or("?")
+    );
+    if let Some(stages) = field("seconds")?.as_object() {
+        let parts: Vec<String> = stages
+            .iter()
+            .map(|(k, v)| format!("{k} {:.1}", v.as_f64().unwrap_or(0.0)))
+            .collect();
+        println!("  seconds          {}", parts.join(", "));
+    }
+    println!(
+        "  real-time factor {:.2}{}, peak memory {:.0} MB",
+        field("real_time_factor")?.as_f64().unwrap_or(0.0),
+        if field("resumed")?.as_bool().unwrap_or(false) {
+            " (resumed: earlier codes or frames were kept)"
+        } else {
+            ""
+        },
+        field("peak_memory_mb")?.as_f64().unwrap_or(0.0)
     );
     Ok(())
 }

@@ -5,11 +5,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use facetalk_core::{CodeKind, DeviceChoice, HostTensor, TensorFile, load_toml};
-use facetalk_mesh::{HeadMeshConfig, HeadMesher};
+use facetalk_mesh::{HeadMeshConfig, HeadMesher, SequenceFormat, SequenceWriter};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::isosurface::write_mesh;
 use super::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
@@ -44,7 +43,11 @@ pub struct MeshArgs {
     /// the previous frame's surface (1: every frame coarse to fine) [config default: 24].
     #[arg(long, value_name = "N")]
     pub keyframe_every: Option<usize>,
-    /// Write binary PLY instead of OBJ.
+    /// Output format: obj or ply (binary) per frame; pc2: one topology.obj and a point cache of
+    /// the vertex positions (constant-topology models; Blender's Mesh Cache modifier).
+    #[arg(long, default_value = "obj")]
+    pub format: String,
+    /// Same as --format ply.
     #[arg(long)]
     pub ply: bool,
 }
@@ -68,8 +71,12 @@ impl MeshArgs {
         Ok(config)
     }
 
-    pub fn extension(&self) -> &'static str {
-        if self.ply { "ply" } else { "obj" }
+    pub fn format(&self) -> Result<SequenceFormat> {
+        if self.ply {
+            return Ok(SequenceFormat::Ply);
+        }
+        SequenceFormat::parse(&self.format)
+            .with_context(|| format!("--format {:?}: expected obj, ply or pc2", self.format))
     }
 }
 
@@ -104,7 +111,7 @@ pub fn run(args: Args) -> Result<()> {
         codes,
         config,
         &args.output,
-        args.mesh.extension(),
+        args.mesh.format()?,
         &device,
     )?;
     Ok(())
@@ -112,22 +119,45 @@ pub fn run(args: Args) -> Result<()> {
 
 /// Meshes every frame of `codes` [N, d_exp] into `out/frame_00000.EXT`, ...; frames already
 /// written are skipped, so an interrupted run resumes.
+/// What one meshing run did.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct MeshRun {
+    pub frames: usize,
+    /// Frames meshed now (the others were already written).
+    pub meshed: usize,
+    pub tracked: usize,
+    pub queries_per_frame: usize,
+    pub seconds_meshing: f64,
+    pub seconds_writing: f64,
+}
+
 pub fn mesh_frames(
     model: &NphmModel,
     identity: IdentityState,
     codes: &HostTensor,
     config: HeadMeshConfig,
     out: &Path,
-    ext: &str,
+    format: SequenceFormat,
     device: &Device,
-) -> Result<()> {
+) -> Result<MeshRun> {
     let [frames, d] = codes.shape[..] else {
         bail!(
             "expression codes must be [N, d_exp], found {:?}",
             codes.shape
         );
     };
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let format = if format == SequenceFormat::Pc2 && !model.info().variant.constant_topology() {
+        tracing::warn!(
+            "the {} head model's topology changes per frame: writing per-frame PLY instead of a \
+             point cache",
+            model.info().variant.name()
+        );
+        SequenceFormat::Ply
+    } else {
+        format
+    };
+    let mut writer = SequenceWriter::open(out, format, frames)
+        .with_context(|| format!("opening {}", out.display()))?;
     let mut mesher = HeadMesher::new(model, identity, config, device)?;
     if let Some(s) = mesher.smoothing() {
         tracing::info!(center = ?s.center, sigma = ?s.sigma, "facial smoothing");
@@ -138,9 +168,9 @@ pub fn mesh_frames(
     );
     bar.set_message("meshing");
     let (mut queries, mut tracked, mut meshed) = (0usize, 0usize, 0usize);
+    let (mut seconds_meshing, mut seconds_writing) = (0.0f64, 0.0f64);
     for f in 0..frames {
-        let path = out.join(format!("frame_{f:05}.{ext}"));
-        if path.exists() {
+        if writer.done(f) {
             tracing::debug!(frame = f, "already written, skipped");
             bar.inc(1);
             continue;
@@ -149,8 +179,14 @@ pub fn mesh_frames(
             TensorData::new(codes.data[f * d..(f + 1) * d].to_vec(), [d]),
             device,
         );
+        let started = std::time::Instant::now();
         let (mesh, stats) = mesher.frame(code).with_context(|| format!("frame {f}"))?;
-        write_mesh(&mesh, &path)?;
+        let meshed_at = std::time::Instant::now();
+        seconds_meshing += (meshed_at - started).as_secs_f64();
+        writer
+            .write(f, &mesh)
+            .with_context(|| format!("writing frame {f} to {}", out.display()))?;
+        seconds_writing += meshed_at.elapsed().as_secs_f64();
         queries += stats.deformed_queries + stats.identity_queries;
         tracked += usize::from(stats.tracked);
         meshed += 1;
@@ -163,6 +199,7 @@ pub fn mesh_frames(
         bar.inc(1);
     }
     bar.finish_and_clear();
+    writer.finish()?;
     tracing::info!(
         frames,
         meshed,
@@ -171,5 +208,12 @@ pub fn mesh_frames(
         output = %out.display(),
         "meshes written"
     );
-    Ok(())
+    Ok(MeshRun {
+        frames,
+        meshed,
+        tracked,
+        queries_per_frame: queries / meshed.max(1),
+        seconds_meshing,
+        seconds_writing,
+    })
 }

@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{NphmError, Result};
 use crate::model::{
     Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
+    check_code, check_code_rows, check_points, chunked,
 };
 use sdf::{
     Dual, Points, capsule, ellipsoid, plane, ramp, smax, smin, smoothstep, sphere, subtract,
@@ -510,21 +511,19 @@ impl ParametricHead {
         Geometry::new(&host(identity.code.clone()))
     }
 
-    /// The posed SDF at `points` [P, 3] with per-point expressions `e` [P, 8], in chunks.
+    /// The posed SDF at `points` [P, 3] with per-point expressions `e` [P, 8], in chunks (the
+    /// two travel together as the columns of one tensor).
     fn posed(&self, points: Tensor<2>, e: Tensor<2>, g: &Geometry) -> Tensor<1> {
-        let [p, _] = points.dims();
-        let n = self.info.expression_dim;
-        let chunk = self.options.chunk_points.max(1);
-        let parts: Vec<Tensor<1>> = (0..p)
-            .step_by(chunk)
-            .map(|s| {
-                let end = (s + chunk).min(p);
-                let x = Points::from_rows(points.clone().slice([s..end, 0..3]));
-                let ec = e.clone().slice([s..end, 0..n]);
-                canonical_sdf(&backward(&x, &ec, g), g)
-            })
-            .collect();
-        Tensor::cat(parts, 0)
+        let width = 3 + self.info.expression_dim;
+        chunked(
+            Tensor::cat(vec![points, e], 1),
+            self.options.chunk_points,
+            |rows| {
+                let [p, _] = rows.dims();
+                let x = Points::from_rows(rows.clone().slice([0..p, 0..3]));
+                canonical_sdf(&backward(&x, &rows.slice([0..p, 3..width]), g), g)
+            },
+        )
     }
 
     /// Posed positions of canonical `points` [P, 3] under expression `code` [8].
@@ -535,19 +534,12 @@ impl ParametricHead {
         code: Tensor<1>,
     ) -> Tensor<2> {
         let g = self.geometry(identity);
-        let [p, _] = points.dims();
         let n = self.info.expression_dim;
-        let chunk = self.options.chunk_points.max(1);
-        let parts: Vec<Tensor<2>> = (0..p)
-            .step_by(chunk)
-            .map(|s| {
-                let end = (s + chunk).min(p);
-                let x = Points::from_rows(points.clone().slice([s..end, 0..3]));
-                let e = code.clone().reshape([1, n]).repeat_dim(0, end - s);
-                forward(&x, &e, &g).into_rows()
-            })
-            .collect();
-        Tensor::cat(parts, 0)
+        chunked(points, self.options.chunk_points, |x| {
+            let [p, _] = x.dims();
+            let e = code.clone().reshape([1, n]).repeat_dim(0, p);
+            forward(&Points::from_rows(x), &e, &g).into_rows()
+        })
     }
 
     /// Lip midpoints and mouth corners (canonical space) of an identity: surface points found
@@ -638,36 +630,13 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .unwrap_or_default()
 }
 
-fn check_len(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
-    let found = code.dims()[0];
-    if found != expected {
-        return Err(NphmError::CodeLength {
-            what,
-            expected,
-            found,
-        });
-    }
-    Ok(())
-}
-
-fn check_rows(points: &Tensor<2>) -> Result<usize> {
-    let [p, d] = points.dims();
-    if d != 3 {
-        return Err(NphmError::PointShape {
-            expected: 3,
-            found: vec![p, d],
-        });
-    }
-    Ok(p)
-}
-
 impl HeadModel for ParametricHead {
     fn info(&self) -> &ModelInfo {
         &self.info
     }
 
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
-        check_len("identity", &code, self.info.identity_dim)?;
+        check_code("identity", &code, self.info.identity_dim)?;
         let device = code.device();
         let mut id = IdentityState {
             code: code.clone(),
@@ -682,7 +651,7 @@ impl HeadModel for ParametricHead {
 
     /// The condition is [identity code, expression code]: the deformation depends on both.
     fn expression(&self, identity: &IdentityState, code: Tensor<1>) -> Result<ExpressionState> {
-        check_len("expression", &code, self.info.expression_dim)?;
+        check_code("expression", &code, self.info.expression_dim)?;
         Ok(ExpressionState {
             condition: Tensor::cat(vec![identity.code.clone(), code], 0),
         })
@@ -690,7 +659,7 @@ impl HeadModel for ParametricHead {
 
     /// Canonical -> posed offsets (the fixed-topology path moves canonical vertices by them).
     fn deform(&self, points: Tensor<2>, expression: &ExpressionState) -> Result<Deformation> {
-        check_rows(&points)?;
+        check_points(&points, 3)?;
         let (identity, code) = self.split(expression);
         let posed = self.forward_points(points.clone(), &identity, code);
         Ok(Deformation {
@@ -700,20 +669,11 @@ impl HeadModel for ParametricHead {
     }
 
     fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
-        let p = check_rows(&queries)?;
+        check_points(&queries, 3)?;
         let g = self.geometry(identity);
-        let chunk = self.options.chunk_points.max(1);
-        let parts: Vec<Tensor<1>> = (0..p)
-            .step_by(chunk)
-            .map(|s| {
-                let end = (s + chunk).min(p);
-                canonical_sdf(
-                    &Points::from_rows(queries.clone().slice([s..end, 0..3])),
-                    &g,
-                )
-            })
-            .collect();
-        Ok(Tensor::cat(parts, 0))
+        Ok(chunked(queries, self.options.chunk_points, |q| {
+            canonical_sdf(&Points::from_rows(q), &g)
+        }))
     }
 
     fn posed_sdf(
@@ -722,7 +682,7 @@ impl HeadModel for ParametricHead {
         identity: &IdentityState,
         expression: &ExpressionState,
     ) -> Result<Tensor<1>> {
-        let p = check_rows(&points)?;
+        let p = check_points(&points, 3)?;
         let n = self.info.expression_dim;
         let (_, code) = self.split(expression);
         let e = code.reshape([1, n]).repeat_dim(0, p);
@@ -736,15 +696,8 @@ impl HeadModel for ParametricHead {
         identity: &IdentityState,
         codes: Tensor<2>,
     ) -> Result<Tensor<1>> {
-        check_rows(&points)?;
-        let [_, d] = codes.dims();
-        if d != self.info.expression_dim {
-            return Err(NphmError::CodeLength {
-                what: "expression",
-                expected: self.info.expression_dim,
-                found: d,
-            });
-        }
+        check_points(&points, 3)?;
+        check_code_rows(&codes, self.info.expression_dim)?;
         let e = codes.select(0, frame);
         Ok(self.posed(points, e, &self.geometry(identity)))
     }

@@ -1,0 +1,154 @@
+//! `facetalk render` through the binary: contact sheets from a mesh folder, and a clear message
+//! when ffmpeg is missing for MP4 (PNG still works).
+
+mod common;
+
+use std::process::Command;
+
+use common::{facetalk, fixture};
+
+/// `facetalk mesh` of `dir`'s codes and identity with the forward fixture, at 32^3.
+fn mesh(dir: &std::path::Path, out: &std::path::Path, format: &str) {
+    let run = facetalk(&[
+        "mesh",
+        dir.join("codes.safetensors").to_str().unwrap(),
+        "--nphm",
+        fixture("forward_small.safetensors").to_str().unwrap(),
+        "--id",
+        dir.join("id.safetensors").to_str().unwrap(),
+        "--resolution",
+        "32",
+        "--format",
+        format,
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+}
+
+/// A few frames of the forward fixture (constant topology), written as PLY.
+fn frames(dir: &std::path::Path) -> std::path::PathBuf {
+    let io = facetalk_core::TensorFile::open(fixture("forward_small.safetensors")).unwrap();
+    let code = &io.tensors["in.z_ex"];
+    let n = code.data.len();
+    let rows: Vec<f32> = (0..4)
+        .flat_map(|f| code.data.iter().map(move |v| v * 0.25 * f as f32))
+        .collect();
+    let codes = dir.join("codes.safetensors");
+    facetalk_core::write_safetensors(
+        &codes,
+        &[(
+            "expression",
+            &facetalk_core::HostTensor::new(vec![4, n], rows),
+        )],
+        Default::default(),
+    )
+    .unwrap();
+    let id = dir.join("id.safetensors");
+    facetalk_core::write_safetensors(
+        &id,
+        &[("identity", &io.tensors["in.z_id"])],
+        Default::default(),
+    )
+    .unwrap();
+    let out = dir.join("meshes");
+    mesh(dir, &out, "ply");
+    out
+}
+
+#[test]
+fn renders_contact_sheets_and_names_a_missing_ffmpeg() {
+    let dir = tempfile::tempdir().unwrap();
+    let meshes = frames(dir.path());
+    let sheet = dir.path().join("sheet.png");
+    let run = Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args([
+            "render",
+            meshes.to_str().unwrap(),
+            "-o",
+            sheet.to_str().unwrap(),
+        ])
+        .args(["--frames", "4", "--columns", "2", "--size", "64x48"])
+        .env("PATH", "")
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&sheet).unwrap(),
+    ));
+    let info = decoder.read_info().unwrap().info().clone();
+    assert_eq!((info.width, info.height), (128, 96));
+
+    let video = dir.path().join("a.mp4");
+    let run = Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args([
+            "render",
+            meshes.to_str().unwrap(),
+            "-o",
+            video.to_str().unwrap(),
+        ])
+        .env("PATH", "")
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("Debian package ffmpeg"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(!video.exists(), "no partial file");
+}
+
+#[test]
+fn point_caches_match_per_frame_meshes_and_resume_after_a_torn_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = frames(dir.path());
+    let pc2 = dir.path().join("pc2");
+    mesh(dir.path(), &pc2, "pc2");
+    let cache = pc2.join("animation.pc2");
+    let frames = facetalk_mesh::sequence::read_point_cache(&cache).unwrap();
+    assert_eq!(frames.len(), 4);
+    let topology = facetalk_mesh::Mesh::read_obj(pc2.join("topology.obj")).unwrap();
+    for (f, positions) in frames.iter().enumerate() {
+        let per_frame = facetalk_mesh::Mesh::read(obj.join(format!("frame_{f:05}.ply"))).unwrap();
+        assert_eq!(per_frame.faces, topology.faces);
+        assert_eq!(&per_frame.positions, positions, "frame {f}");
+    }
+
+    // Interrupted after two frames and a half: the rerun drops the torn frame and completes.
+    let bytes = std::fs::read(&cache).unwrap();
+    let frame_bytes = 12 * frames[0].len();
+    std::fs::remove_file(&cache).unwrap();
+    std::fs::write(
+        pc2.join("animation.pc2.partial"),
+        &bytes[..32 + 2 * frame_bytes + frame_bytes / 2],
+    )
+    .unwrap();
+    mesh(dir.path(), &pc2, "pc2");
+    assert_eq!(std::fs::read(&cache).unwrap(), bytes);
+    assert!(!pc2.join("animation.pc2.partial").exists());
+
+    // Previews read point caches too.
+    let sheet = dir.path().join("sheet.png");
+    let run = facetalk(&[
+        "render",
+        pc2.to_str().unwrap(),
+        "-o",
+        sheet.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--size",
+        "32x32",
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+}

@@ -1,0 +1,309 @@
+//! Writing and reading mesh sequences: one file per frame (OBJ, binary PLY), or, where every frame
+//! shares one topology (forward and parametric head models), one `topology.obj` plus a point
+//! cache of the vertex positions (`animation.pc2`, the PointCache2 format of Blender's Mesh Cache
+//! modifier and 3ds Max: header `POINTCACHE2\0`, version 1, vertex count, start frame, sample
+//! rate, frame count; then frame-major f32 xyz, little-endian).
+//!
+//! The point cache grows frame by frame in `animation.pc2.partial` (so a rerun resumes after
+//! the last whole frame) and is renamed when the sequence is complete.
+
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+
+use crate::{Mesh, MeshError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SequenceFormat {
+    Obj,
+    Ply,
+    Pc2,
+}
+
+impl SequenceFormat {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "obj" => Some(Self::Obj),
+            "ply" => Some(Self::Ply),
+            "pc2" => Some(Self::Pc2),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Obj => "obj",
+            Self::Ply => "ply",
+            Self::Pc2 => "pc2",
+        }
+    }
+}
+
+pub const TOPOLOGY: &str = "topology.obj";
+pub const POINT_CACHE: &str = "animation.pc2";
+const MAGIC: &[u8; 12] = b"POINTCACHE2\0";
+const HEADER: u64 = 32;
+
+fn io(path: &Path, e: std::io::Error) -> MeshError {
+    MeshError::Read {
+        path: path.into(),
+        message: e.to_string(),
+    }
+}
+
+/// Where frame `f` of a per-frame sequence goes.
+pub fn frame_path(dir: &Path, f: usize, format: SequenceFormat) -> PathBuf {
+    dir.join(format!("frame_{f:05}.{}", format.name()))
+}
+
+/// Writes the frames of one sequence into a folder.
+pub struct SequenceWriter {
+    dir: PathBuf,
+    format: SequenceFormat,
+    frames: usize,
+    /// Point cache: the partial file and the frames already in it.
+    cache: Option<(std::fs::File, usize, usize)>,
+}
+
+impl SequenceWriter {
+    /// `frames` in all; a point cache resumes from its partial file.
+    pub fn open(dir: &Path, format: SequenceFormat, frames: usize) -> Result<Self, MeshError> {
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+        let mut w = Self {
+            dir: dir.into(),
+            format,
+            frames,
+            cache: None,
+        };
+        if format == SequenceFormat::Pc2 && !dir.join(POINT_CACHE).exists() {
+            let partial = w.partial();
+            if let Ok(mut file) = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(&partial)
+            {
+                let mut head = [0u8; HEADER as usize];
+                if file.read_exact(&mut head).is_ok() && &head[..12] == MAGIC {
+                    let points = u32::from_le_bytes(head[16..20].try_into().expect("4")) as usize;
+                    let len = file.metadata().map_err(|e| io(&partial, e))?.len();
+                    let done = ((len - HEADER) / (12 * points.max(1) as u64)) as usize;
+                    // Drop a torn last frame.
+                    file.set_len(HEADER + (done * 12 * points) as u64)
+                        .map_err(|e| io(&partial, e))?;
+                    file.seek(SeekFrom::End(0)).map_err(|e| io(&partial, e))?;
+                    w.cache = Some((file, points, done.min(frames)));
+                }
+            }
+        }
+        Ok(w)
+    }
+
+    fn partial(&self) -> PathBuf {
+        self.dir.join(format!("{POINT_CACHE}.partial"))
+    }
+
+    /// Whether frame `f` is already written (a rerun skips it).
+    pub fn done(&self, f: usize) -> bool {
+        match self.format {
+            SequenceFormat::Pc2 => {
+                self.dir.join(POINT_CACHE).exists() || self.cache.as_ref().is_some_and(|c| f < c.2)
+            }
+            other => frame_path(&self.dir, f, other).exists(),
+        }
+    }
+
+    /// Writes frame `f` (frames of a point cache come in order).
+    pub fn write(&mut self, f: usize, mesh: &Mesh) -> Result<(), MeshError> {
+        match self.format {
+            SequenceFormat::Obj => mesh.write_obj(frame_path(&self.dir, f, self.format)),
+            SequenceFormat::Ply => mesh.write_ply(frame_path(&self.dir, f, self.format)),
+            SequenceFormat::Pc2 => self.append(f, mesh),
+        }
+    }
+
+    fn append(&mut self, f: usize, mesh: &Mesh) -> Result<(), MeshError> {
+        let partial = self.partial();
+        if self.cache.is_none() {
+            let topology = Mesh {
+                normals: Vec::new(),
+                ..mesh.clone()
+            };
+            topology.write_obj(self.dir.join(TOPOLOGY))?;
+            let mut file = std::fs::File::create(&partial).map_err(|e| io(&partial, e))?;
+            let mut head = Vec::with_capacity(HEADER as usize);
+            head.extend_from_slice(MAGIC);
+            head.extend_from_slice(&1i32.to_le_bytes());
+            head.extend_from_slice(&(mesh.positions.len() as i32).to_le_bytes());
+            head.extend_from_slice(&0f32.to_le_bytes());
+            head.extend_from_slice(&1f32.to_le_bytes());
+            head.extend_from_slice(&(self.frames as i32).to_le_bytes());
+            file.write_all(&head).map_err(|e| io(&partial, e))?;
+            self.cache = Some((file, mesh.positions.len(), 0));
+        }
+        let (file, points, done) = self.cache.as_mut().expect("opened above");
+        if mesh.positions.len() != *points {
+            return Err(MeshError::Read {
+                path: partial,
+                message: format!(
+                    "frame {f} has {} vertices, the point cache {points}: the topology changes \
+                     between frames (use --format obj or ply)",
+                    mesh.positions.len()
+                ),
+            });
+        }
+        if f != *done {
+            return Err(MeshError::Read {
+                path: partial,
+                message: format!(
+                    "frame {f} comes after {done} frames; a point cache is written in order"
+                ),
+            });
+        }
+        let bytes: Vec<u8> = mesh
+            .positions
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        file.write_all(&bytes).map_err(|e| io(&partial, e))?;
+        *done += 1;
+        Ok(())
+    }
+
+    /// Completes the sequence (renames a finished point cache into place).
+    pub fn finish(self) -> Result<(), MeshError> {
+        if let Some((file, _, done)) = self.cache {
+            file.sync_all().map_err(|e| io(&self.dir, e))?;
+            drop(file);
+            if done == self.frames {
+                let partial = self.dir.join(format!("{POINT_CACHE}.partial"));
+                std::fs::rename(&partial, self.dir.join(POINT_CACHE))
+                    .map_err(|e| io(&partial, e))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Reads a point cache: (vertex count, frames of positions).
+pub fn read_point_cache(path: &Path) -> Result<Vec<Vec<[f32; 3]>>, MeshError> {
+    let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
+    let bad = |m: &str| MeshError::Read {
+        path: path.into(),
+        message: m.into(),
+    };
+    if bytes.len() < HEADER as usize || &bytes[..12] != MAGIC {
+        return Err(bad("not a PointCache2 file"));
+    }
+    let int = |at: usize| i32::from_le_bytes(bytes[at..at + 4].try_into().expect("4"));
+    let (points, frames) = (int(16), int(28));
+    if points < 0 || frames < 0 {
+        return Err(bad("negative counts in the header"));
+    }
+    let (points, frames) = (points as usize, frames as usize);
+    let need = HEADER as usize + frames * points * 12;
+    if bytes.len() != need {
+        return Err(bad(&format!(
+            "{} bytes, the header says {points} vertices x {frames} frames = {need}",
+            bytes.len()
+        )));
+    }
+    let body = &bytes[HEADER as usize..];
+    Ok((0..frames)
+        .map(|f| {
+            (0..points)
+                .map(|v| {
+                    let at = 12 * (f * points + v);
+                    std::array::from_fn(|a| {
+                        f32::from_le_bytes(body[at + 4 * a..at + 4 * a + 4].try_into().expect("4"))
+                    })
+                })
+                .collect()
+        })
+        .collect())
+}
+
+/// The frames of a sequence folder: per-frame `frame_*.obj` / `frame_*.ply`, or
+/// `topology.obj` + `animation.pc2`.
+pub enum SequenceFiles {
+    PerFrame(Vec<PathBuf>),
+    PointCache { topology: PathBuf, cache: PathBuf },
+}
+
+pub fn sequence_files(dir: &Path) -> Result<SequenceFiles, MeshError> {
+    let (topology, cache) = (dir.join(TOPOLOGY), dir.join(POINT_CACHE));
+    if topology.exists() && cache.exists() {
+        return Ok(SequenceFiles::PointCache { topology, cache });
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            name.starts_with("frame_") && (name.ends_with(".obj") || name.ends_with(".ply"))
+        })
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(MeshError::Read {
+            path: dir.into(),
+            message: "no frame_*.obj / frame_*.ply meshes, nor topology.obj + animation.pc2".into(),
+        });
+    }
+    Ok(SequenceFiles::PerFrame(files))
+}
+
+impl SequenceFiles {
+    pub fn len(&self) -> Result<usize, MeshError> {
+        match self {
+            Self::PerFrame(f) => Ok(f.len()),
+            Self::PointCache { cache, .. } => {
+                let mut head = [0u8; HEADER as usize];
+                std::fs::File::open(cache)
+                    .and_then(|mut f| f.read_exact(&mut head))
+                    .map_err(|e| io(cache, e))?;
+                Ok(i32::from_le_bytes(head[28..32].try_into().expect("4")).max(0) as usize)
+            }
+        }
+    }
+
+    pub fn is_empty(&self) -> Result<bool, MeshError> {
+        Ok(self.len()? == 0)
+    }
+
+    /// The meshes of frames `picked` (normals recomputed for point-cache frames).
+    pub fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, MeshError> {
+        match self {
+            Self::PerFrame(files) => picked.par_iter().map(|&k| Mesh::read(&files[k])).collect(),
+            Self::PointCache { topology, cache } => {
+                let base = Mesh::read_obj(topology)?;
+                let frames = read_point_cache(cache)?;
+                picked
+                    .iter()
+                    .map(|&k| {
+                        let positions = frames[k].clone();
+                        if positions.len() != base.positions.len() {
+                            return Err(MeshError::Read {
+                                path: cache.clone(),
+                                message: format!(
+                                    "{} vertices, {} has {}",
+                                    positions.len(),
+                                    topology.display(),
+                                    base.positions.len()
+                                ),
+                            });
+                        }
+                        let mut m = Mesh {
+                            positions,
+                            normals: Vec::new(),
+                            faces: base.faces.clone(),
+                        };
+                        m.compute_normals();
+                        Ok(m)
+                    })
+                    .collect()
+            }
+        }
+    }
+}

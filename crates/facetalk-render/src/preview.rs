@@ -1,0 +1,152 @@
+//! A preview of a mesh sequence on disk, by the output's extension: `.png` (one frame or a
+//! contact sheet), `.gif`, `.mp4` (with the speech).
+
+use std::path::{Path, PathBuf};
+
+use facetalk_mesh::{Mesh, SequenceFiles};
+use rayon::prelude::*;
+
+use crate::{
+    Camera, RenderError, View, contact_sheet, evenly_spaced, render, write_gif, write_mp4,
+};
+
+#[derive(Debug, Clone)]
+pub struct PreviewOptions {
+    pub view: View,
+    pub width: usize,
+    pub height: usize,
+    /// Frame the face only (the front quarter of the head along +z).
+    pub face: bool,
+    /// PNG: frames on the contact sheet (1: a single frame), or these frames.
+    pub frames: usize,
+    pub at: Vec<usize>,
+    pub columns: Option<usize>,
+    /// GIF / MP4.
+    pub fps: f64,
+    pub audio: Option<PathBuf>,
+}
+
+impl Default for PreviewOptions {
+    fn default() -> Self {
+        Self {
+            view: View::Front,
+            width: 512,
+            height: 512,
+            face: false,
+            frames: 1,
+            at: Vec::new(),
+            columns: None,
+            fps: 24.0,
+            audio: None,
+        }
+    }
+}
+
+/// The part of each mesh that framing uses: all of it, or its front (the face looks along +z).
+fn framed_part(meshes: &[Mesh], face: bool) -> Vec<Mesh> {
+    meshes
+        .iter()
+        .map(|m| {
+            let (lo, hi) = m
+                .positions
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), p| {
+                    (l.min(p[2]), h.max(p[2]))
+                });
+            let cut = hi - 0.25 * (hi - lo);
+            Mesh {
+                positions: m
+                    .positions
+                    .iter()
+                    .copied()
+                    .filter(|p| !face || p[2] >= cut)
+                    .collect(),
+                ..Mesh::default()
+            }
+        })
+        .collect()
+}
+
+/// Checks that `output` names a preview this build can write: `.png`, `.gif`, or `.mp4` with
+/// ffmpeg on PATH.
+pub fn check_preview_path(output: &Path) -> Result<(), RenderError> {
+    let ext = output
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    match ext.as_str() {
+        "png" | "gif" => Ok(()),
+        "mp4" if crate::ffmpeg_available() => Ok(()),
+        "mp4" => Err(RenderError::FfmpegMissing),
+        _ => Err(RenderError::Encode {
+            path: output.into(),
+            message: "the preview's extension must be .png, .gif or .mp4".into(),
+        }),
+    }
+}
+
+/// Writes the preview of the meshes `files` to `output` (`.png`, `.gif` or `.mp4`); returns the
+/// number of frames drawn.
+pub fn preview(
+    files: &SequenceFiles,
+    output: &Path,
+    o: &PreviewOptions,
+) -> Result<usize, RenderError> {
+    check_preview_path(output)?;
+    let ext = output
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let frames = files.len()?;
+    if frames == 0 {
+        return Err(RenderError::Empty("no meshes".into()));
+    }
+    if !(o.fps.is_finite() && o.fps > 0.0) {
+        return Err(RenderError::Empty(format!(
+            "frame rate {} is not positive",
+            o.fps
+        )));
+    }
+    if ext != "png" {
+        let all: Vec<usize> = (0..frames).collect();
+        let meshes = files.read(&all)?;
+        let camera = Camera::framing(o.view, o.width, o.height, &framed_part(&meshes, o.face))?;
+        let images: Vec<_> = meshes.par_iter().map(|m| render(m, &camera)).collect();
+        match ext.as_str() {
+            "gif" => write_gif(&images, o.fps, output)?,
+            _ => write_mp4(&images, o.fps, o.audio.as_deref(), output)?,
+        }
+        return Ok(images.len());
+    }
+    let picked: Vec<usize> = if !o.at.is_empty() {
+        if let Some(k) = o.at.iter().find(|&&k| k >= frames) {
+            return Err(RenderError::Empty(format!(
+                "frame {k}: the sequence has {frames} frames"
+            )));
+        }
+        o.at.clone()
+    } else if o.frames <= 1 {
+        vec![frames / 2]
+    } else {
+        evenly_spaced(frames, o.frames)
+    };
+    let meshes = files.read(&picked)?;
+    let camera = Camera::framing(o.view, o.width, o.height, &framed_part(&meshes, o.face))?;
+    let image = if meshes.len() == 1 {
+        render(&meshes[0], &camera)
+    } else {
+        let tiles: Vec<(usize, _)> = picked
+            .iter()
+            .zip(&meshes)
+            .map(|(&k, m)| (k, render(m, &camera)))
+            .collect();
+        let columns = o
+            .columns
+            .unwrap_or_else(|| (tiles.len() as f64).sqrt().ceil() as usize);
+        contact_sheet(&tiles, columns)?
+    };
+    image.write_png(output)?;
+    Ok(picked.len())
+}
