@@ -34,6 +34,8 @@ enum Command {
     Mesh(commands::mesh::Args),
     /// Synthetic captures with ground truth: speech, parametric-head motion, scans per frame.
     Synth(commands::synth::Args),
+    /// Lip-sync metrics of a mesh sequence: mouth opening, against truth and phoneme timings.
+    Evaluate(commands::evaluate::Args),
     /// Preview a mesh sequence: one frame or a contact sheet, as PNG.
     Render(commands::render::Args),
     /// Mesh the zero level set of a signed-distance grid (.npy) with marching cubes.
@@ -64,5 +66,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sample(args) => commands::sample::run(args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Render(args) => commands::render::run(args),
+        Command::Evaluate(args) => commands::evaluate::run(args),
     }
 }

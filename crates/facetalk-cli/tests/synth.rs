@@ -148,6 +148,74 @@ fn synth_writes_a_dataset_that_fit_recovers() {
     let reported = report["mean_absolute_error"][0].as_f64().unwrap() as f32;
     assert!((reported - jaw_mae).abs() < 1e-5, "{reported} vs {jaw_mae}");
     assert_eq!(report["parameters"][0], "jaw_open");
+
+    // Lip sync of the fitted codes against the truth, measured on meshes.
+    let mesh = |codes: &Path, out: &Path| {
+        let run = facetalk(&[
+            "mesh",
+            codes.to_str().unwrap(),
+            "--nphm",
+            data.join("head.safetensors").to_str().unwrap(),
+            "--id",
+            data.join("subject_000/identity.bin").to_str().unwrap(),
+            "--resolution",
+            "96",
+            "--format",
+            "pc2",
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    };
+    let (truth_meshes, fitted_meshes) = (dir.path().join("truth"), dir.path().join("fitted"));
+    mesh(&seq.join("truth.safetensors"), &truth_meshes);
+    mesh(&codes.join("seq_000.safetensors"), &fitted_meshes);
+    let metrics = dir.path().join("metrics.json");
+    let run = facetalk(&[
+        "evaluate",
+        fitted_meshes.to_str().unwrap(),
+        "--truth",
+        truth_meshes.to_str().unwrap(),
+        "--phonemes",
+        seq.join("phonemes.tsv").to_str().unwrap(),
+        "-o",
+        metrics.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
+    println!(
+        "evaluate: correlation {}, LVE {} mm, closure {} (truth {})",
+        m["truth"]["correlation"],
+        m["truth"]["lip_vertex_error_mm"],
+        m["bilabial_closure"]["fraction"],
+        m["bilabial_closure"]["truth_fraction"]
+    );
+    assert_eq!(m["frames"], frames);
+    assert_eq!(m["mouth_opening_mm"].as_array().unwrap().len(), frames);
+    let truth_opening: Vec<f64> = m["truth"]["mouth_opening_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        truth_opening.iter().cloned().fold(0.0, f64::max) > 8.0,
+        "the truth opens"
+    );
+    assert!(
+        m["bilabial_closure"]["truth_fraction"].as_f64().unwrap() >= 0.75,
+        "the truth closes"
+    );
+    assert!(m["truth"]["correlation"].as_f64().unwrap() > 0.8);
+    assert!(m["truth"]["lip_vertex_error_mm"].as_f64().unwrap() < 5.0);
 }
 
 #[test]

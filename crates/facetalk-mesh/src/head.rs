@@ -24,7 +24,8 @@ use crate::{
 pub struct HeadMeshConfig {
     pub grid: Grid,
     pub band: NarrowBand,
-    /// Facial smoothing; `None`: derived from the identity's anchors ([`smoothing_from_anchors`]).
+    /// Facial smoothing; `None`: derived from the identity's anchors ([`smoothing_from_anchors`])
+    /// where the model wants it ([`HeadModel::wants_facial_smoothing`]), else none.
     pub smoothing: Option<FacialSmoothing>,
     /// Backward models: below this smoothing weight the identity-only SDF is reused (0: never).
     pub reuse_below: f32,
@@ -121,9 +122,11 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
             .chunks_exact(3)
             .map(|c| [c[0], c[1], c[2]])
             .collect();
-        let smoothing = config
-            .smoothing
-            .or_else(|| Some(smoothing_from_anchors(&anchors)));
+        let smoothing = config.smoothing.or_else(|| {
+            model
+                .wants_facial_smoothing()
+                .then(|| smoothing_from_anchors(&anchors))
+        });
         Ok(Self {
             model,
             identity,

@@ -10,6 +10,7 @@ pub mod extract;
 pub mod grid;
 pub mod head;
 pub mod mesh;
+pub mod metrics;
 pub mod read;
 pub mod sampling;
 pub mod sequence;

@@ -119,6 +119,13 @@ pub struct ModelInfo {
 pub trait HeadModel {
     fn info(&self) -> &ModelInfo;
 
+    /// Whether meshing damps the deformation away from the face by default (Eq. 11-15): NPHM
+    /// deformations leak over the whole head, the parametric head's are local by construction
+    /// (and damping them would keep its lips from closing).
+    fn wants_facial_smoothing(&self) -> bool {
+        true
+    }
+
     /// Anchors and code of an identity; errors when the code has the wrong length.
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState>;
 
@@ -418,6 +425,9 @@ impl NphmModel {
 impl HeadModel for NphmModel {
     fn info(&self) -> &ModelInfo {
         self.inner().info()
+    }
+    fn wants_facial_smoothing(&self) -> bool {
+        self.inner().wants_facial_smoothing()
     }
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
         self.inner().identity(code)

@@ -547,7 +547,8 @@ impl ParametricHead {
     /// cavity's edge.
     fn mouth_landmarks(&self, g: &Geometry) -> [[f32; 3]; 4] {
         let (phi_m, _, gap) = mouth_angles();
-        let delta = 0.5 * MM / 0.3;
+        // Just off the gap band's edges, so their distance is the gap plus ~0.2 mm.
+        let delta = 0.1 * MM / 0.3;
         let corner_x = g.mouth_half_width();
         [
             (0.0, phi_m + delta),
@@ -633,6 +634,10 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 impl HeadModel for ParametricHead {
     fn info(&self) -> &ModelInfo {
         &self.info
+    }
+
+    fn wants_facial_smoothing(&self) -> bool {
+        false
     }
 
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
