@@ -312,3 +312,55 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
         codes.tensors
     );
 }
+
+#[test]
+fn bad_flags_fail_before_any_work_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("tone.wav");
+    write_tone(&wav, 0.5);
+    let missing_model = dir.path().join("none.safetensors");
+    for (flag, value, says) in [
+        ("--guidance", "nan", "--guidance must be a finite number"),
+        ("--guidance", "inf", "--guidance must be a finite number"),
+        ("--steps", "0", "--steps must be at least 1"),
+        ("--samples", "0", "--samples must be at least 1"),
+        ("--eta", "-1", "--eta must be"),
+    ] {
+        let out = dir.path().join("codes.safetensors");
+        let setting = format!("{flag}={value}");
+        let o = facetalk(&[
+            "sample",
+            s(&wav),
+            "--model",
+            s(&missing_model),
+            &setting,
+            "-o",
+            s(&out),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(says),
+            "{flag} {value}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(!out.exists());
+    }
+    let anim = dir.path().join("anim");
+    let o = facetalk(&[
+        "animate",
+        s(&wav),
+        "--id",
+        s(&root().join("assets/demo/identity.bin")),
+        "--resolution",
+        "1",
+        "-o",
+        s(&anim),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("resolution 1"), "{err}");
+    assert!(!anim.exists(), "nothing created before the check");
+    // An OS error is said once.
+    let o = facetalk(&["info", s(&missing_model)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+}

@@ -81,3 +81,25 @@ fn fits_a_sharded_dataset_and_reports_each_frame() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+#[test]
+fn an_empty_folder_is_an_error_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = dir.path().join("x.safetensors");
+    let run = facetalk(&[
+        "fit",
+        empty.to_str().unwrap(),
+        "--nphm",
+        fixture("backward_small.safetensors").to_str().unwrap(),
+        "--id",
+        fixture("backward_small.safetensors").to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("no point clouds"), "{err}");
+    assert!(!out.exists(), "no output, not even an empty folder");
+}

@@ -59,6 +59,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
+    args.sampler.validate()?;
     if let Some(p) = &args.preview {
         // Checked before any work: a run of minutes must not fail at its last step.
         facetalk_render::check_preview_path(p)?;
@@ -75,6 +76,8 @@ pub fn run(args: Args) -> Result<()> {
     let mesh_config = args
         .mesh
         .settings(args.nphm.is_none().then_some(DEMO_RESOLUTION))?;
+    mesh_config.grid.validate()?;
+    args.mesh.format()?;
     let (diffusion, model_path) = match &args.model {
         Some(path) => (load_model(path, &device)?, path.clone()),
         None => {

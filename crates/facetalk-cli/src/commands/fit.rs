@@ -81,18 +81,6 @@ pub fn run(args: Args) -> Result<()> {
         .as_deref()
         .map(Similarity::load)
         .transpose()?;
-    let plain_device = Device::flex();
-    let device = plain_device.clone().autodiff();
-    let model = load_head_model(&args.nphm, &device)?.valid();
-    let plain = load_head_model(&args.nphm, &plain_device)?;
-    let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
-    let plain_identity = plain.identity(code_tensor(
-        &args.id,
-        CodeKind::Identity,
-        &plain,
-        &plain_device,
-    )?)?;
-
     let jobs: Vec<(PathBuf, PathBuf)> = if has_frames(&args.sequences)? {
         if args.shard.is_some_and(|(_, n)| n > 1) {
             bail!(
@@ -108,8 +96,13 @@ pub fn run(args: Args) -> Result<()> {
             .filter(|p| p.is_dir())
             .collect();
         dirs.sort();
+        if dirs.is_empty() {
+            bail!(
+                "{}: no point clouds (frame_*.ply / .npy) and no sequence folders of them",
+                args.sequences.display()
+            );
+        }
         let (i, n) = args.shard.unwrap_or((0, 1));
-        std::fs::create_dir_all(&args.output)?;
         dirs.into_iter()
             .enumerate()
             .filter(|(k, _)| k % n == i)
@@ -122,10 +115,26 @@ pub fn run(args: Args) -> Result<()> {
             })
             .collect()
     };
+    let plain_device = Device::flex();
+    let device = plain_device.clone().autodiff();
+    let model = load_head_model(&args.nphm, &device)?.valid();
+    let plain = load_head_model(&args.nphm, &plain_device)?;
+    let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
+    let plain_identity = plain.identity(code_tensor(
+        &args.id,
+        CodeKind::Identity,
+        &plain,
+        &plain_device,
+    )?)?;
+
     for (dir, out) in jobs {
         if out.exists() {
             tracing::info!(output = %out.display(), "already fitted, skipped");
             continue;
+        }
+        if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
         }
         let frames = read_sequence(&dir, transform.as_ref())?;
         let windows = config.windows(frames.len()).len();

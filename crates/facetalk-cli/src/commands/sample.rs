@@ -39,6 +39,27 @@ pub struct SamplerArgs {
 }
 
 impl SamplerArgs {
+    /// Rejects flags no sampler can use, before any work (NaN or infinite weights, no steps).
+    pub fn validate(&self) -> Result<()> {
+        if self.samples == 0 {
+            bail!("--samples must be at least 1");
+        }
+        if self.steps == Some(0) {
+            bail!("--steps must be at least 1");
+        }
+        if let Some(w) = self.guidance
+            && !w.is_finite()
+        {
+            bail!("--guidance must be a finite number, got {w}");
+        }
+        if let Some(eta) = self.eta
+            && !(eta.is_finite() && eta >= 0.0)
+        {
+            bail!("--eta must be a finite number >= 0, got {eta}");
+        }
+        Ok(())
+    }
+
     /// The model's sampling config with these flags applied.
     pub fn apply(&self, base: &SampleConfig) -> SampleConfig {
         let mut c = base.clone();
@@ -76,6 +97,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    args.sampler.validate()?;
     let device = args.device.device();
     let model = load_model(&args.model, &device)?;
     let features = match (&args.features, &args.audio) {
