@@ -4,16 +4,9 @@ mod common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Output;
 
-use common::{facetalk, root};
+use common::{facetalk, ok, root};
 use facetalk_core::{HostTensor, SeededRng, TensorFile, write_safetensors};
-
-fn ok(o: &Output) -> String {
-    let err = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(o.status.success(), "facetalk failed:\n{err}");
-    err
-}
 
 fn speech() -> String {
     root().join("examples/speech.wav").display().to_string()

@@ -5,11 +5,11 @@ mod common;
 
 use std::process::Command;
 
-use common::{facetalk, fixture};
+use common::{facetalk, fixture, ok};
 
 /// `facetalk mesh` of `dir`'s codes and identity with the forward fixture, at 32^3.
 fn mesh(dir: &std::path::Path, out: &std::path::Path, format: &str) {
-    let run = facetalk(&[
+    ok(&facetalk(&[
         "mesh",
         dir.join("codes.safetensors").to_str().unwrap(),
         "--nphm",
@@ -22,12 +22,7 @@ fn mesh(dir: &std::path::Path, out: &std::path::Path, format: &str) {
         format,
         "-o",
         out.to_str().unwrap(),
-    ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    ]));
 }
 
 /// A few frames of the forward fixture (constant topology), written as PLY.
@@ -76,11 +71,7 @@ fn renders_contact_sheets_and_names_a_missing_ffmpeg() {
         .env("PATH", "")
         .output()
         .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    ok(&run);
     let decoder = png::Decoder::new(std::io::BufReader::new(
         std::fs::File::open(&sheet).unwrap(),
     ));
@@ -136,7 +127,7 @@ fn point_caches_match_per_frame_meshes_and_resume_after_a_torn_frame() {
 
     // Previews read point caches too.
     let sheet = dir.path().join("sheet.png");
-    let run = facetalk(&[
+    ok(&facetalk(&[
         "render",
         pc2.to_str().unwrap(),
         "-o",
@@ -145,10 +136,5 @@ fn point_caches_match_per_frame_meshes_and_resume_after_a_torn_frame() {
         "4",
         "--size",
         "32x32",
-    ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    ]));
 }

@@ -5,7 +5,7 @@ mod common;
 
 use std::path::Path;
 
-use common::facetalk;
+use common::{facetalk, ok};
 use facetalk_core::TensorFile;
 
 const CORPUS: &str = r#"
@@ -47,11 +47,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         "3",
     ];
     let run = facetalk(&args);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    ok(&run);
 
     let seq = data.join("subject_000/seq_000");
     let wav = hound::WavReader::open(seq.join("audio.wav")).unwrap();
@@ -87,7 +83,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         .unwrap()
         .modified()
         .unwrap();
-    assert!(facetalk(&args).status.success());
+    ok(&facetalk(&args));
     let after = std::fs::metadata(seq.join("truth.safetensors"))
         .unwrap()
         .modified()
@@ -98,7 +94,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
     let again = dir.path().join("again");
     let mut args2 = args;
     args2[3] = again.to_str().unwrap();
-    assert!(facetalk(&args2).status.success());
+    ok(&facetalk(&args2));
     for file in ["audio.wav", "frame_00007.ply", "phonemes.tsv"] {
         let a = std::fs::read(seq.join(file)).unwrap();
         let b = std::fs::read(again.join("subject_000/seq_000").join(file)).unwrap();
@@ -114,7 +110,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
 
     // Fitting with the default schedule recovers the jaw.
     let codes = dir.path().join("codes");
-    let fit = facetalk(&[
+    ok(&facetalk(&[
         "fit",
         data.join("subject_000").to_str().unwrap(),
         "--nphm",
@@ -123,12 +119,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         data.join("subject_000/identity.bin").to_str().unwrap(),
         "-o",
         codes.to_str().unwrap(),
-    ]);
-    assert!(
-        fit.status.success(),
-        "{}",
-        String::from_utf8_lossy(&fit.stderr)
-    );
+    ]));
     let fitted = TensorFile::open(codes.join("seq_000.safetensors")).unwrap();
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(codes.join("seq_000.truth.json")).unwrap()).unwrap();
@@ -151,7 +142,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
 
     // Lip sync of the fitted codes against the truth, measured on meshes.
     let mesh = |codes: &Path, out: &Path| {
-        let run = facetalk(&[
+        ok(&facetalk(&[
             "mesh",
             codes.to_str().unwrap(),
             "--nphm",
@@ -164,18 +155,13 @@ fn synth_writes_a_dataset_that_fit_recovers() {
             "pc2",
             "-o",
             out.to_str().unwrap(),
-        ]);
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
-        );
+        ]));
     };
     let (truth_meshes, fitted_meshes) = (dir.path().join("truth"), dir.path().join("fitted"));
     mesh(&seq.join("truth.safetensors"), &truth_meshes);
     mesh(&codes.join("seq_000.safetensors"), &fitted_meshes);
     let metrics = dir.path().join("metrics.json");
-    let run = facetalk(&[
+    ok(&facetalk(&[
         "evaluate",
         fitted_meshes.to_str().unwrap(),
         "--truth",
@@ -184,12 +170,7 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         seq.join("phonemes.tsv").to_str().unwrap(),
         "-o",
         metrics.to_str().unwrap(),
-    ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    ]));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
     println!(
         "evaluate: correlation {}, LVE {} mm, closure {} (truth {})",

@@ -9,6 +9,9 @@
 //! an arc at the lips' radius. It needs no topology, so per-frame meshes of any head model are
 //! measured alike; the hinge defaults to the parametric head's (in front of the ears).
 
+use facetalk_nphm::parametric::HINGE;
+pub use facetalk_nphm::parametric::MM;
+
 use crate::Mesh;
 
 /// Where the mouth is (NPHM units).
@@ -30,11 +33,9 @@ pub struct MouthWindow {
     pub centre: [f32; 3],
 }
 
-pub const MM: f32 = 0.004;
-
 impl Default for MouthWindow {
     fn default() -> Self {
-        let hinge = [-0.03f32, -0.02];
+        let hinge = HINGE;
         let centre = [0.0f32, -0.207, 0.233];
         Self {
             hinge,

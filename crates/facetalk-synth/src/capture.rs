@@ -3,7 +3,7 @@
 //! cameras see, the back of the head missing), with normal noise and a few outliers.
 
 use burn::prelude::*;
-use facetalk_core::SeededRng;
+use facetalk_core::{HostTensor, SeededRng};
 use facetalk_mesh::{Grid, Mesh, NarrowBand, evaluate_narrow_band, marching_cubes};
 use facetalk_nphm::{HeadModel, IdentityState, NphmError, ParametricHead};
 use serde::{Deserialize, Serialize};
@@ -37,13 +37,6 @@ impl Default for CaptureConfig {
     }
 }
 
-fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .unwrap_or_default()
-}
-
 fn tensor(points: &[[f32; 3]], device: &Device) -> Tensor<2> {
     let flat: Vec<f32> = points.iter().flatten().copied().collect();
     Tensor::from_data(TensorData::new(flat, [points.len(), 3]), device)
@@ -61,7 +54,7 @@ pub fn canonical_mesh(
         ..Grid::default()
     };
     let mut sdf = |p: &[[f32; 3]]| -> Result<Vec<f32>, NphmError> {
-        Ok(host(head.canonical_sdf(tensor(p, device), identity)?))
+        Ok(HostTensor::from_tensor(head.canonical_sdf(tensor(p, device), identity)?).data)
     };
     let (values, _) = evaluate_narrow_band(&grid, &NarrowBand::default(), &mut sdf)?;
     Ok(marching_cubes(&grid, &values)?)
@@ -80,7 +73,7 @@ pub fn posed_mesh(
         Tensor::from_data(TensorData::new(code.to_vec(), [code.len()]), device),
     )?;
     let x = tensor(&canonical.positions, device);
-    let moved = host(x.clone() + head.deform(x, &ex)?.offsets);
+    let moved = HostTensor::from_tensor(x.clone() + head.deform(x, &ex)?.offsets).data;
     let mut mesh = Mesh {
         positions: moved.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         normals: Vec::new(),
@@ -144,23 +137,13 @@ pub fn scan(mesh: &Mesh, config: &CaptureConfig, seed: u64) -> Vec<[f32; 6]> {
     out
 }
 
-/// Binary little-endian PLY with normals (what `facetalk fit` reads).
+/// Binary little-endian PLY with normals and no faces (what `facetalk fit` reads).
 pub fn write_ply(path: &std::path::Path, points: &[[f32; 6]]) -> Result<()> {
-    facetalk_core::atomic_write(path, |w| {
-        use std::io::Write;
-        write!(
-            w,
-            "ply\nformat binary_little_endian 1.0\ncomment facetalk synth scan\nelement vertex {}\n\
-             property float x\nproperty float y\nproperty float z\n\
-             property float nx\nproperty float ny\nproperty float nz\nend_header\n",
-            points.len()
-        )?;
-        for p in points {
-            for v in p {
-                w.write_all(&v.to_le_bytes())?;
-            }
-        }
-        Ok(())
-    })?;
+    let cloud = Mesh {
+        positions: points.iter().map(|p| [p[0], p[1], p[2]]).collect(),
+        normals: points.iter().map(|p| [p[3], p[4], p[5]]).collect(),
+        faces: Vec::new(),
+    };
+    cloud.write_ply(path)?;
     Ok(())
 }

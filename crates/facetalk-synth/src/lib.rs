@@ -94,6 +94,26 @@ pub struct Sequence {
     pub seconds: f64,
 }
 
+/// A sequence written by an earlier run: frames from its truth, seconds from its audio.
+fn finished(dir: &Path, truth: &Path) -> Result<Sequence> {
+    let frames = facetalk_core::TensorFile::open(truth)?
+        .tensors
+        .get("expression")
+        .map_or(0, |t| t.shape[0]);
+    let wav = dir.join("audio.wav");
+    let seconds = hound::WavReader::open(&wav)
+        .map(|r| r.duration() as f64 / r.spec().sample_rate as f64)
+        .map_err(|e| SynthError::Io {
+            path: wav,
+            source: std::io::Error::other(e),
+        })?;
+    Ok(Sequence {
+        dir: dir.into(),
+        frames,
+        seconds,
+    })
+}
+
 /// Speaks `item`, articulates it and writes audio, scans, phonemes and truth into `dir`
 /// (skipped when `truth.safetensors` already exists there).
 #[allow(clippy::too_many_arguments)]
@@ -109,16 +129,12 @@ pub fn synthesize_sequence(
     device: &Device,
 ) -> Result<Sequence> {
     let truth = dir.join("truth.safetensors");
+    if truth.exists() {
+        return finished(dir, &truth);
+    }
     let utterance = espeak::speak(&item.text, &item.voice)?;
     let seconds = utterance.seconds();
     let frames = articulation::articulate(&utterance.phonemes, seconds, FPS, seed);
-    if truth.exists() {
-        return Ok(Sequence {
-            dir: dir.into(),
-            frames: frames.len(),
-            seconds,
-        });
-    }
     std::fs::create_dir_all(dir).map_err(|source| SynthError::Io {
         path: dir.into(),
         source,

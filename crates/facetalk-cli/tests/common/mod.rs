@@ -21,3 +21,10 @@ pub fn facetalk(args: &[&str]) -> Output {
         .output()
         .expect("run facetalk")
 }
+
+/// Asserts that a run succeeded (showing its stderr otherwise) and returns its stderr.
+pub fn ok(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "facetalk failed:\n{err}");
+    err
+}

@@ -22,6 +22,7 @@
 pub mod sdf;
 
 use burn::prelude::*;
+use facetalk_core::HostTensor;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{NphmError, Result};
@@ -73,7 +74,7 @@ pub const BROW_RAISE: usize = 7;
 pub const MM: f32 = 0.004;
 
 /// The jaw hinge axis (y, z), parallel to x.
-const HINGE: [f32; 2] = [-0.03, -0.02];
+pub const HINGE: [f32; 2] = [-0.03, -0.02];
 /// Mouth line (upper lip's lower edge) at the front, closed pose.
 const MOUTH_Y: f32 = -0.21;
 const MOUTH_Z: f32 = 0.235;
@@ -508,7 +509,7 @@ impl ParametricHead {
     }
 
     fn geometry(&self, identity: &IdentityState) -> Geometry {
-        Geometry::new(&host(identity.code.clone()))
+        Geometry::new(&HostTensor::from_tensor(identity.code.clone()).data)
     }
 
     /// The posed SDF at `points` [P, 3] with per-point expressions `e` [P, 8], in chunks (the
@@ -569,7 +570,7 @@ impl ParametricHead {
                 .flat_map(|&r| [x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()])
                 .collect();
             let pts = Tensor::<2>::from_data(TensorData::new(flat, [r.len(), 3]), &self.device);
-            host(canonical_sdf(&Points::from_rows(pts), g))
+            HostTensor::from_tensor(canonical_sdf(&Points::from_rows(pts), g)).data
         };
         let rs: Vec<f32> = (0..SAMPLES)
             .map(|i| r0 + (r1 - r0) * i as f32 / (SAMPLES - 1) as f32)
@@ -598,7 +599,12 @@ impl ParametricHead {
         let canon = self.mouth_landmarks(&g);
         let flat: Vec<f32> = canon.iter().flatten().copied().collect();
         let pts = Tensor::<2>::from_data(TensorData::new(flat, [4, 3]), &self.device);
-        let posed = host(self.forward_points(pts, identity, code.to_device(&self.device)));
+        let posed = HostTensor::from_tensor(self.forward_points(
+            pts,
+            identity,
+            code.to_device(&self.device),
+        ))
+        .data;
         std::array::from_fn(|i| [posed[3 * i], posed[3 * i + 1], posed[3 * i + 2]])
     }
 }
@@ -623,13 +629,6 @@ const ANCHOR_POINTS: [[f32; 3]; 16] = [
     [0.17, -0.42, -0.25],
     [-0.17, -0.42, -0.25],
 ];
-
-fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_to_vec::<f32>()
-        .unwrap_or_default()
-}
 
 impl HeadModel for ParametricHead {
     fn info(&self) -> &ModelInfo {
@@ -732,7 +731,7 @@ pub fn write_model_file(path: &std::path::Path, device: &Device) -> Result<()> {
     let head = ParametricHead::new(device);
     let zero = Tensor::<1>::zeros([head.info.identity_dim], device);
     let id = head.identity(zero)?;
-    let anchors = facetalk_core::HostTensor::from_tensor(id.anchors);
+    let anchors = HostTensor::from_tensor(id.anchors);
     let config = serde_json::to_string(&FileConfig::current()).map_err(|e| NphmError::Config {
         path: path.into(),
         message: e.to_string(),
