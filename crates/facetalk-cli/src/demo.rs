@@ -1,13 +1,11 @@
-//! Small models bundled in the binary, so a fresh clone runs end to end with no download.
-//! They exercise the pipeline; they do not animate a real face:
-//! - wav2vec 2.0: random (seeded) weights, `cargo run --release -p facetalk-audio --example
-//!   make_demo_wav2vec2`;
-//! - head model: the small random-weight forward NPHM of the test fixtures (constant topology:
-//!   one marching cubes, then vertices moved per frame), with the fixture's
-//!   identity code as `assets/demo/identity.bin`;
-//! - diffusion: trained on the demo encoder's features of a few sentences against synthetic
-//!   codes (a function of the audio in half the dimensions, blink-like pulses in the other),
-//!   `scripts/make_demo_diffusion.sh`.
+//! Small models bundled in the binary, so a fresh clone runs end to end with no download. The
+//! project trained them on its synthetic world with the paper's pipeline (scripts/build_demo.sh,
+//! docs/demo.md):
+//! - wav2vec 2.0: a small model of the architecture, trained as a frame-level phoneme
+//!   classifier on espeak-ng speech (`facetalk train-encoder`);
+//! - head model: the parametric head (constant topology: one marching cubes, then vertices moved
+//!   per frame), with subject 0 of the fitting set as `assets/demo/identity.bin`;
+//! - diffusion: trained with `facetalk train` on expression codes fitted to synthetic scans.
 
 use anyhow::{Context, Result};
 use burn::prelude::Device;
@@ -17,8 +15,8 @@ use facetalk_core::TensorFile;
 use facetalk_diffusion::DiffusionModel;
 use facetalk_nphm::NphmModel;
 
-pub const WAV2VEC2_NAME: &str = "bundled demo wav2vec2 (random weights)";
-pub const HEAD_MODEL_NAME: &str = "bundled demo head model (random weights)";
+pub const WAV2VEC2_NAME: &str = "bundled demo wav2vec2 (trained on synthetic speech)";
+pub const HEAD_MODEL_NAME: &str = "bundled demo head model (the parametric head)";
 pub const DIFFUSION_NAME: &str = "bundled demo diffusion model";
 
 const WAV2VEC2_CONFIG: &str = include_str!("../../../assets/demo/wav2vec2/config.json");

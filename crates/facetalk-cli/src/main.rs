@@ -28,6 +28,8 @@ enum Command {
     Info(commands::info::Args),
     /// Train the diffusion model on expression sequences with their audio (resumable).
     Train(commands::train::Args),
+    /// Train a wav2vec 2.0 audio encoder as a phoneme classifier on phoneme-timed speech.
+    TrainEncoder(commands::train_encoder::Args),
     /// Sample expression-code sequences for speech with a trained diffusion model.
     Sample(commands::sample::Args),
     /// Mesh an expression-code sequence, one file per frame (resumes where it stopped).
@@ -77,6 +79,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Isosurface(args) => commands::isosurface::run(args),
         Command::Mesh(args) => commands::mesh::run(args),
         Command::Train(args) => commands::train::run(args),
+        Command::TrainEncoder(args) => commands::train_encoder::run(args),
         Command::Sample(args) => commands::sample::run(args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Render(args) => commands::render::run(args),

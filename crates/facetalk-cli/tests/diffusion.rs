@@ -9,7 +9,10 @@ use common::{facetalk, ok, root};
 use facetalk_core::{HostTensor, SeededRng, TensorFile, write_safetensors};
 
 fn speech() -> String {
-    root().join("examples/speech.wav").display().to_string()
+    root()
+        .join("tests/fixtures/audio/speech-5s.wav")
+        .display()
+        .to_string()
 }
 
 fn s(p: &Path) -> &str {
@@ -46,7 +49,7 @@ fn dataset(dir: &Path) -> PathBuf {
             "[[sequence]]\ncodes = \"seq{i}.codes.safetensors\"\nfeatures = \"seq{i}.features.safetensors\"\n"
         );
     }
-    // examples/speech.wav is 5 s: 120 frames at 24 fps.
+    // tests/fixtures/audio/speech-5s.wav is 5 s: 120 frames at 24 fps.
     write_safetensors(
         dir.join("speech.codes.safetensors"),
         &[(
@@ -175,7 +178,7 @@ fn trains_resumes_and_samples() {
     );
     assert!(!dir.path().join("x.safetensors").exists());
 
-    // A diffusion model for 4-d codes cannot drive the demo head model (16-d).
+    // A diffusion model for 4-d codes cannot drive the demo head model (8 parameters).
     let o = facetalk(&[
         "animate",
         &speech(),
@@ -188,7 +191,7 @@ fn trains_resumes_and_samples() {
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        !o.status.success() && err.contains("4-d expression codes") && err.contains("expects 16"),
+        !o.status.success() && err.contains("4-d expression codes") && err.contains("expects 8"),
         "{err}"
     );
 }
@@ -239,7 +242,7 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
     };
     run();
     let codes = TensorFile::open(out.join("codes.safetensors")).unwrap();
-    assert_eq!(codes.tensors["expression"].shape, [24, 16]);
+    assert_eq!(codes.tensors["expression"].shape, [24, 8]);
     let read = |f: usize| {
         let (models, _) = tobj::load_obj(
             out.join(format!("frame_{f:05}.obj")),
@@ -250,7 +253,7 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
     };
     let (first, last) = (read(0), read(23));
     assert!(!first.indices.is_empty());
-    // The forward demo head keeps one topology and moves its vertices with the codes.
+    // The parametric demo head keeps one topology and moves its vertices with the codes.
     assert_eq!(first.indices, last.indices);
     assert_ne!(first.positions, last.positions);
     assert!(out.join("frame_00023.obj").exists() && !out.join("frame_00024.obj").exists());

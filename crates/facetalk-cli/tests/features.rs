@@ -14,7 +14,10 @@ fn features(out: &Path) -> (Vec<usize>, TensorFile) {
 }
 
 fn example() -> String {
-    root().join("examples/speech.wav").display().to_string()
+    root()
+        .join("tests/fixtures/audio/speech-5s.wav")
+        .display()
+        .to_string()
 }
 
 #[test]

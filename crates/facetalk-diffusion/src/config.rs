@@ -204,6 +204,8 @@ mod tests {
             "/../../configs/demo-diffusion.toml"
         );
         let config: DiffusionConfig = facetalk_core::load_toml(path).unwrap();
-        assert_eq!(config.model.expression_dim, 16);
+        // The parametric head's 8 parameters, the demo encoder's 64 channels.
+        assert_eq!(config.model.expression_dim, 8);
+        assert_eq!(config.model.audio_dim, 64);
     }
 }

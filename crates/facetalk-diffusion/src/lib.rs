@@ -5,6 +5,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod diversity;
 pub mod error;
 pub mod model;
 pub mod sample;
@@ -16,6 +17,7 @@ pub use config::{
     DenoiserConfig, DiffusionConfig, SampleConfig, SamplerKind, ScheduleConfig, TrainConfig,
 };
 pub use data::{Manifest, ManifestEntry, Sequence, TrainData};
+pub use diversity::diversity;
 pub use error::DiffusionError;
 pub use model::{AudioContext, Denoiser};
 pub use schedule::CosineSchedule;

@@ -12,8 +12,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
+use facetalk_core::optim::zeros_like;
 use facetalk_core::{
-    HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params,
+    Adam, HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params,
 };
 use rayon::prelude::*;
 
@@ -67,23 +68,13 @@ impl Trainer {
         validate(&config, data)?;
         let model = config.model.init_seeded(config.training.seed, device);
         let weights = named_params(&model);
-        let zeros = |w: &BTreeMap<String, HostTensor>| {
-            w.iter()
-                .map(|(k, v)| {
-                    (
-                        k.clone(),
-                        HostTensor::new(v.shape.clone(), vec![0.0; v.data.len()]),
-                    )
-                })
-                .collect()
-        };
         Ok(Self {
             step: 0,
             device: device.clone(),
             model,
             ema: weights.clone(),
-            adam_m: zeros(&weights),
-            adam_v: zeros(&weights),
+            adam_m: zeros_like(&weights),
+            adam_v: zeros_like(&weights),
             weights,
             normalization: Normalization::fit(data.train.iter().map(|s| &s.codes)),
             schedule: CosineSchedule::new(&config.schedule),
@@ -273,35 +264,19 @@ impl Trainer {
     /// Adam with PyTorch's update rule (bias-corrected moments, epsilon outside the root).
     fn adam_update(&mut self, grads: &BTreeMap<String, HostTensor>) {
         let tc = &self.config.training;
-        let (b1, b2, eps, lr) = (
-            tc.adam_beta1 as f32,
-            tc.adam_beta2 as f32,
-            tc.adam_epsilon as f32,
-            tc.learning_rate as f32,
+        let adam = Adam {
+            learning_rate: tc.learning_rate as f32,
+            beta1: tc.adam_beta1 as f32,
+            beta2: tc.adam_beta2 as f32,
+            epsilon: tc.adam_epsilon as f32,
+        };
+        adam.update(
+            self.step,
+            &mut self.weights,
+            &mut self.adam_m,
+            &mut self.adam_v,
+            grads,
         );
-        let c1 = 1.0 - b1.powi(self.step as i32);
-        let c2 = 1.0 - b2.powi(self.step as i32);
-        let mut work: Vec<(
-            &mut HostTensor,
-            &mut HostTensor,
-            &mut HostTensor,
-            &HostTensor,
-        )> = self
-            .weights
-            .iter_mut()
-            .zip(self.adam_m.values_mut().zip(self.adam_v.values_mut()))
-            .filter_map(|((name, w), (m, v))| grads.get(name).map(|g| (w, m, v, g)))
-            .collect();
-        work.par_iter_mut().for_each(|(w, m, v, g)| {
-            for i in 0..g.data.len() {
-                let gi = g.data[i];
-                m.data[i] = b1 * m.data[i] + (1.0 - b1) * gi;
-                v.data[i] = b2 * v.data[i] + (1.0 - b2) * gi * gi;
-                let m_hat = m.data[i] / c1;
-                let v_hat = v.data[i] / c2;
-                w.data[i] -= lr * m_hat / (v_hat.sqrt() + eps);
-            }
-        });
     }
 
     fn ema_update(&mut self) {

@@ -79,6 +79,41 @@ impl FitConfig {
         }
     }
 
+    /// Checks every number before any work: positive counts, finite non-negative weights and
+    /// steps.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("window", self.window),
+            ("points_per_frame", self.points_per_frame),
+            ("iterations", self.iterations),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(format!("{name} must be at least 1"));
+            }
+        }
+        if self.overlap >= self.window {
+            return Err(format!(
+                "overlap ({}) must be smaller than window ({})",
+                self.overlap, self.window
+            ));
+        }
+        let reals = [
+            ("learning_rate", self.learning_rate),
+            ("late_learning_rate", self.late_learning_rate),
+            ("lambda_sdf", self.lambda_sdf),
+            ("lambda_temp", self.lambda_temp),
+            ("lambda_reg", self.lambda_reg),
+            ("huber_delta", self.huber_delta),
+        ];
+        for (name, v) in reals {
+            if !v.is_finite() || v < 0.0 {
+                return Err(format!("{name} must be finite and >= 0, found {v}"));
+            }
+        }
+        Ok(())
+    }
+
     /// `[start, end)` of each window.
     pub fn windows(&self, frames: usize) -> Vec<(usize, usize)> {
         let step = self.window.saturating_sub(self.overlap).max(1);

@@ -340,3 +340,43 @@ fn shipped_fitting_config_is_the_default() {
     let paper: FitConfig = facetalk_core::load_toml(path).unwrap();
     assert_eq!(paper, FitConfig::paper());
 }
+
+#[test]
+fn config_validation_names_the_bad_value() {
+    assert_eq!(FitConfig::default().validate(), Ok(()));
+    assert_eq!(FitConfig::paper().validate(), Ok(()));
+    let bad = [
+        (
+            FitConfig {
+                iterations: 0,
+                ..FitConfig::default()
+            },
+            "iterations",
+        ),
+        (
+            FitConfig {
+                overlap: 10,
+                ..FitConfig::default()
+            },
+            "overlap",
+        ),
+        (
+            FitConfig {
+                lambda_reg: f64::NAN,
+                ..FitConfig::default()
+            },
+            "lambda_reg",
+        ),
+        (
+            FitConfig {
+                learning_rate: -1e-3,
+                ..FitConfig::default()
+            },
+            "learning_rate",
+        ),
+    ];
+    for (config, name) in bad {
+        let err = config.validate().unwrap_err();
+        assert!(err.contains(name), "{err}");
+    }
+}

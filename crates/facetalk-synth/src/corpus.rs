@@ -28,7 +28,7 @@ pub struct CorpusSpec {
 
 impl Default for CorpusSpec {
     fn default() -> Self {
-        let bases = ["en-us", "en-gb", "en-gb-scotland", "en-gb-x-rp", "en-029"];
+        let bases = ["en-us", "en", "en-gb-scotland", "en-gb-x-rp", "en-029"];
         let variants = [
             "", "+f1", "+f2", "+f3", "+f4", "+m1", "+m2", "+m3", "+m4", "+m5",
         ];

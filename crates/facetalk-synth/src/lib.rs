@@ -183,3 +183,45 @@ pub fn synthesize_sequence(
         seconds,
     })
 }
+
+/// Reads a phoneme-timings file (`start_ms<TAB>phoneme` lines, as `synth` writes them) into
+/// `(start_ms, phoneme)` rows, stress marks (`'`, `,`) dropped. Errors name the file and line.
+pub fn read_phonemes(path: &Path) -> Result<Vec<(u32, String)>> {
+    let text = std::fs::read_to_string(path).map_err(|source| SynthError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let bad = |n: usize, message: String| SynthError::Corpus {
+        path: path.into(),
+        message: format!("line {}: {message}", n + 1),
+    };
+    let mut rows: Vec<(u32, String)> = Vec::new();
+    for (n, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let (ms, phoneme) = line
+            .split_once('\t')
+            .ok_or_else(|| bad(n, "expected start_ms<TAB>phoneme".into()))?;
+        let ms: u32 = ms
+            .trim()
+            .parse()
+            .map_err(|_| bad(n, format!("start {ms:?} is not a whole number of ms")))?;
+        if rows.last().is_some_and(|(prev, _)| *prev > ms) {
+            return Err(bad(n, format!("start {ms} ms is before the previous one")));
+        }
+        let phoneme = phoneme.trim().trim_start_matches(['\'', ',']);
+        if phoneme.is_empty() {
+            return Err(bad(n, "empty phoneme".into()));
+        }
+        rows.push((ms, phoneme.to_string()));
+    }
+    if rows.is_empty() {
+        return Err(SynthError::Corpus {
+            path: path.into(),
+            message: "no phonemes".into(),
+        });
+    }
+    Ok(rows)
+}

@@ -87,10 +87,35 @@ impl GroupNormAffine {
                 .map(|&m2| (1.0 / (m2 / stats.count + self.epsilon).sqrt()) as f32)
                 .collect(),
         );
+        self.affine(h - mean, inv_std)
+    }
+
+    /// Normalises each example of a batch [B, C, L] over its own time axis, on the tape: the
+    /// training path, where the statistics are part of the function being differentiated.
+    fn forward_batch(&self, h: Tensor<3>) -> Tensor<3> {
+        let centred = h.clone() - h.mean_dim(2);
+        let var = centred.clone().powi_scalar(2).mean_dim(2);
+        let inv_std = (var + self.epsilon).sqrt().recip();
+        self.affine(centred, inv_std)
+    }
+
+    fn affine(&self, centred: Tensor<3>, inv_std: Tensor<3>) -> Tensor<3> {
+        let channels = self.weight.dims()[0];
         let gamma = self.weight.val().reshape([1, channels, 1]);
         let beta = self.bias.val().reshape([1, channels, 1]);
-        (h - mean) * inv_std * gamma + beta
+        centred * inv_std * gamma + beta
     }
+}
+
+/// Where the first layer's GroupNorm statistics come from.
+#[derive(Clone, Copy)]
+enum GroupStats<'a> {
+    /// Utterance-wide statistics computed beforehand (chunked inference).
+    Given(&'a ChannelStats),
+    /// This chunk's statistics, in f64 on the host (single-pass inference).
+    Host,
+    /// Each example's statistics on the tape (training).
+    Tape,
 }
 
 /// `feature_extractor`: the temporal convolutions on the raw waveform.
@@ -112,6 +137,20 @@ impl FeatureEncoder {
     /// The whole encoder on one chunk of waveform [1, 1, S] -> [1, C, T].
     /// `stats` are the utterance-wide GroupNorm statistics (ignored by the "layer" variant).
     pub fn forward(&self, wave: Tensor<3>, stats: Option<&ChannelStats>) -> Tensor<3> {
+        let norm = match stats {
+            Some(stats) => GroupStats::Given(stats),
+            None => GroupStats::Host,
+        };
+        self.forward_with(wave, norm)
+    }
+
+    /// A batch of whole clips [B, 1, S] -> [B, C, T], each normalised by its own statistics
+    /// computed on the tape (training).
+    pub fn forward_batch(&self, wave: Tensor<3>) -> Tensor<3> {
+        self.forward_with(wave, GroupStats::Tape)
+    }
+
+    fn forward_with(&self, wave: Tensor<3>, norm: GroupStats) -> Tensor<3> {
         let mut h = self.first_conv(wave);
         for (i, conv) in self.conv_layers.iter().enumerate() {
             if i > 0 {
@@ -122,15 +161,14 @@ impl FeatureEncoder {
             } else if i == 0
                 && let Some(gn) = &self.group_norm
             {
-                let own;
-                let stats = match stats {
-                    Some(s) => s,
-                    None => {
-                        own = ChannelStats::of(&h);
-                        &own
+                h = match norm {
+                    GroupStats::Given(stats) => gn.forward(h, stats),
+                    GroupStats::Host => {
+                        let own = ChannelStats::of(&h);
+                        gn.forward(h, &own)
                     }
+                    GroupStats::Tape => gn.forward_batch(h),
                 };
-                h = gn.forward(h, stats);
             }
             h = gelu(h);
         }
@@ -279,6 +317,17 @@ impl Wav2Vec2Model {
         let features = self
             .feature_extractor
             .forward(input_values.unsqueeze_dim(1), None)
+            .swap_dims(1, 2);
+        let (hidden, _) = self.feature_projection.forward(features);
+        self.encoder.forward(hidden)
+    }
+
+    /// A batch of normalised clips of equal length [B, S] -> last hidden states [B, T, H],
+    /// differentiable in every parameter (no attention mask: the clips are not padded).
+    pub fn forward_batch(&self, input_values: Tensor<2>) -> Tensor<3> {
+        let features = self
+            .feature_extractor
+            .forward_batch(input_values.unsqueeze_dim(1))
             .swap_dims(1, 2);
         let (hidden, _) = self.feature_projection.forward(features);
         self.encoder.forward(hidden)

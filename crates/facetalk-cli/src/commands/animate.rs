@@ -16,8 +16,8 @@ use super::sample::{SamplerArgs, audio_features, load_model, sample_codes, write
 use super::{code_tensor, load_head_model};
 use crate::demo;
 
-/// Grid resolution for the demo head model when none is given: its random-weight surface has
-/// no detail that 256 would show.
+/// Grid resolution for the demo head model when none is given: the parametric head is smooth,
+/// and its lips, lids and ears are resolved at 128 (0.5 mm features stay in the moved vertices).
 const DEMO_RESOLUTION: usize = 128;
 
 #[derive(clap::Args, Debug)]

@@ -2,13 +2,16 @@
 //! opening per frame, and against a truth sequence and phoneme timings, correlation, bilabial
 //! closure, lip vertex error and jitter.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use facetalk_core::{HostTensor, TensorFile};
 use facetalk_mesh::metrics::{
     MouthWindow, jitter, lip_vertex_error_mm, lip_vertices, mouth_opening_mm, pearson,
 };
 use facetalk_mesh::{Mesh, sequence_files};
+use facetalk_nphm::parametric::{BLINK_LEFT, EXPRESSION_PARAMETERS, JAW_OPEN};
 use serde::Serialize;
 
 #[derive(clap::Args, Debug)]
@@ -28,9 +31,55 @@ pub struct Args {
     /// Lips count as closed at a bilabial when the opening falls to this (mm).
     #[arg(long, default_value_t = 1.5)]
     pub closed_mm: f32,
+    /// Expression codes sampled for the same audio with different seeds (e.g. `animate
+    /// --samples 5`'s sample_k/codes.safetensors): adds the diversity score of paper Eq. 20,
+    /// overall and, for the parametric head's parameters, for the mouth and the upper face.
+    #[arg(long, num_args = 2..)]
+    pub samples: Vec<PathBuf>,
     /// Output JSON.
     #[arg(short, long)]
     pub output: PathBuf,
+}
+
+/// Eq. 20 over the codes of `paths`, by parameter group.
+fn diversity(paths: &[PathBuf]) -> Result<BTreeMap<String, f32>> {
+    let codes: Vec<HostTensor> = paths
+        .iter()
+        .map(|p| {
+            let file = TensorFile::open(p)?;
+            let t = file
+                .tensors
+                .get("expression")
+                .with_context(|| format!("{}: no tensor `expression`", p.display()))?;
+            if t.shape.len() != 2 {
+                bail!(
+                    "{}: `expression` must be [frames, d], found {:?}",
+                    p.display(),
+                    t.shape
+                );
+            }
+            Ok(t.clone())
+        })
+        .collect::<Result<_>>()?;
+    let d = codes[0].shape[1];
+    let mut groups = vec![("all".to_string(), 0..d)];
+    if d == EXPRESSION_PARAMETERS.len() {
+        // The parametric head: jaw and lips, then lids and brows.
+        groups.push(("mouth".into(), JAW_OPEN..BLINK_LEFT));
+        groups.push(("upper_face".into(), BLINK_LEFT..d));
+    }
+    groups
+        .into_iter()
+        .map(|(name, dims)| {
+            let score = facetalk_diffusion::diversity(&codes, dims).with_context(|| {
+                format!(
+                    "--samples: need two or more code files of one shape, found {:?}",
+                    codes.iter().map(|c| c.shape.clone()).collect::<Vec<_>>()
+                )
+            })?;
+            Ok((name, score))
+        })
+        .collect()
 }
 
 #[derive(Serialize)]
@@ -44,6 +93,9 @@ struct Metrics {
     truth: Option<TruthMetrics>,
     #[serde(skip_serializing_if = "Option::is_none")]
     bilabial_closure: Option<Closure>,
+    /// Paper Eq. 20 over `--samples`, per parameter group.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    diversity: Option<BTreeMap<String, f32>>,
 }
 
 #[derive(Serialize)]
@@ -80,34 +132,15 @@ fn frame_rate(dir: &Path) -> Option<f64> {
 
 /// `(start_ms, end_ms)` of every p / b / m in a timings file.
 fn bilabials(path: &Path) -> Result<Vec<(f64, f64)>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut rows = Vec::new();
-    for (n, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-    {
-        let (ms, phoneme) = line.split_once('\t').with_context(|| {
-            format!(
-                "{}:{}: expected start_ms<TAB>phoneme",
-                path.display(),
-                n + 1
-            )
-        })?;
-        let ms: f64 = ms.trim().parse().with_context(|| {
-            format!("{}:{}: start {ms:?} is not a number", path.display(), n + 1)
-        })?;
-        rows.push((
-            ms,
-            phoneme.trim().trim_start_matches(['\'', ',']).to_string(),
-        ));
-    }
+    let rows = facetalk_synth::read_phonemes(path)?;
     Ok(rows
         .iter()
         .enumerate()
         .filter(|(_, (_, p))| matches!(p.as_str(), "p" | "b" | "m"))
-        .map(|(i, (start, _))| (*start, rows.get(i + 1).map_or(*start + 80.0, |r| r.0)))
+        .map(|(i, (start, _))| {
+            let end = rows.get(i + 1).map_or(*start + 80, |r| r.0);
+            (f64::from(*start), f64::from(end))
+        })
         .collect())
 }
 
@@ -195,7 +228,14 @@ pub fn run(args: Args) -> Result<()> {
             })
         }
     };
+    let diversity = (!args.samples.is_empty())
+        .then(|| diversity(&args.samples))
+        .transpose()?;
+    if let Some(d) = &diversity {
+        tracing::info!(?d, "diversity (Eq. 20)");
+    }
     let metrics = Metrics {
+        diversity,
         fps,
         frames: meshes.len(),
         mouth_opening_mm: opening,

@@ -15,7 +15,7 @@ pub struct Args {
     /// Speech recording (WAV: PCM 8/16/24/32-bit or 32-bit float, any rate and channel count).
     pub input: PathBuf,
     /// Hugging Face wav2vec 2.0 folder (`config.json` + `model.safetensors`), e.g. a download of
-    /// facebook/wav2vec2-base-960h. Default: the bundled demo encoder (random weights).
+    /// facebook/wav2vec2-base-960h. Default: the bundled demo encoder (trained on synthetic speech, docs/demo.md).
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
     /// Audio settings (TOML, see configs/audio.toml); the flags below override it.

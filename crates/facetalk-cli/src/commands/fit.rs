@@ -76,6 +76,9 @@ pub fn run(args: Args) -> Result<()> {
         Some(p) => load_toml(p)?,
         None => FitConfig::default(),
     };
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("fitting config: {e}"))?;
     let transform = args
         .transform
         .as_deref()

@@ -20,6 +20,7 @@ pub mod render;
 pub mod sample;
 pub mod synth;
 pub mod train;
+pub mod train_encoder;
 
 /// Loads a head model file, naming it in the error.
 fn load_head_model(path: &Path, device: &Device) -> Result<NphmModel> {

@@ -1,0 +1,215 @@
+//! Training the audio encoder: the Hugging Face export inverts the loader, the training forward
+//! matches inference, a phoneme classifier learns, and a resumed run is the uninterrupted one.
+
+use std::path::PathBuf;
+
+use burn::prelude::*;
+use facetalk_audio::wav2vec2::normalize_waveform;
+use facetalk_audio::wav2vec2::{
+    EncoderTrainer, EncoderTrainingConfig, LabelledUtterance, PhonemeVocab, Wav2Vec2Config,
+    hf_tensors, loader,
+};
+use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
+use facetalk_core::{HostTensor, TensorFile};
+
+fn tiny() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/wav2vec2/tiny")
+}
+
+fn max_diff(a: &HostTensor, b: &HostTensor) -> f32 {
+    assert_eq!(a.shape, b.shape);
+    a.data
+        .iter()
+        .zip(&b.data)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn export_gives_back_the_checkpoint_it_was_loaded_from() {
+    let device = Device::flex();
+    let (config, model) = loader::load(&tiny(), &device).unwrap();
+    let exported = hf_tensors(&model, &config);
+    let original = TensorFile::open(tiny().join("model.safetensors")).unwrap();
+    let mut compared = 0;
+    for (key, t) in &exported {
+        if key.contains("pos_conv_embed.conv.weight_") {
+            continue; // another (g, v) pair for the same folded kernel; checked below
+        }
+        let want = original
+            .tensors
+            .get(key)
+            .unwrap_or_else(|| panic!("{key} is not a checkpoint key"));
+        assert!(max_diff(t, want) <= 1e-6, "{key}");
+        compared += 1;
+    }
+    assert!(compared > 20, "{compared} tensors compared");
+    // Saved and loaded again, the model encodes exactly as the original.
+    let dir = tempfile::tempdir().unwrap();
+    loader::save_hf(dir.path(), &config, &exported).unwrap();
+    let wav = Waveform {
+        samples: (0..9000).map(|i| (i as f32 * 0.031).sin() * 0.3).collect(),
+        sample_rate: 16_000,
+    };
+    let encode = |m: Wav2Vec2| {
+        m.encode(&wav, FrameRate::Fps(24.0), &WindowConfig::default())
+            .unwrap()
+    };
+    let a = encode(Wav2Vec2::load(tiny(), &device).unwrap());
+    let b = encode(Wav2Vec2::load(dir.path(), &device).unwrap());
+    assert!(max_diff(&a, &b) <= 1e-5, "{}", max_diff(&a, &b));
+}
+
+#[test]
+fn training_forward_matches_inference() {
+    // GroupNorm statistics on the tape (training) against the host's (inference).
+    let device = Device::flex();
+    let (_, model) = loader::load(&tiny(), &device).unwrap();
+    let samples: Vec<f32> = normalize_waveform(
+        &(0..6000)
+            .map(|i| (i as f32 * 0.07).sin() + 0.2 * (i as f32 * 0.41).cos())
+            .collect::<Vec<_>>(),
+    );
+    let x = Tensor::<2>::from_data(TensorData::new(samples.clone(), [1, 6000]), &device);
+    let inference = HostTensor::from_tensor(model.forward(x.clone()));
+    let batch = Tensor::cat(vec![x.clone(), x], 0);
+    let training = HostTensor::from_tensor(model.forward_batch(batch).slice([0..1]));
+    assert!(
+        max_diff(&inference, &training) <= 1e-4,
+        "{}",
+        max_diff(&inference, &training)
+    );
+}
+
+/// A two-"phoneme" language: a low hum and a high whistle alternating every 150-300 ms.
+fn tone_corpus(n: usize, config: &Wav2Vec2Config, vocab: &PhonemeVocab) -> Vec<LabelledUtterance> {
+    (0..n)
+        .map(|u| {
+            let mut samples = Vec::new();
+            let mut phonemes = Vec::new();
+            let mut k = 0;
+            while samples.len() < 16_000 * 2 {
+                let ms = (samples.len() / 16) as u32;
+                let (name, hz) = if (k + u) % 2 == 0 {
+                    ("a", 220.0)
+                } else {
+                    ("s", 3100.0)
+                };
+                phonemes.push((ms, name.to_string()));
+                let len = 16 * (150 + 37 * ((k * 7 + u * 3) % 5));
+                samples.extend(
+                    (0..len).map(|i| {
+                        (2.0 * std::f32::consts::PI * hz * i as f32 / 16_000.0).sin() * 0.5
+                    }),
+                );
+                k += 1;
+            }
+            LabelledUtterance::new(&samples, &phonemes, vocab, config).unwrap()
+        })
+        .collect()
+}
+
+fn small() -> Wav2Vec2Config {
+    Wav2Vec2Config {
+        hidden_size: 16,
+        num_hidden_layers: 1,
+        num_attention_heads: 2,
+        intermediate_size: 32,
+        conv_dim: vec![16; 7],
+        num_conv_pos_embeddings: 16,
+        num_conv_pos_embedding_groups: 4,
+        ..Wav2Vec2Config::base()
+    }
+}
+
+fn run_config(steps: usize) -> EncoderTrainingConfig {
+    EncoderTrainingConfig {
+        steps,
+        batch_size: 4,
+        clip_s: 0.6,
+        learning_rate: 3e-3,
+        warmup_steps: 10,
+        checkpoint_every: 10,
+        seed: 3,
+    }
+}
+
+#[test]
+fn a_phoneme_classifier_learns_the_tones() {
+    let device = Device::flex().autodiff();
+    let vocab = PhonemeVocab::from_symbols(["s", "a"]);
+    assert_eq!(vocab.symbols, ["a", "s"]);
+    let data = tone_corpus(6, &small(), &vocab);
+    let mut trainer = EncoderTrainer::new(small(), run_config(80), vocab, &device).unwrap();
+    let first = trainer.train_step(&data).unwrap();
+    let mut last = first;
+    while trainer.step < 80 {
+        last = trainer.train_step(&data).unwrap();
+    }
+    assert!(
+        last.loss < 0.5 * first.loss && last.accuracy >= 0.9,
+        "loss {:.3} -> {:.3}, accuracy {:.2} -> {:.2}",
+        first.loss,
+        last.loss,
+        first.accuracy,
+        last.accuracy
+    );
+    // The export is a model folder the encoder loads, with the vocabulary beside it.
+    let dir = tempfile::tempdir().unwrap();
+    trainer.export(dir.path()).unwrap();
+    let vocab = std::fs::read_to_string(dir.path().join("vocab.json")).unwrap();
+    assert!(
+        vocab.contains("\"a\": 0") && vocab.contains("\"s\": 1"),
+        "{vocab}"
+    );
+    assert!(Wav2Vec2::load(dir.path(), &Device::flex()).is_ok());
+}
+
+#[test]
+fn resumed_training_is_the_uninterrupted_run() {
+    let device = Device::flex().autodiff();
+    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
+    let data = tone_corpus(3, &small(), &vocab);
+    let mut whole = EncoderTrainer::new(small(), run_config(4), vocab.clone(), &device).unwrap();
+    let losses: Vec<f64> = (0..4)
+        .map(|_| whole.train_step(&data).unwrap().loss)
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("checkpoint.safetensors");
+    let mut first = EncoderTrainer::new(small(), run_config(4), vocab.clone(), &device).unwrap();
+    for _ in 0..2 {
+        first.train_step(&data).unwrap();
+    }
+    first.save_checkpoint(&ckpt).unwrap();
+    let mut resumed = EncoderTrainer::new(small(), run_config(4), vocab, &device).unwrap();
+    resumed.resume(&ckpt).unwrap();
+    assert_eq!(resumed.step, 2);
+    let rest: Vec<f64> = (0..2)
+        .map(|_| resumed.train_step(&data).unwrap().loss)
+        .collect();
+    assert_eq!(rest, losses[2..]);
+    // A checkpoint of another vocabulary is refused.
+    let other = PhonemeVocab::from_symbols(["a", "s", "z"]);
+    let mut wrong = EncoderTrainer::new(small(), run_config(4), other, &device).unwrap();
+    let err = wrong.resume(&ckpt).unwrap_err().to_string();
+    assert!(err.contains("vocabulary"), "{err}");
+}
+
+#[test]
+fn labels_follow_the_phoneme_at_each_frame_centre() {
+    let config = small();
+    let vocab = PhonemeVocab::from_symbols(["_", "m", "a"]);
+    let phonemes = vec![(0, "_".to_string()), (100, "m".into()), (300, "a".into())];
+    let u = LabelledUtterance::new(&vec![0.1; 8000], &phonemes, &vocab, &config).unwrap();
+    // Frame f's centre is at (320 f + 200) / 16 ms: 12.5, 32.5, ... ms.
+    let class = |ms: f64| {
+        let f = ((ms * 16.0 - 200.0) / 320.0).round() as usize;
+        vocab.symbols[u.labels_per_hop[f]].clone()
+    };
+    assert_eq!(class(72.5), "_");
+    assert_eq!(class(112.5), "m");
+    assert_eq!(class(292.5), "m");
+    assert_eq!(class(312.5), "a");
+    let unknown = vec![(0, "x".to_string())];
+    assert!(LabelledUtterance::new(&vec![0.1; 8000], &unknown, &vocab, &config).is_err());
+}

@@ -1,0 +1,151 @@
+//! `facetalk train-encoder`: a wav2vec 2.0 model trained as a frame-level phoneme classifier on
+//! phoneme-timed speech (a `synth` dataset), written in the Hugging Face layout that every
+//! `--wav2vec2` flag reads.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use facetalk_audio::load_wav_16k;
+use facetalk_audio::wav2vec2::{EncoderRunConfig, EncoderTrainer, LabelledUtterance, PhonemeVocab};
+use facetalk_core::{DeviceChoice, load_toml};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Folders searched for utterances: every folder below them with `audio.wav` and
+    /// `phonemes.tsv` (a `facetalk synth` dataset).
+    #[arg(required = true)]
+    pub data: Vec<PathBuf>,
+    /// Architecture (`[model]`, Hugging Face config.json fields) and run (`[training]`);
+    /// configs/encoder.toml.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Output folder: config.json, model.safetensors and vocab.json at the end;
+    /// checkpoint.safetensors (a rerun resumes from it) and loss.csv while training.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Train until this many steps in all [config: training.steps].
+    #[arg(long)]
+    pub steps: Option<usize>,
+    #[arg(long, default_value = "flex")]
+    pub device: DeviceChoice,
+}
+
+/// Every folder at or below `root` holding both files, sorted.
+fn utterance_dirs(root: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    if root.join("audio.wav").is_file() && root.join("phonemes.tsv").is_file() {
+        out.push(root.to_path_buf());
+        return Ok(());
+    }
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .with_context(|| format!("reading {}", root.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    for d in dirs {
+        utterance_dirs(&d, out)?;
+    }
+    Ok(())
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut run: EncoderRunConfig = load_toml(&args.config)?;
+    if let Some(steps) = args.steps {
+        run.training.steps = steps;
+    }
+    run.model
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: [model]: {e}", args.config.display()))?;
+    run.training
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: [training]: {e}", args.config.display()))?;
+    let mut dirs = Vec::new();
+    for root in &args.data {
+        utterance_dirs(root, &mut dirs)?;
+    }
+    if dirs.is_empty() {
+        bail!(
+            "no utterances (folders with audio.wav and phonemes.tsv) under {}",
+            args.data
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let timings: Vec<Vec<(u32, String)>> = dirs
+        .iter()
+        .map(|d| facetalk_synth::read_phonemes(&d.join("phonemes.tsv")))
+        .collect::<std::result::Result<_, _>>()?;
+    let vocab = PhonemeVocab::from_symbols(timings.iter().flatten().map(|(_, p)| p.as_str()));
+    let mut utterances = Vec::with_capacity(dirs.len());
+    let mut seconds = 0.0;
+    for (dir, phonemes) in dirs.iter().zip(&timings) {
+        let wav = load_wav_16k(&dir.join("audio.wav"))?;
+        seconds += wav.duration_s();
+        utterances.push(
+            LabelledUtterance::new(&wav.samples, phonemes, &vocab, &run.model)
+                .with_context(|| format!("labelling {}", dir.display()))?,
+        );
+    }
+    tracing::info!(
+        utterances = utterances.len(),
+        minutes = format!("{:.1}", seconds / 60.0),
+        phonemes = vocab.symbols.len(),
+        "training data"
+    );
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("creating {}", args.output.display()))?;
+    let device = args.device.device().autodiff();
+    let steps = run.training.steps;
+    let every = run.training.checkpoint_every;
+    let mut trainer = EncoderTrainer::new(run.model, run.training, vocab, &device)?;
+    let checkpoint = args.output.join("checkpoint.safetensors");
+    let loss_csv = args.output.join("loss.csv");
+    if checkpoint.exists() {
+        trainer
+            .resume(&checkpoint)
+            .with_context(|| format!("resuming from {}", checkpoint.display()))?;
+        tracing::info!(step = trainer.step, "resumed from the run's checkpoint");
+    } else {
+        std::fs::write(&loss_csv, "step,loss,accuracy\n")
+            .with_context(|| format!("writing {}", loss_csv.display()))?;
+    }
+    let bar = ProgressBar::new(steps as u64).with_style(
+        ProgressStyle::with_template(
+            "encoder [{bar:40}] {pos}/{len} steps, {msg} {elapsed} (eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    bar.set_position(trainer.step as u64);
+    let mut rows = String::new();
+    while trainer.step < steps {
+        let r = trainer.train_step(&utterances)?;
+        rows.push_str(&format!(
+            "{},{:.5},{:.4}\n",
+            trainer.step, r.loss, r.accuracy
+        ));
+        bar.set_position(trainer.step as u64);
+        bar.set_message(format!("loss {:.3}, accuracy {:.2}", r.loss, r.accuracy));
+        if trainer.step % every == 0 || trainer.step == steps {
+            // Rows first: a checkpoint never gets ahead of its log.
+            std::fs::OpenOptions::new()
+                .append(true)
+                .open(&loss_csv)
+                .and_then(|mut f| f.write_all(rows.as_bytes()))
+                .with_context(|| format!("appending to {}", loss_csv.display()))?;
+            rows.clear();
+            trainer.save_checkpoint(&checkpoint)?;
+        }
+    }
+    bar.finish_and_clear();
+    trainer.export(&args.output)?;
+    tracing::info!(
+        step = trainer.step,
+        output = %args.output.display(),
+        "encoder written (config.json, model.safetensors, vocab.json)"
+    );
+    Ok(())
+}

@@ -1,0 +1,110 @@
+//! `facetalk train-encoder` at a tiny size: phoneme-timed speech from `synth`, a wav2vec 2.0
+//! folder that `features --wav2vec2` reads, and a rerun that resumes from the checkpoint.
+
+mod common;
+
+use common::{facetalk, ok};
+use facetalk_core::TensorFile;
+
+const CORPUS: &str = r#"
+generated = 0
+sentences = ["Bob may pay a bee by the map.", "A warm bowl of soup."]
+voices = ["en-us+m3", "en+f2"]
+per_subject = 2
+"#;
+
+const CONFIG: &str = r#"
+[model]
+hidden_size = 16
+num_hidden_layers = 1
+num_attention_heads = 2
+intermediate_size = 32
+conv_dim = [16, 16, 16, 16, 16, 16, 16]
+num_conv_pos_embeddings = 16
+num_conv_pos_embedding_groups = 4
+
+[training]
+steps = 6
+batch_size = 2
+clip_s = 0.5
+warmup_steps = 2
+checkpoint_every = 3
+"#;
+
+#[test]
+fn trains_a_loadable_encoder_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    std::fs::write(p("corpus.toml"), CORPUS).unwrap();
+    std::fs::write(p("encoder.toml"), CONFIG).unwrap();
+    ok(&facetalk(&[
+        "synth",
+        &p("corpus.toml"),
+        "-o",
+        &p("data"),
+        "--subjects",
+        "1",
+        "--resolution",
+        "16",
+        "--points",
+        "16",
+    ]));
+    let train = |steps: &str| {
+        ok(&facetalk(&[
+            "train-encoder",
+            &p("data"),
+            "--config",
+            &p("encoder.toml"),
+            "-o",
+            &p("enc"),
+            "--steps",
+            steps,
+        ]))
+    };
+    train("3");
+    let log = std::fs::read_to_string(p("enc/loss.csv")).unwrap();
+    assert_eq!(log.lines().count(), 1 + 3, "{log}");
+    let err = train("6");
+    assert!(err.contains("resumed"), "{err}");
+    let log = std::fs::read_to_string(p("enc/loss.csv")).unwrap();
+    let steps: Vec<&str> = log
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(steps, ["1", "2", "3", "4", "5", "6"]);
+    let vocab: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(p("enc/vocab.json")).unwrap()).unwrap();
+    assert!(
+        vocab.get("b").is_some() && vocab.get("m").is_some(),
+        "{vocab}"
+    );
+
+    let wav = dir.path().join("data/subject_000/seq_000/audio.wav");
+    ok(&facetalk(&[
+        "features",
+        wav.to_str().unwrap(),
+        "--wav2vec2",
+        &p("enc"),
+        "-o",
+        &p("f.safetensors"),
+    ]));
+    let f = TensorFile::open(p("f.safetensors")).unwrap();
+    assert_eq!(f.tensors["features"].shape[1], 16);
+
+    // No utterances: one line naming the folder.
+    std::fs::create_dir(p("empty")).unwrap();
+    let o = facetalk(&[
+        "train-encoder",
+        &p("empty"),
+        "--config",
+        &p("encoder.toml"),
+        "-o",
+        &p("enc2"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("no utterances"),
+        "{err}"
+    );
+}

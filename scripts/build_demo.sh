@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# Rebuilds assets/demo/ and examples/ from nothing with the project's own commands, the paper's
+# pipeline on the synthetic world (docs/demo.md):
+#   corpus -> synth (speech, parametric-head motion, scans) -> train-encoder (wav2vec 2.0 as a
+#   phoneme classifier) -> fit (expression codes from the scans) -> train (diffusion on the
+#   fitted codes) -> bundle, then the held-out evaluation.
+# Needs espeak-ng (Debian packages espeak-ng, libespeak-ng1). Fixed seeds throughout.
+#
+# Usage: scripts/build_demo.sh [WORK_DIR]   (default target/demo-build; a rerun resumes every
+# stage from what WORK_DIR holds).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work=${1:-target/demo-build}
+mkdir -p "$work"
+cargo build --release -p facetalk
+ft=${CARGO_TARGET_DIR:-target}/release/facetalk
+jobs=${JOBS:-2}
+log() { echo "[$(date +%H:%M:%S)] $*"; }
+start=$(date +%s)
+
+# 1. Speech and captures. Five subjects speak four sentences each and are scanned at 128^3 (the
+#    fitting set); more subjects speak eight sentences each, scanned coarsely, only to give the
+#    audio encoder more speech; the held-out set has other sentences and the ten voices the
+#    training corpus leaves out.
+log "synth"
+"$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 5 --sentences 4 --seed 1
+"$ft" synth configs/demo-corpus.toml -o "$work/speech" --subjects 24 --sentences 8 --seed 2 \
+  --resolution 24 --points 64
+"$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
+
+# 2. The audio encoder.
+log "train-encoder"
+"$ft" train-encoder "$work/fit" "$work/speech" --config configs/encoder.toml -o "$work/encoder"
+
+# 3. Expression codes fitted to the scans (configs/fitting.toml), one shard per core.
+log "fit"
+for subject in "$work"/fit/subject_*; do
+  name=$(basename "$subject")
+  for ((i = 0; i < jobs; i++)); do
+    RAYON_NUM_THREADS=1 "$ft" fit "$subject" --nphm "$work/fit/head.safetensors" \
+      --id "$subject/identity.bin" -o "$work/codes/$name" --shard "$i/$jobs" \
+      > "$work/fit-$name-$i.log" 2>&1 &
+  done
+  wait
+done
+
+# 4. The diffusion model on the fitted codes with the encoder's features of their audio.
+log "train"
+manifest="$work/manifest.toml"
+{
+  echo "# Fitted codes of the demo's fitting set with their speech (scripts/build_demo.sh)."
+  for codes in "$work"/codes/subject_*/seq_*.safetensors; do
+    subject=$(basename "$(dirname "$codes")")
+    seq=$(basename "$codes" .safetensors)
+    echo "[[sequence]]"
+    echo "codes = \"$(realpath "$codes")\""
+    echo "audio = \"$(realpath "$work/fit/$subject/$seq/audio.wav")\""
+  done
+} > "$manifest"
+"$ft" train --data "$manifest" --config configs/demo-diffusion.toml --wav2vec2 "$work/encoder" \
+  -o "$work/diffusion"
+
+# 5. The bundle: the parametric head, one fitting subject's identity, the encoder and the model.
+log "bundle"
+mkdir -p assets/demo/wav2vec2 examples/heldout
+cp "$work/fit/head.safetensors" assets/demo/nphm.safetensors
+cp "$work/fit/subject_000/identity.bin" assets/demo/identity.bin
+cp "$work"/encoder/{config.json,model.safetensors,vocab.json} assets/demo/wav2vec2/
+cp "$work/diffusion/model.safetensors" assets/demo/diffusion.safetensors
+# The README's recording (held-out voice and sentence) and two held-out clips with their
+# phoneme timings and true motion, for the tests.
+held="$work/heldout/subject_000"
+cp "$held/seq_000/audio.wav" examples/speech.wav
+for k in 1 2; do
+  seq="$held/seq_00$k"
+  cp "$seq/audio.wav" "examples/heldout/clip$k.wav"
+  cp "$seq/phonemes.tsv" "examples/heldout/clip$k.phonemes.tsv"
+  cp "$seq/truth.safetensors" "examples/heldout/clip$k.truth.safetensors"
+done
+du -sh assets/demo
+log "built in $(( ($(date +%s) - start) / 60 )) min"
+
+# 6. Held-out evaluation: every held-out clip animated by the bundled models and measured.
+log "evaluate"
+cargo build --release -p facetalk
+scripts/evaluate_demo.sh "$work/heldout" "$work/eval"
+log "done in $(( ($(date +%s) - start) / 60 )) min"
