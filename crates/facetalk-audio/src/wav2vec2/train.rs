@@ -134,8 +134,9 @@ impl PhonemeVocab {
 #[derive(Debug, Clone)]
 pub struct LabelledUtterance {
     pub input_values: Vec<f32>,
-    /// Per sample-aligned position `p`, the class at time `p / 16000` s, sampled every `hop`
-    /// samples (so any crop aligned to `hop` reads its frames' labels directly).
+    /// The class of the frame starting at sample `p * hop` (the phoneme at the centre of its
+    /// receptive field), for every `p`: a crop starting at a multiple of `hop` reads its frames'
+    /// labels directly.
     pub labels_per_hop: Vec<usize>,
 }
 
