@@ -101,11 +101,7 @@ impl Builder<'_> {
         let v = self
             .params
             .host(&key(v_key), &[cout, cin_g, k], Init::FanIn(1));
-        let mut norms = vec![0.0f64; k];
-        for (i, x) in v.data.iter().enumerate() {
-            norms[i % k] += (*x as f64).powi(2);
-        }
-        let norms: Vec<f64> = norms.into_iter().map(f64::sqrt).collect();
+        let norms = tap_norms(&v);
         let g = if self.params.file_has(&key(g_key)).is_some() {
             self.params.host(&key(g_key), &[1, 1, k], Init::Ones)
         } else {
@@ -306,4 +302,15 @@ pub fn save_hf(
     let meta = BTreeMap::from([("format".to_string(), "pt".to_string())]);
     write_safetensors(dir.join("model.safetensors"), &named, meta)?;
     Ok(())
+}
+
+/// Per kernel tap, the norm of a conv kernel [out, in, k] over its out and in axes: torch
+/// `weight_norm(dim=2)`'s |v|, the pos conv's `weight_g` of a folded kernel.
+pub(super) fn tap_norms(kernel: &HostTensor) -> Vec<f64> {
+    let k = kernel.shape[2];
+    let mut norms = vec![0.0f64; k];
+    for (i, x) in kernel.data.iter().enumerate() {
+        norms[i % k] += (*x as f64).powi(2);
+    }
+    norms.into_iter().map(f64::sqrt).collect()
 }

@@ -468,11 +468,10 @@ pub fn hf_tensors(model: &Wav2Vec2Model, config: &Wav2Vec2Config) -> BTreeMap<St
     let conv = &enc.pos_conv_embed.conv;
     let kernel = HostTensor::from_tensor(conv.weight.val());
     let k = kernel.shape[2];
-    let mut norms = vec![0.0f64; k];
-    for (i, x) in kernel.data.iter().enumerate() {
-        norms[i % k] += (*x as f64).powi(2);
-    }
-    let g: Vec<f32> = norms.into_iter().map(|n| n.sqrt() as f32).collect();
+    let g: Vec<f32> = loader::tap_norms(&kernel)
+        .into_iter()
+        .map(|n| n as f32)
+        .collect();
     put(
         "encoder.pos_conv_embed.conv.weight_g".into(),
         HostTensor::new(vec![1, 1, k], g),

@@ -6,14 +6,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use facetalk_core::{CodeKind, DeviceChoice, TensorFile};
+use facetalk_core::{CodeKind, DeviceChoice};
 use facetalk_nphm::HeadModel;
 use sha2::{Digest, Sha256};
 
 use super::audio::Encoder;
 use super::mesh::{MeshArgs, mesh_frames};
 use super::sample::{SamplerArgs, audio_features, load_model, sample_codes, write_codes};
-use super::{code_tensor, load_head_model};
+use super::{code_tensor, load_head_model, read_expression};
 use crate::demo;
 
 /// Grid resolution for the demo head model when none is given: the parametric head is smooth,
@@ -116,12 +116,7 @@ pub fn run(args: Args) -> Result<()> {
     let codes_resumed = code_paths.iter().all(|p| p.exists());
     if codes_resumed {
         for p in &code_paths {
-            let file = TensorFile::open(p)?;
-            let c = file
-                .tensors
-                .get("expression")
-                .with_context(|| format!("{}: no tensor `expression`", p.display()))?;
-            codes.push(c.clone());
+            codes.push(read_expression(p)?);
         }
         tracing::info!(output = %args.output.display(), "resuming: codes already sampled");
     } else {

@@ -6,13 +6,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use facetalk_core::{HostTensor, TensorFile};
+use facetalk_core::HostTensor;
 use facetalk_mesh::metrics::{
     MouthWindow, jitter, lip_vertex_error_mm, lip_vertices, mouth_opening_mm, pearson,
 };
 use facetalk_mesh::{Mesh, sequence_files};
 use facetalk_nphm::parametric::{BLINK_LEFT, EXPRESSION_PARAMETERS, JAW_OPEN};
 use serde::Serialize;
+
+use super::read_expression;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -45,21 +47,7 @@ pub struct Args {
 fn diversity(paths: &[PathBuf]) -> Result<BTreeMap<String, f32>> {
     let codes: Vec<HostTensor> = paths
         .iter()
-        .map(|p| {
-            let file = TensorFile::open(p)?;
-            let t = file
-                .tensors
-                .get("expression")
-                .with_context(|| format!("{}: no tensor `expression`", p.display()))?;
-            if t.shape.len() != 2 {
-                bail!(
-                    "{}: `expression` must be [frames, d], found {:?}",
-                    p.display(),
-                    t.shape
-                );
-            }
-            Ok(t.clone())
-        })
+        .map(|p| read_expression(p))
         .collect::<Result<_>>()?;
     let d = codes[0].shape[1];
     let mut groups = vec![("all".to_string(), 0..d)];

@@ -4,12 +4,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
-use facetalk_core::{CodeKind, DeviceChoice, HostTensor, TensorFile, load_toml};
+use facetalk_core::{CodeKind, DeviceChoice, HostTensor, load_toml};
 use facetalk_mesh::{HeadMeshConfig, HeadMesher, SequenceFormat, SequenceWriter};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::{code_tensor, load_head_model};
+use super::{code_tensor, load_head_model, read_expression};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -85,18 +85,8 @@ pub fn run(args: Args) -> Result<()> {
     let device = args.device.device();
     let model = load_head_model(&args.nphm, &device)?;
     let info = model.info().clone();
-    let sequence = TensorFile::open(&args.codes)?;
-    let codes = sequence
-        .tensors
-        .get("expression")
-        .with_context(|| format!("{}: no tensor `expression`", args.codes.display()))?;
-    let [_, d] = codes.shape[..] else {
-        bail!(
-            "{}: `expression` must be [N, d_exp], found {:?}",
-            args.codes.display(),
-            codes.shape
-        );
-    };
+    let codes = read_expression(&args.codes)?;
+    let d = codes.shape[1];
     if d != info.expression_dim {
         bail!(
             "{}: expression codes have {d} values, the head model expects {}",
@@ -108,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
     mesh_frames(
         &model,
         identity,
-        codes,
+        &codes,
         config,
         &args.output,
         args.mesh.format()?,

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use burn::prelude::*;
-use facetalk_core::{CodeKind, read_code};
+use facetalk_core::{CodeKind, HostTensor, TensorFile, read_code};
 use facetalk_nphm::{HeadModel, NphmModel};
 
 pub mod animate;
@@ -41,4 +41,21 @@ fn code_tensor(
     };
     let v = read_code(path, kind, len)?;
     Ok(Tensor::from_data(TensorData::new(v, [len]), device))
+}
+
+/// The expression sequence of a codes file: tensor `expression` [N, d_exp].
+fn read_expression(path: &Path) -> Result<HostTensor> {
+    let file = TensorFile::open(path)?;
+    let codes = file
+        .tensors
+        .get("expression")
+        .with_context(|| format!("{}: no tensor `expression`", path.display()))?;
+    if codes.shape.len() != 2 {
+        anyhow::bail!(
+            "{}: `expression` must be [N, d_exp], found {:?}",
+            path.display(),
+            codes.shape
+        );
+    }
+    Ok(codes.clone())
 }
