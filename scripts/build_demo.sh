@@ -18,30 +18,36 @@ jobs=${JOBS:-2}
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 start=$(date +%s)
 
-# 1. Speech and captures. Five subjects speak four sentences each and are scanned at 128^3 (the
+# 1. Speech and captures. Ten subjects speak four sentences each and are scanned at 128^3 (the
 #    fitting set); more subjects speak eight sentences each, scanned coarsely, only to give the
 #    audio encoder more speech; the held-out set has other sentences and the ten voices the
-#    training corpus leaves out.
+#    training corpus leaves out. The fitting set runs beside the other two (one core each).
 log "synth"
-"$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 5 --sentences 4 --seed 1
+"$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 10 --sentences 4 --seed 1 &
+fit_set=$!
 "$ft" synth configs/demo-corpus.toml -o "$work/speech" --subjects 24 --sentences 8 --seed 2 \
   --resolution 24 --points 64
 "$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
+wait "$fit_set"
 
 # 2. The audio encoder.
 log "train-encoder"
 "$ft" train-encoder "$work/fit" "$work/speech" --config configs/encoder.toml -o "$work/encoder"
 
-# 3. Expression codes fitted to the scans (configs/fitting.toml), one shard per core.
+# 3. Expression codes fitted to the scans and their landmarks (configs/demo-fitting.toml), one
+#    shard per core.
 log "fit"
 for subject in "$work"/fit/subject_*; do
   name=$(basename "$subject")
+  pids=()
   for ((i = 0; i < jobs; i++)); do
     RAYON_NUM_THREADS=1 "$ft" fit "$subject" --nphm "$work/fit/head.safetensors" \
       --id "$subject/identity.bin" -o "$work/codes/$name" --shard "$i/$jobs" \
+      --config configs/demo-fitting.toml \
       > "$work/fit-$name-$i.log" 2>&1 &
+    pids+=($!)
   done
-  wait
+  for pid in "${pids[@]}"; do wait "$pid"; done
 done
 
 # 4. The diffusion model on the fitted codes with the encoder's features of their audio.

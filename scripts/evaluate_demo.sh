@@ -4,8 +4,8 @@
 # sampler), the first meshed with the bundled head and identity, the truth meshed the same way,
 # then `facetalk evaluate` (correlation, bilabial closure, lip vertex error, jitter, diversity).
 #
-# Usage: [MODEL=diffusion.safetensors RESOLUTION=64] scripts/evaluate_demo.sh HELDOUT_DATASET
-#        OUT_DIR [SAMPLER FLAGS...]
+# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64] scripts/evaluate_demo.sh
+#        HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
 #   e.g. scripts/evaluate_demo.sh target/demo-build/heldout target/eval-ddpm --sampler ddpm
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,15 +15,19 @@ shift 2
 ft=${CARGO_TARGET_DIR:-target}/release/facetalk
 res=${RESOLUTION:-64}
 model=${MODEL:-assets/demo/diffusion.safetensors}
+encoder=()
+if [[ -n ${WAV2VEC2:-} ]]; then encoder=(--wav2vec2 "$WAV2VEC2"); fi
 mkdir -p "$out"
 for seq in "$data"/subject_*/seq_*; do
   name=$(basename "$(dirname "$seq")")-$(basename "$seq")
   dir="$out/$name"
   mkdir -p "$dir"
-  "$ft" sample "$seq/audio.wav" --model "$model" --samples 5 "$@" -o "$dir/codes.safetensors"
-  "$ft" mesh "$dir/codes.0.safetensors" --nphm assets/demo/nphm.safetensors \
+  "$ft" sample "$seq/audio.wav" --model "$model" "${encoder[@]}" --samples 5 "$@" \
+    -o "$dir/codes.safetensors"
+  # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes.
+  "$ft" mesh "$dir/codes.0.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
     --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/mesh"
-  "$ft" mesh "$seq/truth.safetensors" --nphm assets/demo/nphm.safetensors \
+  "$ft" mesh "$seq/truth.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
     --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/truth"
   "$ft" evaluate "$dir/mesh" --phonemes "$seq/phonemes.tsv" --truth "$dir/truth" \
     --samples "$dir"/codes.?.safetensors -o "$dir/metrics.json"

@@ -20,9 +20,10 @@ pub const HEAD_MODEL_NAME: &str = "bundled demo head model (the parametric head)
 pub const DIFFUSION_NAME: &str = "bundled demo diffusion model";
 
 const WAV2VEC2_CONFIG: &str = include_str!("../../../assets/demo/wav2vec2/config.json");
-const WAV2VEC2_WEIGHTS: &[u8] = include_bytes!("../../../assets/demo/wav2vec2/model.safetensors");
-const HEAD_MODEL: &[u8] = include_bytes!("../../../assets/demo/nphm.safetensors");
-const DIFFUSION: &[u8] = include_bytes!("../../../assets/demo/diffusion.safetensors");
+pub const WAV2VEC2_WEIGHTS: &[u8] =
+    include_bytes!("../../../assets/demo/wav2vec2/model.safetensors");
+pub const HEAD_MODEL: &[u8] = include_bytes!("../../../assets/demo/nphm.safetensors");
+pub const DIFFUSION: &[u8] = include_bytes!("../../../assets/demo/diffusion.safetensors");
 
 pub fn wav2vec2(device: &Device) -> Result<Wav2Vec2> {
     let config = Wav2Vec2Config::from_json(WAV2VEC2_CONFIG)

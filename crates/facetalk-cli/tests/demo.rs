@@ -1,12 +1,17 @@
 //! The bundled demo on held-out speech (examples/heldout/: voices and sentences outside its
-//! training corpus): the mouth opening follows the true motion; seeds give different samples and
-//! the same seed repeats exactly. The bounds are the measured level of today's bundle
-//! (docs/demo.md), below the targets it is meant to reach (correlation 0.7, closure 80 %).
+//! training corpus): the mouth opening follows the true motion and the lips close at some
+//! bilabials; seeds give different blinks and the same seed repeats exactly. The bounds are the
+//! measured level of today's bundle (docs/demo.md), below the targets it is meant to reach
+//! (correlation 0.7, closure 80 %).
 
 mod common;
 
-/// Correlation of the mouth opening with the truth on clip1 (measured 0.33 at 64^3).
-const CORRELATION: f64 = 0.25;
+/// Correlation of the mouth opening with the truth on clip1 (measured 0.383 at 64^3).
+const CORRELATION: f64 = 0.33;
+/// Bilabials of clip1 at which the lips close (measured 2 of 11).
+const CLOSURE: f64 = 0.15;
+/// Largest difference of a blink parameter between seeds 1 and 2 on clip2 (measured 0.118).
+const BLINK_DIFFERENCE: f32 = 0.08;
 
 use std::path::Path;
 
@@ -78,9 +83,7 @@ fn bundled_demo_lip_syncs_held_out_speech() {
         "the truth closes at every bilabial: {truth_closure}"
     );
     assert!(correlation >= CORRELATION, "correlation {correlation:.3}");
-    // The measured closure (docs/demo.md) is reported above, not bounded: the fitted codes the
-    // model learned from do not close the lips (docs/evaluation.md).
-    assert!((0.0..=1.0).contains(&closure), "{closure}");
+    assert!(closure >= CLOSURE, "closure {closure:.2}");
 }
 
 #[test]
@@ -105,11 +108,16 @@ fn seeds_give_different_samples_and_repeat_exactly() {
     let (a, again, b) = (sample("1", "a"), sample("1", "again"), sample("2", "b"));
     assert_eq!(a, again, "the same seed gives the same codes");
     assert_eq!(a.shape, b.shape);
+    // The blinks (columns 5 and 6 of the parametric head's codes) differ between the seeds.
     let largest = a
         .data
-        .iter()
-        .zip(&b.data)
-        .map(|(x, y)| (x - y).abs())
+        .chunks_exact(8)
+        .zip(b.data.chunks_exact(8))
+        .flat_map(|(x, y)| [(x[5] - y[5]).abs(), (x[6] - y[6]).abs()])
         .fold(0.0f32, f32::max);
-    assert!(largest > 0.01, "two seeds differ by at most {largest}");
+    eprintln!("largest blink difference between seeds 1 and 2: {largest:.3}");
+    assert!(
+        largest > BLINK_DIFFERENCE,
+        "two seeds' blinks differ by at most {largest}"
+    );
 }

@@ -119,6 +119,22 @@ fn trains_resumes_and_samples() {
     let checkpoint = TensorFile::open(run.join("checkpoint.safetensors")).unwrap();
     assert_eq!(checkpoint.metadata["step"], "30");
     assert_eq!(checkpoint.metadata["head_model"], "test head");
+    // Other settings into the run folder: refused before any training, naming them.
+    let other = dir.path().join("other.toml");
+    let text = std::fs::read_to_string(&cfg).unwrap();
+    std::fs::write(&other, text.replace("batch_size = 4", "batch_size = 2")).unwrap();
+    let refused = facetalk(&[
+        "train",
+        "--data",
+        s(&data),
+        "--config",
+        s(&other),
+        "-o",
+        s(&run),
+    ]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(err.contains("another run (different settings)"), "{err}");
 
     // Sampling: K samples, reproducible with --seed, any length (here 120 frames).
     let out = dir.path().join("codes.safetensors");
@@ -228,8 +244,8 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
     write_tone(&wav, 1.0);
     let out = dir.path().join("anim");
     let id = root().join("assets/demo/identity.bin");
-    let run = || {
-        ok(&facetalk(&[
+    let animate = |extra: &[&str]| {
+        let mut args = vec![
             "animate",
             s(&wav),
             "--id",
@@ -238,8 +254,11 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
             s(&out),
             "--resolution",
             "40",
-        ]))
+        ];
+        args.extend(extra);
+        facetalk(&args)
     };
+    let run = || ok(&animate(&[]));
     run();
     let codes = TensorFile::open(out.join("codes.safetensors")).unwrap();
     assert_eq!(codes.tensors["expression"].shape, [24, 8]);
@@ -307,6 +326,22 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
             .tensors,
         codes.tensors
     );
+
+    // Another seed into the same folder: refused before any work, naming what differs; with
+    // --overwrite the folder is the new run's.
+    let again = |extra: &[&str]| {
+        let mut args = vec!["--seed", "7"];
+        args.extend(extra);
+        animate(&args)
+    };
+    let refused = again(&[]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(err.contains("another run (different sampler)"), "{err}");
+    ok(&again(&["--overwrite"]));
+    let reseeded = TensorFile::open(out.join("codes.safetensors")).unwrap();
+    assert_ne!(reseeded.tensors, codes.tensors);
+    assert!(out.join("frame_00023.obj").exists());
 }
 
 #[test]

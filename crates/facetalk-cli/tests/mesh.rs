@@ -39,10 +39,10 @@ fn sequence(dir: &Path, scales: &[f32]) -> [PathBuf; 3] {
     [model, seq, id]
 }
 
-/// Runs `facetalk mesh` at 33^3 with debug logging; returns how many frames were tracked.
-fn mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> usize {
+/// Runs `facetalk mesh` at 33^3 (unless `extra` says otherwise) with debug logging.
+fn run_mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> std::process::Output {
     let [model, seq, id] = files.each_ref().map(|p| p.to_str().unwrap());
-    let o = Command::new(env!("CARGO_BIN_EXE_facetalk"))
+    Command::new(env!("CARGO_BIN_EXE_facetalk"))
         .args([
             "mesh",
             seq,
@@ -57,7 +57,12 @@ fn mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> usize {
         .args(["-o", out.to_str().unwrap()])
         .env("RUST_LOG", "facetalk=debug")
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+/// [`run_mesh`], which must succeed; returns how many frames were tracked.
+fn mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> usize {
+    let o = run_mesh(files, out, extra);
     let log = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{log}");
     log.matches("tracked: true").count()
@@ -84,7 +89,12 @@ fn meshes_every_frame_and_resumes() {
     };
     assert_eq!(
         names,
-        ["frame_00000.obj", "frame_00001.obj", "frame_00002.obj"]
+        [
+            "fingerprint.json",
+            "frame_00000.obj",
+            "frame_00001.obj",
+            "frame_00002.obj"
+        ]
     );
     // Resume: delete one frame; only it is written again, the others are left untouched.
     let modified = |name: &str| {
@@ -99,6 +109,28 @@ fn meshes_every_frame_and_resumes() {
     assert!(out.join("frame_00001.obj").exists());
     assert_eq!(modified("frame_00000.obj"), kept);
     assert!(!load(&out.join("frame_00001.obj")).indices.is_empty());
+
+    // Other settings into the same folder: refused, naming them; --overwrite replaces.
+    let other = |extra: &[&str]| {
+        let mut args = vec!["--keyframe-every", "2"];
+        args.extend(extra);
+        run_mesh(&files, &out, &args)
+    };
+    let refused = other(&[]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        err.contains("another run (different mesh settings)") && err.contains("--overwrite"),
+        "{err}"
+    );
+    assert_eq!(modified("frame_00000.obj"), kept, "nothing touched");
+    let replaced = other(&["--overwrite"]);
+    assert!(
+        replaced.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replaced.stderr)
+    );
+    assert_ne!(modified("frame_00000.obj"), kept);
 }
 
 #[test]

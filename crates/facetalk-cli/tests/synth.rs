@@ -71,6 +71,9 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         .collect();
     assert_eq!(scans.len(), frames);
     assert_eq!(ply_vertices(&seq.join("frame_00000.ply")), 6000);
+    let landmarks = TensorFile::open(seq.join("landmarks.safetensors")).unwrap();
+    assert_eq!(landmarks.tensors["landmarks"].shape, [frames, 8, 3]);
+    assert!(landmarks.metadata["names"].starts_with("upper_lip,lower_lip,"));
     let phonemes = std::fs::read_to_string(seq.join("phonemes.tsv")).unwrap();
     let bilabials = phonemes
         .lines()
@@ -105,22 +108,47 @@ fn synth_writes_a_dataset_that_fit_recovers() {
     assert_eq!(other.tensors, truth.tensors);
     assert_eq!(other.metadata, truth.metadata);
 
+    // Another seed into the same dataset folder: refused before any work.
+    let mut reseeded = args;
+    reseeded[9] = "4";
+    let refused = facetalk(&reseeded);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(err.contains("another run (different seed)"), "{err}");
+
     let info = facetalk(&["info", data.join("head.safetensors").to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&info.stdout).contains("jaw_open"));
 
-    // Fitting with the default schedule recovers the jaw.
+    // Fitting with the default schedule (points and landmarks) recovers the jaw.
     let codes = dir.path().join("codes");
-    ok(&facetalk(&[
-        "fit",
-        data.join("subject_000").to_str().unwrap(),
-        "--nphm",
-        data.join("head.safetensors").to_str().unwrap(),
-        "--id",
-        data.join("subject_000/identity.bin").to_str().unwrap(),
-        "-o",
-        codes.to_str().unwrap(),
-    ]));
+    let fit = |extra: &[&str]| {
+        let (subject, head, id) = (
+            data.join("subject_000"),
+            data.join("head.safetensors"),
+            data.join("subject_000/identity.bin"),
+        );
+        let mut args = vec![
+            "fit",
+            subject.to_str().unwrap(),
+            "--nphm",
+            head.to_str().unwrap(),
+        ];
+        args.extend(["--id", id.to_str().unwrap(), "-o", codes.to_str().unwrap()]);
+        args.extend(extra);
+        facetalk(&args)
+    };
+    ok(&fit(&[]));
     let fitted = TensorFile::open(codes.join("seq_000.safetensors")).unwrap();
+    // A rerun with other settings is refused for the fitted sequence, not silently skipped.
+    let other = dir.path().join("fitting.toml");
+    std::fs::write(&other, "lambda_reg = 0.0\n").unwrap();
+    let refused = fit(&["--config", other.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        err.contains("another run (different fitting settings)"),
+        "{err}"
+    );
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(codes.join("seq_000.truth.json")).unwrap()).unwrap();
     println!("error against the truth: {report}");
@@ -136,6 +164,12 @@ fn synth_writes_a_dataset_that_fit_recovers() {
     println!("jaw_open: mean absolute error {jaw_mae:.4} (truth peaks at {jaw_max:.2})");
     assert!(jaw_max > 0.5, "the sentence opens the jaw");
     assert!(jaw_mae < 0.06, "jaw_open error {jaw_mae}");
+    // Blinks stay fitted (measured 0.025; a lid model that folded back open past blink 1 once
+    // let them run off to 1.2).
+    for k in [5, 6] {
+        let e = report["mean_absolute_error"][k].as_f64().unwrap();
+        assert!(e < 0.1, "{} error {e}", report["parameters"][k]);
+    }
     let reported = report["mean_absolute_error"][0].as_f64().unwrap() as f32;
     assert!((reported - jaw_mae).abs() < 1e-5, "{reported} vs {jaw_mae}");
     assert_eq!(report["parameters"][0], "jaw_open");
@@ -194,6 +228,11 @@ fn synth_writes_a_dataset_that_fit_recovers() {
     assert!(
         m["bilabial_closure"]["truth_fraction"].as_f64().unwrap() >= 0.75,
         "the truth closes"
+    );
+    // The landmark term seals the lips where the truth does (without it: 0 of 4).
+    assert!(
+        m["bilabial_closure"]["fraction"].as_f64().unwrap() >= 0.75,
+        "the fitted codes close"
     );
     assert!(m["truth"]["correlation"].as_f64().unwrap() > 0.8);
     assert!(m["truth"]["lip_vertex_error_mm"].as_f64().unwrap() < 5.0);

@@ -73,6 +73,26 @@ fn trains_a_loadable_encoder_and_resumes() {
         .map(|l| l.split(',').next().unwrap())
         .collect();
     assert_eq!(steps, ["1", "2", "3", "4", "5", "6"]);
+    // Another architecture into the same folder: refused, naming what differs.
+    std::fs::write(
+        p("other.toml"),
+        CONFIG.replace("checkpoint_every = 3", "checkpoint_every = 2"),
+    )
+    .unwrap();
+    let refused = facetalk(&[
+        "train-encoder",
+        &p("data"),
+        "--config",
+        &p("other.toml"),
+        "-o",
+        &p("enc"),
+    ]);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        stderr.contains("another run (different settings)"),
+        "{stderr}"
+    );
     let vocab: serde_json::Value =
         serde_json::from_slice(&std::fs::read(p("enc/vocab.json")).unwrap()).unwrap();
     assert!(

@@ -54,6 +54,7 @@ fn main() {
         &model,
         &identity,
         &frames,
+        None,
         &config,
         &device,
         None,

@@ -25,6 +25,10 @@ pub enum FitError {
     },
     #[error(transparent)]
     Model(#[from] facetalk_nphm::NphmError),
+    #[error("{path}: landmarks: {message}")]
+    Landmarks { path: PathBuf, message: String },
+    #[error("the head model cannot map landmarks to canonical space (set lambda_landmarks = 0)")]
+    NoLandmarkMap,
     #[error("{path}: invalid transform: {message}")]
     Transform { path: PathBuf, message: String },
 }

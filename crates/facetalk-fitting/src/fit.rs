@@ -8,7 +8,11 @@
 //!   lambda_sdf * sum_i mean_k |SDF(S_i^k)|            (Eq. 17)
 //! + lambda_temp * sum_i Huber(theta_{i+1} - theta_i)  (Eq. 18, summed over dimensions)
 //! + lambda_reg * sum_i |theta_i|_2                    (Eq. 18)
+//! + lambda_landmarks * sum_i mean_l |B(L_i^l; theta_i) - C^l|_1   (ours, after Eq. 21)
 //! ```
+//!
+//! The last term needs detected landmarks (`crate::landmarks`): L_i^l is landmark l of frame i,
+//! B the backward deformation, C^l the identity's canonical landmark.
 //!
 //! Window k starts from window k-1's codes on the shared frames and from its last code beyond
 //! them; a shared frame's final code is the later window's (it was optimised again, with the
@@ -24,7 +28,7 @@ use facetalk_core::{SeededRng, atomic_write};
 use facetalk_nphm::{HeadModel, IdentityState};
 use serde::{Deserialize, Serialize};
 
-use crate::{FitError, Frame};
+use crate::{FitError, Frame, LandmarkTargets};
 
 /// Every number of the optimisation (`configs/fitting.toml`), defaults from the paper.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -43,6 +47,9 @@ pub struct FitConfig {
     pub lambda_reg: f64,
     /// Huber threshold of the temporal term (torch's default 1).
     pub huber_delta: f64,
+    /// Weight of the landmark term, used where a sequence has landmarks (not in Eq. 16: the
+    /// paper's landmarks enter at its FLAME stage, which we do not have).
+    pub lambda_landmarks: f64,
     pub seed: u64,
 }
 
@@ -60,6 +67,7 @@ impl Default for FitConfig {
             lambda_temp: 0.1,
             lambda_reg: 0.0025,
             huber_delta: 1.0,
+            lambda_landmarks: 30.0,
             seed: 0,
         }
     }
@@ -105,6 +113,7 @@ impl FitConfig {
             ("lambda_temp", self.lambda_temp),
             ("lambda_reg", self.lambda_reg),
             ("huber_delta", self.huber_delta),
+            ("lambda_landmarks", self.lambda_landmarks),
         ];
         for (name, v) in reals {
             if !v.is_finite() || v < 0.0 {
@@ -177,12 +186,55 @@ fn huber(x: Tensor<2>, delta: f64) -> Tensor<2> {
     quadratic.mask_where(a.greater_elem(delta), linear)
 }
 
+/// One window's landmark term: the detected points, their frames (window rows) and the
+/// canonical landmarks they must map to; `columns` normalises the sum to a per-frame mean.
+struct WindowLandmarks {
+    points: Tensor<2>,
+    frame_ids: Tensor<1, Int>,
+    canonical: Tensor<2>,
+    columns: usize,
+}
+
+impl WindowLandmarks {
+    /// `None` when the window has no detected landmark.
+    fn new(
+        targets: &LandmarkTargets,
+        window: std::ops::Range<usize>,
+        identity: &IdentityState,
+        device: &Device,
+    ) -> Option<Self> {
+        let (mut points, mut frame_ids, mut index) = (Vec::new(), Vec::new(), Vec::new());
+        for (row, f) in window.enumerate() {
+            for (p, &l) in targets.points[f].iter().zip(&targets.model_index) {
+                if p.iter().all(|v| v.is_finite()) {
+                    points.extend_from_slice(p);
+                    frame_ids.push(row as i64);
+                    index.push(l as i64);
+                }
+            }
+        }
+        let m = index.len();
+        (m > 0).then(|| Self {
+            points: Tensor::from_data(TensorData::new(points, [m, 3]), device),
+            frame_ids: Tensor::from_data(TensorData::new(frame_ids, [m]), device),
+            canonical: identity
+                .anchors
+                .clone()
+                .select(0, Tensor::from_data(TensorData::new(index, [m]), device)),
+            columns: targets.model_index.len(),
+        })
+    }
+}
+
 /// Fits one code per frame. `device` must be an autodiff device; the model and identity live
-/// on it. With `checkpoint`, completed windows are saved there and a rerun continues after them.
+/// on it. `landmarks`, aligned with `frames`, adds the landmark term. With `checkpoint`,
+/// completed windows are saved there and a rerun continues after them.
+#[allow(clippy::too_many_arguments)]
 pub fn fit_sequence<M: HeadModel>(
     model: &M,
     identity: &IdentityState,
     frames: &[Frame],
+    landmarks: Option<&LandmarkTargets>,
     config: &FitConfig,
     device: &Device,
     checkpoint: Option<&Path>,
@@ -236,6 +288,9 @@ pub fn fit_sequence<M: HeadModel>(
             .flat_map(|f| std::iter::repeat_n(f as i64, s))
             .collect();
         let frame_ids = Tensor::<1, Int>::from_data(TensorData::new(frame_ids, [w * s]), device);
+        let window_landmarks = landmarks
+            .filter(|_| config.lambda_landmarks > 0.0)
+            .and_then(|t| WindowLandmarks::new(t, start..end, identity, device));
         for it in 1..=config.iterations {
             let mut sample = Vec::with_capacity(w * s * 3);
             for frame in &frames[start..end] {
@@ -253,8 +308,21 @@ pub fn fit_sequence<M: HeadModel>(
                 .sum();
             let mut loss = l_sdf * config.lambda_sdf + l_reg * config.lambda_reg;
             if w > 1 && config.lambda_temp > 0.0 {
-                let diff = theta.clone().slice([1..w, 0..d]) - theta.slice([0..w - 1, 0..d]);
+                let diff =
+                    theta.clone().slice([1..w, 0..d]) - theta.clone().slice([0..w - 1, 0..d]);
                 loss = loss + huber(diff, config.huber_delta).sum() * config.lambda_temp;
+            }
+            if let Some(lm) = &window_landmarks {
+                let canonical = model
+                    .canonical_points_frames(
+                        lm.points.clone(),
+                        lm.frame_ids.clone(),
+                        identity,
+                        theta.clone(),
+                    )?
+                    .ok_or(FitError::NoLandmarkMap)?;
+                let l_lmk = (canonical - lm.canonical.clone()).abs().sum() / lm.columns as f64;
+                loss = loss + l_lmk * config.lambda_landmarks;
             }
             let value = loss.clone().into_scalar::<f32>() as f64;
             let lr = if it <= config.late_after {

@@ -10,7 +10,7 @@ pub enum MeshError {
         res: usize,
         found: usize,
     },
-    #[error("{path}: grid must be a cube [R, R, R] with R >= 2, found {found:?}")]
+    #[error("{path}: grid must be [X, Y, Z] with 2 to 1600 points per axis, found {found:?}")]
     GridShape { path: PathBuf, found: Vec<usize> },
     #[error("invalid grid: {0}")]
     InvalidGrid(String),

@@ -16,22 +16,53 @@ pub fn marching_cubes(grid: &Grid, values: &[f32]) -> Result<Mesh, MeshError> {
             found: values.len(),
         });
     }
+    marching_cubes_box(grid.min, grid.max, [r; 3], values)
+}
+
+/// [`marching_cubes`] on a box grid of `dims` = [X, Y, Z] points (any shape; `values` in C order,
+/// x slowest), grid point (0, 0, 0) at `min` and (X-1, Y-1, Z-1) at `max`.
+pub fn marching_cubes_box(
+    min: [f32; 3],
+    max: [f32; 3],
+    dims: [usize; 3],
+    values: &[f32],
+) -> Result<Mesh, MeshError> {
+    if dims.iter().any(|&n| !(2..=1600).contains(&n)) {
+        return Err(MeshError::InvalidGrid(format!(
+            "{dims:?} points: need 2 to 1600 per axis"
+        )));
+    }
+    // The box as a grid checks it: finite, max > min on every axis.
+    Grid {
+        min,
+        max,
+        resolution: 2,
+    }
+    .validate()?;
+    let [nx, ny, nz] = dims;
+    if values.len() != nx * ny * nz {
+        return Err(MeshError::InvalidGrid(format!(
+            "{} values for a {dims:?} grid ({} expected)",
+            values.len(),
+            nx * ny * nz
+        )));
+    }
     // mcubes indexes values[x + nx * (y + ny * z)] (x fastest; its docs say otherwise).
     let mut x_fastest = vec![0.0f32; values.len()];
-    for i in 0..r {
-        for j in 0..r {
-            for k in 0..r {
-                x_fastest[i + r * (j + r * k)] = values[grid.index(i, j, k)];
+    for i in 0..nx {
+        for j in 0..ny {
+            for k in 0..nz {
+                x_fastest[i + nx * (j + ny * k)] = values[(i * ny + j) * nz + k];
             }
         }
     }
-    let size = [0, 1, 2].map(|a| grid.max[a] - grid.min[a]);
-    let steps = (r - 1) as f32;
+    let size = [0, 1, 2].map(|a| max[a] - min[a]);
+    let steps = dims.map(|n| (n - 1) as f32);
     let mc = mcubes::MarchingCubes::new(
-        (r, r, r),
+        (nx, ny, nz),
         (size[0], size[1], size[2]),
-        (steps, steps, steps),
-        lin_alg::f32::Vec3::new(grid.min[0], grid.min[1], grid.min[2]),
+        (steps[0], steps[1], steps[2]),
+        lin_alg::f32::Vec3::new(min[0], min[1], min[2]),
         x_fastest,
         0.0,
     )
@@ -43,18 +74,15 @@ pub fn marching_cubes(grid: &Grid, values: &[f32]) -> Result<Mesh, MeshError> {
         .iter()
         .map(|v| [v.posit.x, v.posit.y, v.posit.z])
         .collect();
-    let mut mesh = weld(grid, &positions, &soup.indices);
+    let spacing = [0, 1, 2].map(|a| size[a] / steps[a]);
+    let mut mesh = weld(min, spacing, &positions, &soup.indices);
     mesh.compute_normals();
     Ok(mesh)
 }
 
-/// Merges the soup's copies of each vertex. Every marching-cubes vertex lies on one grid edge,
-/// so the edge (its lower end point and axis) is an exact key, independent of how each cell
-/// rounded the interpolated position. Triangles that collapse are dropped.
-fn weld(grid: &Grid, soup: &[[f32; 3]], indices: &[usize]) -> Mesh {
-    let h = grid.spacing();
+fn weld(min: [f32; 3], h: [f32; 3], soup: &[[f32; 3]], indices: &[usize]) -> Mesh {
     let key = |p: &[f32; 3]| -> [i64; 4] {
-        let u: [f64; 3] = [0, 1, 2].map(|a| ((p[a] - grid.min[a]) / h[a]) as f64);
+        let u: [f64; 3] = [0, 1, 2].map(|a| ((p[a] - min[a]) / h[a]) as f64);
         // The axis along the edge is the one farthest from a grid plane.
         let off = u.map(|v| (v - v.round()).abs());
         let axis = (0..3)

@@ -1,9 +1,9 @@
 //! Meshes from signed distance fields: grids over the NPHM box, dense and coarse-to-fine
 //! evaluation, surface tracking between frames, marching cubes, the paper's facial smoothing
-//! weights (Eq. 11-15), OBJ / PLY output.
+//! weights (Eq. 11-15), OBJ / PLY / point-cache sequences.
 //!
-//! The SDF is any batched function of points (negative inside), so this crate knows nothing of
-//! the head models; the CLI connects them.
+//! Grid, evaluation and marching cubes take any batched SDF function (negative inside); only
+//! `head` (per-frame meshes of a head model, through the `HeadModel` trait) knows head models.
 
 pub mod error;
 pub mod extract;
@@ -18,11 +18,11 @@ pub mod smoothing;
 pub mod tracking;
 
 pub use error::MeshError;
-pub use extract::marching_cubes;
+pub use extract::{marching_cubes, marching_cubes_box};
 pub use grid::Grid;
 pub use head::{HeadMeshConfig, HeadMesher};
 pub use mesh::Mesh;
 pub use sampling::{NarrowBand, evaluate_dense, evaluate_narrow_band};
-pub use sequence::{SequenceFiles, SequenceFormat, SequenceWriter, sequence_files};
+pub use sequence::{SequenceFiles, SequenceFormat, SequenceWriter, clear_sequence, sequence_files};
 pub use smoothing::FacialSmoothing;
 pub use tracking::{crossing_cells, evaluate_tracked};

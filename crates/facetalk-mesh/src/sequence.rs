@@ -224,6 +224,24 @@ pub fn read_point_cache(path: &Path) -> Result<Vec<Vec<[f32; 3]>>, MeshError> {
         .collect())
 }
 
+/// Removes a sequence's files from `dir` (per-frame meshes, topology, point cache and its
+/// partial file), leaving anything else.
+pub fn clear_sequence(dir: &Path) -> Result<(), MeshError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| io(dir, e))?;
+    for entry in entries.filter_map(|e| e.ok()) {
+        let path = entry.path();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let frame =
+            name.starts_with("frame_") && (name.ends_with(".obj") || name.ends_with(".ply"));
+        let cache = [TOPOLOGY, POINT_CACHE].contains(&name.as_str())
+            || name == format!("{POINT_CACHE}.partial");
+        if (frame || cache) && path.is_file() {
+            std::fs::remove_file(&path).map_err(|e| io(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
 /// The frames of a sequence folder: per-frame `frame_*.obj` / `frame_*.ply`, or
 /// `topology.obj` + `animation.pc2`.
 pub enum SequenceFiles {

@@ -139,7 +139,7 @@ fn canonical_meshes_are_closed_and_outward_over_the_identity_range() {
     }
 }
 
-fn gap_mm(l: &[[f32; 3]; 4]) -> f32 {
+fn gap_mm(l: &[[f32; 3]]) -> f32 {
     let d: f32 = (0..3).map(|a| (l[0][a] - l[1][a]).powi(2)).sum();
     d.sqrt() / MM
 }
@@ -153,6 +153,21 @@ fn expressions_move_their_region_only() {
     let open = gap_mm(&head.landmarks(&id, code(&[(JAW_OPEN, 1.0)], &dev)));
     assert!(rest < 3.0, "rest gap {rest} mm");
     assert!(open > 15.0, "open gap {open} mm");
+    // The lid margins (landmarks 4-7): a blink closes its own eye's aperture only.
+    let aperture = |l: &[[f32; 3]], eye: usize| gap_mm(&l[4 + 2 * eye..6 + 2 * eye]);
+    let open_eyes = head.landmarks(&id, code(&[], &dev));
+    let blink = head.landmarks(&id, code(&[(BLINK_LEFT, 1.0)], &dev));
+    let (a_open, a_closed) = (aperture(&open_eyes, 0), aperture(&blink, 0));
+    assert!(a_open > 8.0, "open lid aperture {a_open} mm");
+    assert!(a_closed < 2.0, "closed lid aperture {a_closed} mm");
+    let right = (aperture(&blink, 1) - aperture(&open_eyes, 1)).abs();
+    assert!(right < 0.05, "the right eye moved by {right} mm");
+    // Past 1 the lid keeps closing (the upper margin keeps falling) instead of folding back
+    // open, which would give fitting a false minimum.
+    let margin_y: Vec<f32> = [0.0, 0.5, 1.0, 1.5]
+        .map(|b| head.landmarks(&id, code(&[(BLINK_LEFT, b)], &dev))[4][1])
+        .to_vec();
+    assert!(margin_y.windows(2).all(|w| w[1] < w[0]), "{margin_y:?}");
 
     let moved = |c: Tensor<1>, points: &[[f32; 3]]| -> Vec<f32> {
         let ex = head.expression(&id, c).unwrap();

@@ -157,6 +157,26 @@ pub trait HeadModel {
         identity: &IdentityState,
         codes: Tensor<2>,
     ) -> Result<Tensor<1>>;
+
+    /// Names of the landmarks that lead the identity's anchors (`anchors[..names.len()]`), to
+    /// which a capture's detected landmarks are matched by name; empty where the model names
+    /// none.
+    fn landmark_names(&self) -> &[&'static str] {
+        &[]
+    }
+
+    /// Canonical positions of posed `points` [P, 3], point p under row `frame[p]` of `codes`
+    /// (the backward deformation), for fitting's landmark term; `None` where the model has no
+    /// such map or names no landmarks.
+    fn canonical_points_frames(
+        &self,
+        _points: Tensor<2>,
+        _frame: Tensor<1, Int>,
+        _identity: &IdentityState,
+        _codes: Tensor<2>,
+    ) -> Result<Option<Tensor<2>>> {
+        Ok(None)
+    }
 }
 
 pub(crate) fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
@@ -458,5 +478,18 @@ impl HeadModel for NphmModel {
     ) -> Result<Tensor<1>> {
         self.inner()
             .posed_sdf_frames(points, frame, identity, codes)
+    }
+    fn landmark_names(&self) -> &[&'static str] {
+        self.inner().landmark_names()
+    }
+    fn canonical_points_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        identity: &IdentityState,
+        codes: Tensor<2>,
+    ) -> Result<Option<Tensor<2>>> {
+        self.inner()
+            .canonical_points_frames(points, frame, identity, codes)
     }
 }

@@ -23,6 +23,8 @@ pub struct CaptureConfig {
     pub min_facing: f32,
     /// Grid resolution of the canonical mesh the points are sampled on.
     pub resolution: usize,
+    /// Standard deviation of each coordinate of the detected landmarks (mm).
+    pub landmark_noise_mm: f32,
 }
 
 impl Default for CaptureConfig {
@@ -33,6 +35,7 @@ impl Default for CaptureConfig {
             outliers: 0.003,
             min_facing: -0.25,
             resolution: 128,
+            landmark_noise_mm: 0.3,
         }
     }
 }
@@ -135,6 +138,25 @@ pub fn scan(mesh: &Mesh, config: &CaptureConfig, seed: u64) -> Vec<[f32; 6]> {
         out.push([p[0], p[1], p[2], 0.0, 0.0, 1.0]);
     }
     out
+}
+
+/// The head's landmarks ([`facetalk_nphm::parametric::LANDMARKS`]) posed by `code`, as a
+/// detector triangulates them: the true points with Gaussian noise on each coordinate.
+pub fn detect_landmarks(
+    head: &ParametricHead,
+    identity: &IdentityState,
+    code: &[f32],
+    config: &CaptureConfig,
+    seed: u64,
+    device: &Device,
+) -> Vec<[f32; 3]> {
+    let mut rng = SeededRng::new(seed);
+    let noise = config.landmark_noise_mm * facetalk_nphm::parametric::MM;
+    let code = Tensor::from_data(TensorData::new(code.to_vec(), [code.len()]), device);
+    head.landmarks(identity, code)
+        .into_iter()
+        .map(|p| p.map(|v| v + rng.normal() as f32 * noise))
+        .collect()
 }
 
 /// Binary little-endian PLY with normals and no faces (what `facetalk fit` reads).

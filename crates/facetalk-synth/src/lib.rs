@@ -11,6 +11,7 @@
 //! DATASET/subject_000/seq_000/audio.wav    speech, 22,050 Hz mono
 //!                            /frame_00000.ply ...  scans, one per 24 fps frame
 //!                            /phonemes.tsv start_ms<TAB>phoneme
+//!                            /landmarks.safetensors  `landmarks` [N, 8, 3], detected (noisy)
 //!                            /truth.safetensors    `expression` [N, 8], `identity` [10];
 //!                                                  written last: a sequence is done when it exists
 //! ```
@@ -26,6 +27,7 @@ use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
 use facetalk_core::{HostTensor, SeededRng, write_safetensors};
+use facetalk_nphm::parametric::LANDMARKS;
 use facetalk_nphm::{HeadModel, IdentityState, ParametricHead};
 
 pub use capture::CaptureConfig;
@@ -152,11 +154,24 @@ pub fn synthesize_sequence(
     facetalk_core::atomic_write(dir.join("phonemes.tsv"), |w| {
         std::io::Write::write_all(w, tsv.as_bytes())
     })?;
+    let mut landmarks = Vec::with_capacity(frames.len() * LANDMARKS.len() * 3);
     for (f, code) in frames.iter().enumerate() {
         let mesh = capture::posed_mesh(head, identity, canonical, code, device)?;
-        let points = capture::scan(&mesh, capture, seed ^ (f as u64).wrapping_mul(0x2545f491));
+        let frame_seed = seed ^ (f as u64).wrapping_mul(0x2545f491);
+        let points = capture::scan(&mesh, capture, frame_seed);
         capture::write_ply(&dir.join(format!("frame_{f:05}.ply")), &points)?;
+        let detected =
+            capture::detect_landmarks(head, identity, code, capture, !frame_seed, device);
+        landmarks.extend(detected.iter().flatten());
     }
+    write_safetensors(
+        &dir.join("landmarks.safetensors"),
+        &[(
+            "landmarks",
+            &HostTensor::new(vec![frames.len(), LANDMARKS.len(), 3], landmarks),
+        )],
+        BTreeMap::from([("names".to_string(), LANDMARKS.join(","))]),
+    )?;
     let n = head.info().expression_dim;
     let expression = HostTensor::new(
         vec![frames.len(), n],

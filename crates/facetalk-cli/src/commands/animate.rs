@@ -5,16 +5,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
-use facetalk_core::{CodeKind, DeviceChoice};
-use facetalk_nphm::HeadModel;
-use sha2::{Digest, Sha256};
-
 use super::audio::Encoder;
+use super::fingerprint::{self, Claim, Fingerprint};
 use super::mesh::{MeshArgs, mesh_frames};
 use super::sample::{SamplerArgs, audio_features, load_model, sample_codes, write_codes};
 use super::{code_tensor, load_head_model, read_expression};
 use crate::demo;
+use anyhow::{Context, Result, bail};
+use facetalk_core::{CodeKind, DeviceChoice};
+use facetalk_nphm::HeadModel;
 
 /// Grid resolution for the demo head model when none is given: the parametric head is smooth,
 /// and its lips, lids and ears are resolved at 128 (0.5 mm features stay in the moved vertices).
@@ -40,9 +39,13 @@ pub struct Args {
     #[command(flatten)]
     pub sampler: SamplerArgs,
     /// Output folder: codes.safetensors and frame_00000.obj, ... (per sample with --samples K:
-    /// sample_0/, ...). Rerunning resumes: sampled codes and written frames are kept.
+    /// sample_0/, ...). Rerunning the same command resumes: sampled codes and written frames
+    /// are kept; a folder holding another run's output is refused (fingerprint.json).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace the output of another run in the output folder.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Meshing flags; without a config, the demo head model is meshed at 128 points per axis.
     #[command(flatten)]
     pub mesh: MeshArgs,
@@ -99,6 +102,13 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let identity = head.identity(code_tensor(&args.id, CodeKind::Identity, &head, &device)?)?;
+    let format = args.mesh.format()?;
+    let claim = run_fingerprint(&args, &diffusion, &mesh_config, format)?.claim_dir(
+        &args.output,
+        args.overwrite,
+        has_animation,
+        clear_animation,
+    )?;
 
     let samples = args.sampler.samples.max(1);
     let folders: Vec<PathBuf> = if samples == 1 {
@@ -113,7 +123,7 @@ pub fn run(args: Args) -> Result<()> {
         .map(|f| f.join("codes.safetensors"))
         .collect();
     let mut codes = Vec::new();
-    let codes_resumed = code_paths.iter().all(|p| p.exists());
+    let codes_resumed = claim == Claim::Resume && code_paths.iter().all(|p| p.exists());
     if codes_resumed {
         for p in &code_paths {
             codes.push(read_expression(p)?);
@@ -133,7 +143,6 @@ pub fn run(args: Args) -> Result<()> {
             write_codes(path, c, &diffusion, &model_path, &args.audio, &args.sampler)?;
         }
     }
-    let format = args.mesh.format()?;
     let mut runs = Vec::new();
     for (folder, c) in folders.iter().zip(&codes) {
         let run = mesh_frames(
@@ -207,6 +216,51 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// Everything that determines an animation: inputs by content, sampler and mesh settings.
+fn run_fingerprint(
+    args: &Args,
+    diffusion: &facetalk_diffusion::DiffusionModel,
+    mesh: &facetalk_mesh::HeadMeshConfig,
+    format: facetalk_mesh::SequenceFormat,
+) -> Result<Fingerprint> {
+    Fingerprint::default()
+        .input("audio", &args.audio)?
+        .input("identity", &args.id)?
+        .model("head model", args.nphm.as_deref(), demo::HEAD_MODEL)?
+        .model("diffusion model", args.model.as_deref(), demo::DIFFUSION)?
+        .model("wav2vec2", args.wav2vec2.as_deref(), demo::WAV2VEC2_WEIGHTS)?
+        .setting("sampler", &args.sampler.apply(&diffusion.config.sampling))?
+        .setting("samples", &args.sampler.samples.max(1))?
+        .setting("mesh settings", mesh)?
+        .setting("mesh format", &format.name())
+}
+
+/// Whether `dir` holds any output of an animation.
+fn has_animation(dir: &Path) -> bool {
+    dir.join("codes.safetensors").exists()
+        || dir.join("sample_0").exists()
+        || facetalk_mesh::sequence_files(dir).is_ok()
+}
+
+/// Removes an animation's outputs from `dir` (and nothing else).
+fn clear_animation(dir: &Path) -> Result<()> {
+    for name in ["codes.safetensors", "report.json"] {
+        fingerprint::remove(&dir.join(name))?;
+    }
+    let entries = std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?;
+    for entry in entries.filter_map(|e| e.ok()) {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name
+            .strip_prefix("sample_")
+            .is_some_and(|k| k.parse::<usize>().is_ok())
+        {
+            fingerprint::remove(&entry.path())?;
+        }
+    }
+    facetalk_mesh::clear_sequence(dir)?;
+    Ok(())
+}
+
 /// `report.json`: what went in, what came out, where the time went.
 #[derive(serde::Serialize)]
 pub struct Report {
@@ -251,24 +305,9 @@ pub struct Input {
 
 impl Input {
     fn file(path: &Path) -> Result<Self> {
-        let files: Vec<PathBuf> = if path.is_dir() {
-            ["config.json", "model.safetensors"]
-                .iter()
-                .map(|f| path.join(f))
-                .collect()
-        } else {
-            vec![path.to_path_buf()]
-        };
-        let mut hasher = Sha256::new();
-        for f in &files {
-            let mut file =
-                std::fs::File::open(f).with_context(|| format!("hashing {}", f.display()))?;
-            std::io::copy(&mut file, &mut hasher)
-                .with_context(|| format!("hashing {}", f.display()))?;
-        }
         Ok(Self {
             path: path.display().to_string(),
-            sha256: Some(format!("{:x}", hasher.finalize())),
+            sha256: Some(fingerprint::sha256(path)?),
         })
     }
 

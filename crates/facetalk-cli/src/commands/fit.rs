@@ -6,16 +6,18 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use facetalk_core::{CodeKind, HostTensor, load_toml, write_safetensors};
-use facetalk_fitting::{FitConfig, Frame, Similarity, fit_sequence, read_sequence};
+use facetalk_fitting::{FitConfig, Frame, Landmarks, Similarity, fit_sequence, read_sequence};
 use facetalk_nphm::{HeadModel, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
+use super::fingerprint::{self, Claim, Fingerprint};
 use super::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A sequence folder (per-frame .ply / .npy), or a dataset folder of such folders.
+    /// A sequence folder (per-frame .ply / .npy, and landmarks.safetensors where landmarks were
+    /// detected), or a dataset folder of such folders.
     pub sequences: PathBuf,
     /// Head model (a backward model: it defines the posed SDF).
     #[arg(long)]
@@ -38,6 +40,9 @@ pub struct Args {
     /// Frame rate recorded in the output.
     #[arg(long, default_value_t = 24.0)]
     pub fps: f64,
+    /// Refit sequences whose output was fitted from other frames, models or settings.
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 fn parse_shard(s: &str) -> Result<(usize, usize), String> {
@@ -131,25 +136,43 @@ pub fn run(args: Args) -> Result<()> {
     )?)?;
 
     for (dir, out) in jobs {
-        if out.exists() {
+        let frames = read_sequence(&dir, transform.as_ref())?;
+        let checkpoint = out.with_extension("fit.json");
+        let outputs = [
+            out.clone(),
+            checkpoint.clone(),
+            out.with_extension("report.json"),
+            out.with_extension("truth.json"),
+        ];
+        let claim = fit_fingerprint(&args, &config, transform.as_ref(), &frames, &dir)?.claim(
+            &out,
+            &out.with_extension("fingerprint.json"),
+            args.overwrite,
+            || outputs[..2].iter().any(|p| p.exists()),
+            || outputs.iter().try_for_each(|p| fingerprint::remove(p)),
+        )?;
+        if claim == Claim::Resume && out.exists() {
             tracing::info!(output = %out.display(), "already fitted, skipped");
             continue;
         }
-        if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
-        }
-        let frames = read_sequence(&dir, transform.as_ref())?;
+        let landmarks = match Landmarks::find(&dir, transform.as_ref())? {
+            Some(l) if config.lambda_landmarks > 0.0 => {
+                let targets = l.targets(&frames, model.landmark_names())?;
+                tracing::info!(sequence = %dir.display(), landmarks = l.names.len(), "landmark term on");
+                Some(targets)
+            }
+            _ => None,
+        };
         let windows = config.windows(frames.len()).len();
         let bar = ProgressBar::new((windows * config.iterations) as u64).with_style(
             ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {elapsed} (eta {eta})")
                 .expect("valid template"),
         );
-        let checkpoint = out.with_extension("fit.json");
         let codes = fit_sequence(
             &model,
             &identity,
             &frames,
+            landmarks.as_ref(),
             &config,
             &device,
             Some(&checkpoint),
@@ -167,6 +190,30 @@ pub fn run(args: Args) -> Result<()> {
         tracing::info!(sequence = %dir.display(), frames = frames.len(), output = %out.display(), "fitted");
     }
     Ok(())
+}
+
+/// Everything that determines a sequence's codes: its frames and landmarks by content, the
+/// models and the settings.
+fn fit_fingerprint(
+    args: &Args,
+    config: &FitConfig,
+    transform: Option<&Similarity>,
+    frames: &[Frame],
+    dir: &Path,
+) -> Result<Fingerprint> {
+    let paths: Vec<&Path> = frames.iter().map(|f| f.path.as_path()).collect();
+    let mut print = Fingerprint::default()
+        .inputs("frames", &paths)?
+        .input("head model", &args.nphm)?
+        .input("identity", &args.id)?;
+    let landmarks = dir.join(facetalk_fitting::landmarks::FILE);
+    if landmarks.exists() {
+        print = print.input("landmarks", &landmarks)?;
+    }
+    print
+        .setting("fitting settings", config)?
+        .setting("transform", &transform)?
+        .setting("fps", &args.fps)
 }
 
 fn write_outputs(

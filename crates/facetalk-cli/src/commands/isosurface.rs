@@ -4,16 +4,16 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use facetalk_core::read_npy;
-use facetalk_mesh::{Grid, Mesh, MeshError, marching_cubes};
+use facetalk_mesh::{Grid, Mesh, MeshError, marching_cubes_box};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Signed distances `.npy` [R, R, R], C order (x slowest), negative inside.
+    /// Signed distances `.npy` [X, Y, Z], C order (x slowest), negative inside.
     pub grid: PathBuf,
     /// Box corner of grid point (0, 0, 0) [default: the NPHM box, -0.55,-0.5,-0.95].
     #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
     pub min: Option<[f32; 3]>,
-    /// Box corner of grid point (R-1, R-1, R-1) [default: 0.55,0.75,0.4].
+    /// Box corner of grid point (X-1, Y-1, Z-1) [default: 0.55,0.75,0.4].
     #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
     pub max: Option<[f32; 3]>,
     /// Output mesh: `.obj`, or `.ply` (binary).
@@ -42,8 +42,8 @@ pub fn write_mesh(mesh: &Mesh, path: &Path) -> Result<()> {
 
 pub fn run(args: Args) -> Result<()> {
     let values = read_npy(&args.grid)?;
-    let r = match values.shape[..] {
-        [a, b, c] if a == b && b == c && a >= 2 => a,
+    let dims = match values.shape[..] {
+        [x, y, z] if [x, y, z].iter().all(|n| (2..=1600).contains(n)) => [x, y, z],
         _ => {
             return Err(MeshError::GridShape {
                 path: args.grid.clone(),
@@ -53,12 +53,11 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let default = Grid::default();
-    let grid = Grid {
-        min: args.min.unwrap_or(default.min),
-        max: args.max.unwrap_or(default.max),
-        resolution: r,
-    };
-    let mesh = marching_cubes(&grid, &values.data)
+    let (min, max) = (
+        args.min.unwrap_or(default.min),
+        args.max.unwrap_or(default.max),
+    );
+    let mesh = marching_cubes_box(min, max, dims, &values.data)
         .with_context(|| format!("meshing {}", args.grid.display()))?;
     write_mesh(&mesh, &args.output)?;
     tracing::info!(

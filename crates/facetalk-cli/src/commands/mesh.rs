@@ -9,6 +9,7 @@ use facetalk_mesh::{HeadMeshConfig, HeadMesher, SequenceFormat, SequenceWriter};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::fingerprint::Fingerprint;
 use super::{code_tensor, load_head_model, read_expression};
 
 #[derive(clap::Args, Debug)]
@@ -21,9 +22,13 @@ pub struct Args {
     /// Identity code: `.bin`, `.npy` or `.safetensors` (tensor `identity`).
     #[arg(long)]
     pub id: PathBuf,
-    /// Output folder for frame_00000.obj, ...; frames already there are skipped (resume).
+    /// Output folder for frame_00000.obj, ...; rerunning the same command skips the frames
+    /// already there (resume); a folder holding another run's frames is refused.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace the frames of another run in the output folder.
+    #[arg(long)]
+    pub overwrite: bool,
     #[command(flatten)]
     pub mesh: MeshArgs,
     #[arg(long, default_value = "flex")]
@@ -95,13 +100,26 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
+    let format = args.mesh.format()?;
+    Fingerprint::default()
+        .input("codes", &args.codes)?
+        .input("head model", &args.nphm)?
+        .input("identity", &args.id)?
+        .setting("mesh settings", &config)?
+        .setting("mesh format", &format.name())?
+        .claim_dir(
+            &args.output,
+            args.overwrite,
+            |dir| facetalk_mesh::sequence_files(dir).is_ok(),
+            |dir| Ok(facetalk_mesh::clear_sequence(dir)?),
+        )?;
     mesh_frames(
         &model,
         identity,
         &codes,
         config,
         &args.output,
-        args.mesh.format()?,
+        format,
         &device,
     )?;
     Ok(())

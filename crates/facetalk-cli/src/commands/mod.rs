@@ -11,6 +11,7 @@ pub mod animate;
 pub mod audio;
 pub mod evaluate;
 pub mod features;
+pub mod fingerprint;
 pub mod fit;
 pub mod info;
 pub mod isosurface;

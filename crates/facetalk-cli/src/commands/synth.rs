@@ -10,13 +10,19 @@ use facetalk_nphm::{HeadModel, ParametricHead};
 use facetalk_synth::{CaptureConfig, CorpusSpec, capture, sequence_dir, subject_identity};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::fingerprint::{self, Fingerprint};
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Corpus spec (TOML: sentences, voices, rates, pitches; configs/corpus.toml).
     pub corpus: PathBuf,
-    /// Output dataset folder (resumable: finished sequences are kept).
+    /// Output dataset folder. Rerunning with the same spec and flags keeps the finished
+    /// sequences (more --subjects extends the dataset); another dataset's folder is refused.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace another dataset in the output folder.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Subjects, each with its own identity and slice of the corpus.
     #[arg(long, default_value_t = 2)]
     pub subjects: usize,
@@ -32,6 +38,9 @@ pub struct Args {
     /// Grid resolution of the canonical mesh the scans are sampled on.
     #[arg(long, default_value_t = CaptureConfig::default().resolution)]
     pub resolution: usize,
+    /// Noise of the detected landmarks, per coordinate (mm).
+    #[arg(long, default_value_t = CaptureConfig::default().landmark_noise_mm)]
+    pub landmark_noise_mm: f32,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -48,11 +57,28 @@ pub fn run(args: Args) -> Result<()> {
     if args.points == 0 || !(16..=1024).contains(&args.resolution) {
         bail!("--points must be positive and --resolution in 16..=1024");
     }
+    if !(args.landmark_noise_mm.is_finite() && args.landmark_noise_mm >= 0.0) {
+        bail!("--landmark-noise-mm must be finite and >= 0");
+    }
     let capture = CaptureConfig {
         points: args.points,
         resolution: args.resolution,
+        landmark_noise_mm: args.landmark_noise_mm,
         ..CaptureConfig::default()
     };
+    // Everything a sequence depends on; the subject count is left out: each subject's data
+    // depends on its index alone, so more subjects extend a dataset.
+    Fingerprint::default()
+        .input("corpus spec", &args.corpus)?
+        .setting("seed", &args.seed)?
+        .setting("sentences per subject", &spec.per_subject)?
+        .setting("capture", &capture)?
+        .claim_dir(
+            &args.output,
+            args.overwrite,
+            |dir| dir.join("head.safetensors").exists(),
+            clear_dataset,
+        )?;
     let device = Device::flex();
     let head = ParametricHead::new(&device);
     let texts = spec.texts();
@@ -92,5 +118,17 @@ pub fn run(args: Args) -> Result<()> {
         "dataset written to {}",
         args.output.display()
     );
+    Ok(())
+}
+
+/// Removes a dataset's files from `dir`: the model file and the subject folders.
+fn clear_dataset(dir: &std::path::Path) -> Result<()> {
+    fingerprint::remove(&dir.join("head.safetensors"))?;
+    let entries = std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?;
+    for entry in entries.filter_map(|e| e.ok()) {
+        if entry.file_name().to_string_lossy().starts_with("subject_") {
+            fingerprint::remove(&entry.path())?;
+        }
+    }
     Ok(())
 }

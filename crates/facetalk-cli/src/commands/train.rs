@@ -1,7 +1,5 @@
 //! `facetalk train`: the diffusion model from a manifest of (expression codes, audio) sequences.
 
-use std::collections::hash_map::DefaultHasher;
-use std::hash::{Hash, Hasher};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -15,6 +13,8 @@ use facetalk_diffusion::{
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::audio::Encoder;
+use super::fingerprint::{self, Fingerprint};
+use crate::demo;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -25,10 +25,14 @@ pub struct Args {
     /// Diffusion settings (TOML, see configs/diffusion.toml) [default: the paper's].
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Run folder: checkpoint.safetensors, loss.csv, config.toml, features/ (cache). A run
-    /// folder with a checkpoint resumes where it stopped.
+    /// Run folder: checkpoint.safetensors, loss.csv, config.toml, features/ (cache). Rerunning
+    /// with the same data and settings resumes where it stopped (a larger --steps trains on);
+    /// a folder holding another run is refused (fingerprint.json).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace another run in the run folder.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Train until this many steps in all [config: training.steps].
     #[arg(long)]
     pub steps: Option<usize>,
@@ -49,6 +53,28 @@ pub fn run(args: Args) -> Result<()> {
     }
     let device = args.device.device();
     let manifest = Manifest::load(&args.data)?;
+    let wav2vec2 = Fingerprint::default().model(
+        "wav2vec2",
+        args.wav2vec2.as_deref(),
+        demo::WAV2VEC2_WEIGHTS,
+    )?;
+    train_fingerprint(&config, &manifest, wav2vec2.clone())?.claim_dir(
+        &args.output,
+        args.overwrite,
+        |dir| dir.join("checkpoint.safetensors").exists(),
+        |dir| {
+            [
+                "checkpoint.safetensors",
+                "model.safetensors",
+                "loss.csv",
+                "config.toml",
+                "features",
+            ]
+            .iter()
+            .try_for_each(|name| fingerprint::remove(&dir.join(name)))
+        },
+    )?;
+    let encoder_id = serde_json::to_string(&wav2vec2)?;
     let cache = args.output.join("features");
     std::fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
     let needs_audio = manifest.sequences.iter().any(|e| e.audio.is_some());
@@ -59,7 +85,7 @@ pub fn run(args: Args) -> Result<()> {
         let encoder = encoder
             .as_ref()
             .expect("loaded when the manifest has audio");
-        cached_features(encoder, wav, frames, &cache)
+        cached_features(encoder, &encoder_id, wav, frames, &cache)
             .map_err(|e| DiffusionError::Features(format!("{e:#}")))
     };
     let mut data = TrainData::load(
@@ -120,24 +146,53 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Features of `wav` at exactly `frames` frames, from the run's cache when there.
+/// Everything that determines a training run but its length: the sequences by content, the
+/// encoder, the settings without `training.steps` (a rerun with more steps trains on).
+fn train_fingerprint(
+    config: &DiffusionConfig,
+    manifest: &Manifest,
+    wav2vec2: Fingerprint,
+) -> Result<Fingerprint> {
+    let files: Vec<&Path> = manifest
+        .sequences
+        .iter()
+        .flat_map(|e| {
+            [
+                Some(e.codes.as_path()),
+                e.audio.as_deref(),
+                e.features.as_deref(),
+            ]
+        })
+        .flatten()
+        .collect();
+    let validation: Vec<bool> = manifest.sequences.iter().map(|e| e.validation).collect();
+    let mut settings = config.clone();
+    settings.training.steps = 0;
+    wav2vec2
+        .inputs("sequences", &files)?
+        .setting("validation sequences", &validation)?
+        .setting("settings", &settings)
+}
+
+/// Features of `wav` at exactly `frames` frames, from the run's cache when there (keyed by the
+/// audio's content and the encoder's, `encoder_id`).
 fn cached_features(
     encoder: &Encoder,
+    encoder_id: &str,
     wav: &Path,
     frames: usize,
     cache: &Path,
 ) -> Result<HostTensor> {
-    let mut hasher = DefaultHasher::new();
-    (
-        wav.canonicalize().unwrap_or(wav.to_path_buf()),
-        frames,
-        &encoder.name,
-    )
-        .hash(&mut hasher);
+    use sha2::{Digest, Sha256};
+    let key = Sha256::digest(format!(
+        "{}|{frames}|{encoder_id}",
+        fingerprint::sha256(wav)?
+    ));
     let stem = wav
         .file_stem()
         .map_or("audio".into(), |s| s.to_string_lossy());
-    let path = cache.join(format!("{stem}-{:016x}.safetensors", hasher.finish()));
+    let hex = format!("{key:x}");
+    let path = cache.join(format!("{stem}-{}.safetensors", &hex[..16]));
     if path.exists()
         && let Ok(file) = TensorFile::open(&path)
         && let Some(t) = file.tensors.get("features")

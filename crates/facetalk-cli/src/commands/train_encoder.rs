@@ -11,6 +11,8 @@ use facetalk_audio::wav2vec2::{EncoderRunConfig, EncoderTrainer, LabelledUtteran
 use facetalk_core::{DeviceChoice, load_toml};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::fingerprint::{self, Fingerprint};
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Folders searched for utterances: every folder below them with `audio.wav` and
@@ -22,9 +24,13 @@ pub struct Args {
     #[arg(long)]
     pub config: PathBuf,
     /// Output folder: config.json, model.safetensors and vocab.json at the end;
-    /// checkpoint.safetensors (a rerun resumes from it) and loss.csv while training.
+    /// checkpoint.safetensors and loss.csv while training. Rerunning with the same data and
+    /// settings resumes (a larger --steps trains on); another run's folder is refused.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Replace another run in the output folder.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Train until this many steps in all [config: training.steps].
     #[arg(long)]
     pub steps: Option<usize>,
@@ -96,8 +102,37 @@ pub fn run(args: Args) -> Result<()> {
         phonemes = vocab.symbols.len(),
         "training data"
     );
-    std::fs::create_dir_all(&args.output)
-        .with_context(|| format!("creating {}", args.output.display()))?;
+    let files: Vec<PathBuf> = dirs
+        .iter()
+        .flat_map(|d| [d.join("audio.wav"), d.join("phonemes.tsv")])
+        .collect();
+    let mut settings = run.clone();
+    settings.training.steps = 0;
+    Fingerprint::default()
+        .inputs(
+            "utterances",
+            &files.iter().map(PathBuf::as_path).collect::<Vec<_>>(),
+        )?
+        .setting("settings", &settings)?
+        .claim_dir(
+            &args.output,
+            args.overwrite,
+            |dir| {
+                dir.join("checkpoint.safetensors").exists()
+                    || dir.join("model.safetensors").exists()
+            },
+            |dir| {
+                [
+                    "checkpoint.safetensors",
+                    "loss.csv",
+                    "config.json",
+                    "model.safetensors",
+                    "vocab.json",
+                ]
+                .iter()
+                .try_for_each(|name| fingerprint::remove(&dir.join(name)))
+            },
+        )?;
     let device = args.device.device().autodiff();
     let steps = run.training.steps;
     let every = run.training.checkpoint_every;

@@ -394,7 +394,11 @@ fn lid_twist(p: &Points, e: &Tensor<2>, g: &Geometry, side: f32) -> Twist {
     let c = g.eye_centre(side);
     let blink = column(e, if side > 0.0 { BLINK_LEFT } else { BLINK_RIGHT });
     let travel = LID_OPEN - LID_LOWER - 0.02;
-    let band: Tensor<1> = (1.0 - blink.clone()) * travel + 0.02;
+    // The open band narrows to its 0.02 floor at blink 1 and stays there beyond, while the lid
+    // keeps turning: a code past 1 over-closes instead of folding back to an open eye, whose
+    // landmarks would then match an open scan again (a false minimum for fitting).
+    let closing: Tensor<1> = (1.0 - blink.clone()) * travel;
+    let band = closing.clamp_min(0.0) + 0.02;
     let (dy, dz) = (p.y.clone() - c[1], p.z.clone() - c[2]);
     let r = (dy.powf_scalar(2.0) + dz.powf_scalar(2.0)).sqrt();
     let radial = smoothstep(r, EYE_RADIUS + 0.018, EYE_RADIUS + 0.036).complement();
@@ -456,13 +460,19 @@ pub struct ParametricHead {
     device: Device,
 }
 
-/// Landmarks of the identity (canonical space): the lip midpoints and mouth corners first,
-/// then points over the face and head that play the NPHM anchors' role (facial smoothing).
-pub const LANDMARKS: [&str; 4] = [
+/// Named landmarks of the identity (canonical space), as a capture's landmark detector reports
+/// them: the lip midpoints, the mouth corners and each eye's lid margins at its centre. The
+/// identity's anchors are these, then points over the face and head that play the NPHM anchors'
+/// role (facial smoothing).
+pub const LANDMARKS: [&str; 8] = [
     "upper_lip",
     "lower_lip",
     "mouth_corner_left",
     "mouth_corner_right",
+    "upper_lid_left",
+    "lower_lid_left",
+    "upper_lid_right",
+    "lower_lid_right",
 ];
 
 impl ParametricHead {
@@ -543,6 +553,20 @@ impl ParametricHead {
         })
     }
 
+    /// [`LANDMARKS`] of an identity (canonical space).
+    fn canonical_landmarks(&self, g: &Geometry) -> Vec<[f32; 3]> {
+        let mut out = self.mouth_landmarks(g).to_vec();
+        for side in [1.0, -1.0] {
+            // The lid margins on the eye's midline, on the lid's outer surface.
+            let c = g.eye_centre(side);
+            let r = EYE_RADIUS + 0.016;
+            for a in [LID_OPEN, LID_LOWER] {
+                out.push([c[0], c[1] + r * a.sin(), c[2] + r * a.cos()]);
+            }
+        }
+        out
+    }
+
     /// Lip midpoints and mouth corners (canonical space) of an identity: surface points found
     /// along rays from the hinge, on the midline just above and below the gap and at the
     /// cavity's edge.
@@ -593,19 +617,18 @@ impl ParametricHead {
         [x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()]
     }
 
-    /// Landmarks of [`LANDMARKS`] posed by `code`, as [[x, y, z]; 4].
-    pub fn landmarks(&self, identity: &IdentityState, code: Tensor<1>) -> [[f32; 3]; 4] {
+    /// [`LANDMARKS`] posed by `code`.
+    pub fn landmarks(&self, identity: &IdentityState, code: Tensor<1>) -> Vec<[f32; 3]> {
         let g = self.geometry(identity);
-        let canon = self.mouth_landmarks(&g);
-        let flat: Vec<f32> = canon.iter().flatten().copied().collect();
-        let pts = Tensor::<2>::from_data(TensorData::new(flat, [4, 3]), &self.device);
+        let flat: Vec<f32> = self.canonical_landmarks(&g).concat();
+        let pts = Tensor::<2>::from_data(TensorData::new(flat, [LANDMARKS.len(), 3]), &self.device);
         let posed = HostTensor::from_tensor(self.forward_points(
             pts,
             identity,
             code.to_device(&self.device),
         ))
         .data;
-        std::array::from_fn(|i| [posed[3 * i], posed[3 * i + 1], posed[3 * i + 2]])
+        posed.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()
     }
 }
 
@@ -647,7 +670,7 @@ impl HeadModel for ParametricHead {
             anchors: Tensor::zeros([1, 3], &device),
         };
         let g = self.geometry(&id);
-        let mut points: Vec<f32> = self.mouth_landmarks(&g).iter().flatten().copied().collect();
+        let mut points: Vec<f32> = self.canonical_landmarks(&g).concat();
         points.extend(ANCHOR_POINTS.iter().flatten());
         id.anchors = Tensor::from_data(TensorData::new(points, [self.info.n_anchors, 3]), &device);
         Ok(id)
@@ -704,6 +727,26 @@ impl HeadModel for ParametricHead {
         check_code_rows(&codes, self.info.expression_dim)?;
         let e = codes.select(0, frame);
         Ok(self.posed(points, e, &self.geometry(identity)))
+    }
+
+    fn landmark_names(&self) -> &[&'static str] {
+        &LANDMARKS
+    }
+
+    fn canonical_points_frames(
+        &self,
+        points: Tensor<2>,
+        frame: Tensor<1, Int>,
+        identity: &IdentityState,
+        codes: Tensor<2>,
+    ) -> Result<Option<Tensor<2>>> {
+        check_points(&points, 3)?;
+        check_code_rows(&codes, self.info.expression_dim)?;
+        let e = codes.select(0, frame);
+        let g = self.geometry(identity);
+        Ok(Some(
+            backward(&Points::from_rows(points), &e, &g).into_rows(),
+        ))
     }
 }
 
