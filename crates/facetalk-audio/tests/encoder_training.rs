@@ -73,7 +73,7 @@ fn training_forward_matches_inference() {
     let x = Tensor::<2>::from_data(TensorData::new(samples.clone(), [1, 6000]), &device);
     let inference = HostTensor::from_tensor(model.forward(x.clone()));
     let batch = Tensor::cat(vec![x.clone(), x], 0);
-    let training = HostTensor::from_tensor(model.forward_batch(batch).slice([0..1]));
+    let training = HostTensor::from_tensor(model.forward_batch(batch).narrow(0, 0, 1));
     assert!(
         max_diff(&inference, &training) <= 1e-4,
         "{}",

@@ -165,7 +165,7 @@ pub fn synthesize_sequence(
         landmarks.extend(detected.iter().flatten());
     }
     write_safetensors(
-        &dir.join("landmarks.safetensors"),
+        dir.join("landmarks.safetensors"),
         &[(
             "landmarks",
             &HostTensor::new(vec![frames.len(), LANDMARKS.len(), 3], landmarks),

@@ -225,7 +225,7 @@ impl EncoderTrainer {
         model_config.validate().map_err(AudioError::Invalid)?;
         config.validate().map_err(AudioError::Invalid)?;
         let (wav2vec2, _) = loader::random(&model_config, config.seed, device);
-        let lm_head = ParamSource::random(config.seed ^ 0x6c6d_5f68_6561_64, device).linear(
+        let lm_head = ParamSource::random(config.seed ^ 0x6c_6d5f_6865_6164, device).linear(
             "lm_head",
             model_config.hidden_size,
             vocab.symbols.len(),

@@ -135,6 +135,8 @@ impl Fingerprint {
         };
         let conflict = match &earlier {
             Some(e) if e == self => return Ok(Claim::Resume),
+            // A run that stopped before writing anything leaves nothing to protect.
+            Some(_) if !has_outputs() => None,
             Some(e) => Some(format!(
                 "holds the output of another run (different {})",
                 self.differences(e).join(", ")
@@ -235,6 +237,12 @@ mod tests {
         assert!(
             out.join("out.bin").exists(),
             "nothing removed without --overwrite"
+        );
+
+        // A fingerprint without outputs (a run that failed early) is simply replaced.
+        assert_eq!(
+            print(3).claim_dir(&out, false, |_| false, clear).unwrap(),
+            Claim::Fresh
         );
 
         // --overwrite clears the earlier output and takes the folder.

@@ -89,7 +89,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut utterances = Vec::with_capacity(dirs.len());
     let mut seconds = 0.0;
     for (dir, phonemes) in dirs.iter().zip(&timings) {
-        let wav = load_wav_16k(&dir.join("audio.wav"))?;
+        let wav = load_wav_16k(dir.join("audio.wav"))?;
         seconds += wav.duration_s();
         utterances.push(
             LabelledUtterance::new(&wav.samples, phonemes, &vocab, &run.model)
