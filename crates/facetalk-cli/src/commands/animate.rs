@@ -103,12 +103,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let identity = head.identity(code_tensor(&args.id, CodeKind::Identity, &head, &device)?)?;
     let format = args.mesh.format()?;
-    let claim = run_fingerprint(&args, &diffusion, &mesh_config, format)?.claim_dir(
-        &args.output,
-        args.overwrite,
-        has_animation,
-        clear_animation,
-    )?;
+    let print = run_fingerprint(&args, &diffusion, &mesh_config, format)?;
+    let claim = print.claim_dir(&args.output, args.overwrite, has_animation, clear_animation)?;
 
     let samples = args.sampler.samples.max(1);
     let folders: Vec<PathBuf> = if samples == 1 {
@@ -186,11 +182,26 @@ pub fn run(args: Args) -> Result<()> {
     let report = Report {
         producer: format!("facetalk {} animate", env!("CARGO_PKG_VERSION")),
         inputs: Inputs {
-            audio: Input::file(&args.audio)?,
-            identity: Input::file(&args.id)?,
-            head_model: Input::given_or(args.nphm.as_deref(), demo::HEAD_MODEL_NAME)?,
-            diffusion_model: Input::given_or(args.model.as_deref(), demo::DIFFUSION_NAME)?,
-            wav2vec2: Input::given_or(args.wav2vec2.as_deref(), demo::WAV2VEC2_NAME)?,
+            audio: Input::new(Some(&args.audio), "", &print, "audio"),
+            identity: Input::new(Some(&args.id), "", &print, "identity"),
+            head_model: Input::new(
+                args.nphm.as_deref(),
+                demo::HEAD_MODEL_NAME,
+                &print,
+                "head model",
+            ),
+            diffusion_model: Input::new(
+                args.model.as_deref(),
+                demo::DIFFUSION_NAME,
+                &print,
+                "diffusion model",
+            ),
+            wav2vec2: Input::new(
+                args.wav2vec2.as_deref(),
+                demo::WAV2VEC2_NAME,
+                &print,
+                "wav2vec2",
+            ),
         },
         frames,
         fps: diffusion.fps,
@@ -304,20 +315,18 @@ pub struct Input {
 }
 
 impl Input {
-    fn file(path: &Path) -> Result<Self> {
-        Ok(Self {
-            path: path.display().to_string(),
-            sha256: Some(fingerprint::sha256(path)?),
-        })
-    }
-
-    fn given_or(path: Option<&Path>, bundled: &str) -> Result<Self> {
+    /// The file given (its hash taken from the run's fingerprint part `part`, hashed once), or
+    /// the bundled model `bundled` by name.
+    fn new(path: Option<&Path>, bundled: &str, print: &Fingerprint, part: &str) -> Self {
         match path {
-            Some(p) => Self::file(p),
-            None => Ok(Self {
+            Some(p) => Self {
+                path: p.display().to_string(),
+                sha256: print.sha256_of(part).map(String::from),
+            },
+            None => Self {
                 path: bundled.to_string(),
                 sha256: None,
-            }),
+            },
         }
     }
 }

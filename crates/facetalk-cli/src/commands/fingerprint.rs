@@ -84,6 +84,11 @@ impl Fingerprint {
         Ok(self)
     }
 
+    /// The SHA-256 (hex) of input part `name`, if it is one.
+    pub fn sha256_of(&self, name: &str) -> Option<&str> {
+        self.0.get(name)?.strip_prefix("sha256:")
+    }
+
     /// The parts that differ from `other`, by name.
     fn differences(&self, other: &Self) -> Vec<String> {
         let mut names: Vec<&String> = self.0.keys().chain(other.0.keys()).collect();

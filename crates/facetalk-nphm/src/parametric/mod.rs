@@ -617,11 +617,14 @@ impl ParametricHead {
         [x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()]
     }
 
-    /// [`LANDMARKS`] posed by `code`.
+    /// [`LANDMARKS`] posed by `code`; `identity` comes from [`HeadModel::identity`], whose
+    /// anchors begin with the canonical landmarks (found once per identity, not per frame).
     pub fn landmarks(&self, identity: &IdentityState, code: Tensor<1>) -> Vec<[f32; 3]> {
-        let g = self.geometry(identity);
-        let flat: Vec<f32> = self.canonical_landmarks(&g).concat();
-        let pts = Tensor::<2>::from_data(TensorData::new(flat, [LANDMARKS.len(), 3]), &self.device);
+        let pts = identity
+            .anchors
+            .clone()
+            .slice([0..LANDMARKS.len(), 0..3])
+            .to_device(&self.device);
         let posed = HostTensor::from_tensor(self.forward_points(
             pts,
             identity,
