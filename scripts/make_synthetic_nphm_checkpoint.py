@@ -5,11 +5,16 @@ without the research-only weights.
 The weights are taken from one of facetalk's fixture models (tests/fixtures/nphm), so the
 converted result can be compared with the fixture exactly. Writes into OUT_DIR:
   backward: checkpoint_epoch_6000.tar (epoch, id_decoder, ex_decoder, optimizer, latent_codes, ...),
-            configs.yaml, anchors.npy
+            configs.yaml, anchors_39.npy
   forward:  identity.tar and expression.tar (epoch, decoder_state_dict, latent_codes_state_dict,
-            optimizer states), anchors.npy
+            optimizer states), anchors_39.npy
+and the latent code tables they hold as tables.pt and tables.safetensors (for checking exported
+codes without torch).
 
     make_synthetic_nphm_checkpoint.py tests/fixtures/nphm/backward_small.safetensors OUT_DIR
+
+tests/fixtures/nphm/torch/{backward,forward} were made this way (torch 2.15; the Rust reader's
+tests read them).
 """
 import json
 import os
@@ -19,6 +24,7 @@ import numpy as np
 import torch
 import yaml
 from safetensors import safe_open
+from safetensors.torch import save_file
 
 
 def main():
@@ -30,11 +36,16 @@ def main():
     config = json.loads(meta["config"])
     ids = {k[3:]: v for k, v in tensors.items() if k.startswith("id.")}
     exs = {k[3:]: v for k, v in tensors.items() if k.startswith("ex.")}
-    np.save(os.path.join(out, "anchors.npy"), tensors["mean_anchors"].double().numpy())
+    np.save(os.path.join(out, "anchors_39.npy"), tensors["mean_anchors"].double().numpy())
     g = torch.Generator().manual_seed(0)
     id_table = 0.1 * torch.randn(5, config["id_dim"], generator=g)
     ex_table = 0.1 * torch.randn(7, config["exp_dim"], generator=g)
-    fake_optimizer = {"state": {}, "param_groups": [{"lr": 5e-4}]}
+    # An optimiser state with tensors and integers, as Adam leaves it.
+    first = next(iter(ids.values()))
+    fake_optimizer = {
+        "state": {0: {"step": torch.tensor(3.0), "exp_avg": torch.zeros_like(first), "exp_avg_sq": torch.zeros_like(first)}},
+        "param_groups": [{"lr": 5e-4, "betas": (0.9, 0.999), "params": [0]}],
+    }
     if meta["variant"] == "backward":
         torch.save(
             {
@@ -62,7 +73,9 @@ def main():
                 },
                 os.path.join(out, f"{name}.tar"),
             )
-    torch.save({"identity": id_table, "expression": ex_table}, os.path.join(out, "tables.pt"))
+    tables = {"identity": id_table, "expression": ex_table}
+    torch.save(tables, os.path.join(out, "tables.pt"))
+    save_file(tables, os.path.join(out, "tables.safetensors"), metadata={"torch": torch.__version__})
     print(f"wrote {meta['variant']} checkpoint in the original layout to {out}")
 
 

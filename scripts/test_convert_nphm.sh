@@ -13,11 +13,11 @@ for variant in backward forward; do
   "$python" scripts/make_synthetic_nphm_checkpoint.py "$fixture" "$tmp/$variant"
   if [ "$variant" = backward ]; then
     "$python" scripts/convert_nphm.py backward --checkpoint "$tmp/$variant/checkpoint_epoch_6000.tar" \
-      --config "$tmp/$variant/configs.yaml" --anchors "$tmp/$variant/anchors.npy" \
+      --config "$tmp/$variant/configs.yaml" --anchors "$tmp/$variant/anchors_39.npy" \
       --export-identity 2 --export-expression 4 --codes-dir "$tmp/$variant" -o "$tmp/$variant.safetensors"
   else
     "$python" scripts/convert_nphm.py forward --identity-checkpoint "$tmp/$variant/identity.tar" \
-      --expression-checkpoint "$tmp/$variant/expression.tar" --anchors "$tmp/$variant/anchors.npy" \
+      --expression-checkpoint "$tmp/$variant/expression.tar" --anchors "$tmp/$variant/anchors_39.npy" \
       --export-identity 2 --export-expression 4 --codes-dir "$tmp/$variant" -o "$tmp/$variant.safetensors"
   fi
   "$python" - "$fixture" "$tmp/$variant.safetensors" "$tmp/$variant" <<'PY'

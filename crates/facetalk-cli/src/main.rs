@@ -24,6 +24,8 @@ enum Command {
     Fit(commands::fit::Args),
     /// Evaluate a head model (anchors, deformation, SDF) at given points.
     Query(commands::query::Args),
+    /// Original NPHM / DPHM checkpoints (torch.save files) to our head-model safetensors.
+    ConvertNphm(commands::convert_nphm::Args),
     /// Describe a head model file: variant, dimensions, parameter counts, cost.
     Info(commands::info::Args),
     /// Train the diffusion model on expression sequences with their audio (resumable).
@@ -76,6 +78,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Query(args) => commands::query::run(args),
         Command::Fit(args) => commands::fit::run(args),
         Command::Info(args) => commands::info::run(args),
+        Command::ConvertNphm(args) => commands::convert_nphm::run(args),
         Command::Isosurface(args) => commands::isosurface::run(args),
         Command::Mesh(args) => commands::mesh::run(args),
         Command::Train(args) => commands::train::run(args),

@@ -30,6 +30,8 @@ pub enum CoreError {
     },
     #[error("{path}: invalid config: {message}")]
     Config { path: PathBuf, message: String },
+    #[error("{path}: not a readable PyTorch checkpoint: {message}")]
+    Torch { path: PathBuf, message: String },
     #[error("{path}: bad .npy file: {message}")]
     Npy { path: PathBuf, message: String },
     #[error("{path}: bad latent code: {message}")]

@@ -15,6 +15,7 @@ pub mod optim;
 pub mod params;
 pub mod rng;
 pub mod timing;
+pub mod torch;
 
 pub use codes::{CodeKind, read_code};
 pub use config::load_toml;

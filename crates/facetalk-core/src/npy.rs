@@ -61,7 +61,11 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<HostTensor, CoreError> {
         .map(|s| s.parse::<usize>())
         .collect::<Result<Vec<_>, _>>()
         .map_err(|_| bad(path, format!("bad shape ({shape_text})")))?;
-    let numel: usize = shape.iter().product();
+    // Checked: a header may claim more than fits in memory.
+    let numel = shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .ok_or_else(|| bad(path, format!("shape ({shape_text}) is too large")))?;
     let body = &bytes[start + header_len..];
     let width = match descr {
         "<f4" => 4,
@@ -73,7 +77,10 @@ pub fn parse_npy(bytes: &[u8], path: &Path) -> Result<HostTensor, CoreError> {
             ));
         }
     };
-    if body.len() < numel * width {
+    if numel
+        .checked_mul(width)
+        .is_none_or(|need| body.len() < need)
+    {
         return Err(bad(
             path,
             format!(

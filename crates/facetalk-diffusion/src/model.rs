@@ -484,6 +484,13 @@ mod tests {
         HostTensor::from_tensor(t).data
     }
 
+    /// The count docs/diffusion.md quotes for the paper's size (configs/diffusion.toml).
+    #[test]
+    fn paper_size_denoiser_has_the_documented_parameter_count() {
+        let model = DenoiserConfig::default().init(&Device::flex());
+        assert_eq!(model.num_params(), 5_695_944);
+    }
+
     #[test]
     fn masks_are_exactly_as_specified() {
         let device = Device::flex();

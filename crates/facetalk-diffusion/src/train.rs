@@ -42,6 +42,8 @@ struct Batch {
     audio: Vec<f32>,
     t: Vec<usize>,
     keep: Vec<bool>,
+    /// Eq. 8's r per clip (kept for the sampling-rate test).
+    scale: Vec<f32>,
     batch: usize,
 }
 
@@ -211,6 +213,7 @@ impl Trainer {
             .extend_from_slice(&seq.audio.data[start * a..(start + len) * a]);
         batch.t.push(t);
         batch.keep.push(keep);
+        batch.scale.push(scale);
         batch.batch += 1;
     }
 
@@ -486,4 +489,69 @@ fn read_log(path: &Path, step: usize) -> Result<Vec<String>> {
         })
         .map(|(_, l)| l.to_string())
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{DenoiserConfig, TrainConfig};
+    use facetalk_core::HostTensor;
+
+    /// The paper's training draws, counted: the audio is dropped to the null condition in 25 %
+    /// of clips (classifier-free guidance) and r ~ U(0.8, 1.2) (Eq. 8).
+    #[test]
+    fn null_audio_rate_and_augmentation_follow_the_paper() {
+        let config = DiffusionConfig {
+            model: DenoiserConfig {
+                expression_dim: 2,
+                audio_dim: 2,
+                d_model: 8,
+                n_layers: 1,
+                n_heads: 2,
+                d_ff: 8,
+                dropout: 0.0,
+                alibi_period: 1,
+            },
+            training: TrainConfig {
+                batch_size: 32,
+                clip_frames: 4,
+                ..TrainConfig::default()
+            },
+            ..DiffusionConfig::default()
+        };
+        let sequence = Sequence {
+            name: "s".into(),
+            codes: HostTensor::new(vec![10, 2], (0..20).map(|i| i as f32).collect()),
+            audio: HostTensor::new(vec![10, 2], vec![0.0; 20]),
+        };
+        let data = TrainData {
+            train: vec![sequence],
+            validation: vec![],
+            head_model: None,
+            fps: None,
+            audio_encoder: None,
+        };
+        let mut trainer = Trainer::new(config, &data, &Device::flex().autodiff()).unwrap();
+        let (mut kept, mut scales) = (0usize, Vec::new());
+        for step in 0..200 {
+            trainer.step = step;
+            let b = trainer.batch(&data.train);
+            kept += b.keep.iter().filter(|&&k| k).count();
+            scales.extend(b.scale);
+        }
+        let n = scales.len() as f64;
+        let null_rate = 1.0 - kept as f64 / n;
+        // 6,400 draws: the binomial standard deviation of the rate is 0.0054.
+        assert!(
+            (null_rate - 0.25).abs() < 0.02,
+            "null-audio rate {null_rate}"
+        );
+        assert!(scales.iter().all(|r| (0.8..=1.2).contains(r)));
+        // Uniform: each fifth of [0.8, 1.2] holds a fifth of the draws (sd 0.005).
+        for k in 0..5 {
+            let lo = 0.8 + 0.08 * k as f32;
+            let share = scales.iter().filter(|&&r| r >= lo && r < lo + 0.08).count() as f64 / n;
+            assert!((share - 0.2).abs() < 0.02, "bin {k}: {share}");
+        }
+    }
 }

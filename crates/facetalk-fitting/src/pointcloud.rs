@@ -328,7 +328,13 @@ fn parse_ply(bytes: &[u8]) -> Result<Vec<[f32; 3]>, String> {
         if is_vertex && (0..3).any(|a| !axes.contains(&Some(a))) {
             return Err("the vertex element has no x, y and z properties".into());
         }
-        let mut points = Vec::with_capacity(if is_vertex { element.count } else { 0 });
+        // A vertex takes at least 3 bytes (binary) or 6 (ASCII): the claimed count is capped
+        // by what the body can hold.
+        let mut points = Vec::with_capacity(if is_vertex {
+            element.count.min(body.len() / 3)
+        } else {
+            0
+        });
         for _ in 0..element.count {
             let mut p = [0.0f32; 3];
             for ((_, ty, list), axis) in element.properties.iter().zip(&axes) {

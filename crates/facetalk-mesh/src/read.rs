@@ -103,10 +103,18 @@ impl Mesh {
             ));
         }
         let mut at = end + 11;
-        let need = vertices * props * 4;
-        let body = bytes
-            .get(at..at + need)
+        // Checked: the header's counts are only claims until the body bears them out.
+        let body = vertices
+            .checked_mul(props * 4)
+            .and_then(|need| bytes.get(at..at.checked_add(need)?))
             .ok_or_else(|| bad(path, "truncated vertex data"))?;
+        let need = body.len();
+        if faces
+            .checked_mul(13)
+            .is_none_or(|f| bytes.len() - at - need < f)
+        {
+            return Err(bad(path, "truncated face data"));
+        }
         let f = |i: usize| f32::from_le_bytes(body[4 * i..4 * i + 4].try_into().expect("4 bytes"));
         let mut mesh = Mesh::default();
         for v in 0..vertices {

@@ -58,3 +58,47 @@ impl FacialSmoothing {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Eq. 13-14 by brute force: the min and max of the raw weight over every grid point,
+    /// against the analytic nearest point / farthest corner, for centres inside, on the edge
+    /// of and outside the box.
+    #[test]
+    fn normalisation_equals_a_brute_force_min_max_over_the_grid() {
+        let grid = Grid {
+            min: [-0.5, -0.4, -0.9],
+            max: [0.6, 0.8, 0.3],
+            resolution: 11,
+        };
+        let mut points = Vec::new();
+        for i in 0..11 {
+            for j in 0..11 {
+                for k in 0..11 {
+                    points.push(grid.point(i, j, k));
+                }
+            }
+        }
+        for (center, sigma) in [
+            ([0.0, -0.1, 0.2], [0.2, 0.15, 0.3]),
+            ([0.6, 0.8, 0.3], [0.5, 0.1, 0.1]),
+            ([0.03, -0.37, 0.11], [0.05, 0.4, 0.2]),
+            ([1.5, 0.0, -2.0], [0.3, 0.3, 0.3]),
+        ] {
+            let s = FacialSmoothing { center, sigma };
+            let raw: Vec<f64> = points.iter().map(|&p| s.raw(p)).collect();
+            let lo = raw.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = raw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let w = s.weights(&grid, &points);
+            for (r, w) in raw.iter().zip(&w) {
+                let want = ((r - lo) / (hi - lo)) as f32;
+                assert!((w - want).abs() < 1e-6, "centre {center:?}: {w} vs {want}");
+            }
+            let max = w.iter().copied().fold(0.0f32, f32::max);
+            let min = w.iter().copied().fold(1.0f32, f32::min);
+            assert_eq!((min, max), (0.0, 1.0), "centre {center:?}");
+        }
+    }
+}

@@ -12,6 +12,7 @@
 //! Fitting and meshing use the [`HeadModel`] trait and do not need to know which it is.
 
 pub mod anchors;
+pub mod convert;
 pub mod deep_sdf;
 pub mod deformation;
 pub mod ensemble;

@@ -447,9 +447,15 @@ fn build(params: &mut ParamSource, a: &Architecture, options: EvalOptions) -> Np
     }
 }
 
-/// Loads a converted head model (`scripts/convert_nphm.py`, or the fixtures' layout).
+/// Loads a head model: our layout (`facetalk convert-nphm`, the fixtures), or an original
+/// backward checkpoint with its `configs.yaml` and anchors beside it ([`crate::convert`]).
 pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<NphmModel> {
-    let file = TensorFile::open(path.as_ref())?;
+    let path = path.as_ref();
+    let file = if facetalk_core::torch::is_torch_file(path) {
+        crate::convert::open_checkpoint(path)?
+    } else {
+        TensorFile::open(path)?
+    };
     from_tensor_file(&file, device)
 }
 

@@ -9,13 +9,25 @@ use facetalk_nphm::{HeadModel, Variant};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// A head model (`.safetensors`), or an `animate` run's `report.json`.
+    /// A head model (`.safetensors`, or an original backward checkpoint with its anchors beside
+    /// it), any PyTorch checkpoint (lists its entries), or an `animate` run's `report.json`.
     pub model: PathBuf,
 }
 
 pub fn run(args: Args) -> Result<()> {
     if args.model.extension().is_some_and(|e| e == "json") {
         return print_report(&args.model);
+    }
+    if facetalk_core::torch::is_torch_file(&args.model) {
+        println!("{}: PyTorch checkpoint", args.model.display());
+        for (key, what) in facetalk_core::torch::top_level_entries(&args.model)? {
+            println!("  {key:<30} {what}");
+        }
+        // A forward NPHM half, or a checkpoint without its anchors: the listing is the answer.
+        if let Err(e) = facetalk_nphm::load(&args.model, &Device::flex()) {
+            println!("  not readable as a head model here: {e}");
+            return Ok(());
+        }
     }
     let model = super::load_head_model(&args.model, &Device::flex())?;
     let i = model.info();

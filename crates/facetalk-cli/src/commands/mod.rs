@@ -9,6 +9,7 @@ use facetalk_nphm::{HeadModel, NphmModel};
 
 pub mod animate;
 pub mod audio;
+pub mod convert_nphm;
 pub mod evaluate;
 pub mod features;
 pub mod fingerprint;
