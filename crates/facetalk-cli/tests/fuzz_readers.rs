@@ -37,7 +37,11 @@ fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
     let mut b = seed.to_vec();
     for e in edits {
         let at = |i: usize, len: usize| {
-            let window = if i.is_multiple_of(4) { len } else { len.min(256) };
+            let window = if i.is_multiple_of(4) {
+                len
+            } else {
+                len.min(256)
+            };
             i % window.max(1)
         };
         match e {

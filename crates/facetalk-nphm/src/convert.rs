@@ -118,14 +118,7 @@ pub fn backward(checkpoint: &Path, config: Option<&Path>, anchors: &Path) -> Res
         .collect();
     let exs = read_state_dict(checkpoint, Some("ex_decoder"))?;
     let mut codes = read_state_dict(checkpoint, Some("latent_codes")).unwrap_or_default();
-    let file = assemble(
-        checkpoint,
-        "backward",
-        ids,
-        exs,
-        read_anchors(anchors)?,
-        settings,
-    )?;
+    let file = assemble(checkpoint, "backward", ids, exs, anchors, settings)?;
     Ok(Converted {
         file,
         identity_codes: codes.remove("codebook.geo.embedding.weight"),
@@ -146,14 +139,7 @@ pub fn forward(identity: &Path, expression: &Path, anchors: &Path) -> Result<Con
         n_hyper: Some(0),
         ..Settings::default()
     };
-    let file = assemble(
-        identity,
-        "forward",
-        ids,
-        exs,
-        read_anchors(anchors)?,
-        settings,
-    )?;
+    let file = assemble(identity, "forward", ids, exs, anchors, settings)?;
     Ok(Converted {
         file,
         identity_codes: table(identity),
@@ -166,9 +152,10 @@ fn assemble(
     variant: &str,
     ids: BTreeMap<String, HostTensor>,
     exs: BTreeMap<String, HostTensor>,
-    anchors: HostTensor,
+    anchors: &Path,
     settings: Settings,
 ) -> Result<TensorFile> {
+    let anchors = read_anchors(anchors)?;
     let mut config = serde_json::Map::new();
     config.insert("variant".into(), variant.into());
     if let Some(k) = settings.nneigh {
