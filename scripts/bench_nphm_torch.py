@@ -6,6 +6,10 @@ model gathers the 8 nearest anchors + the extra member per point. Random weights
 anchors, points uniform in the mesh-extraction box; fp32; `--threads` threads.
 
     scripts/bench_nphm_torch.py --points 25000 --repeats 3 --threads 2
+
+`--fit-window 10 --fit-points 5000` also times one fitting iteration the way the fitting stage
+runs it (Eq. 16 on a window of expression codes: posed SDF of the backward model at every
+frame's points with autograd to the codes, L1 SDF + Huber temporal + L2 terms, one Adam step).
 """
 import argparse
 import statistics
@@ -58,6 +62,8 @@ def main():
     p.add_argument("--points", type=int, default=25000)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--fit-window", type=int, default=0, help="frames per fitting window (0: skip)")
+    p.add_argument("--fit-points", type=int, default=5000, help="points per frame")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -86,37 +92,44 @@ def main():
         return (w * f.T).sum(1)
 
     # Deformation nets: forward (legacy skip, 3 out) and backward (append skip, 5 out).
-    def deformation(layers):
-        cond = torch.randn(232)
-        return mlp(layers, torch.cat([x, cond.expand(n_pts, 232)], 1), skip=3)
+    def deformation(layers, points=x, cond=None):
+        if cond is None:
+            cond = torch.randn(232).expand(points.shape[0], 232)
+        return mlp(layers, torch.cat([points, cond], 1), skip=3)
 
     fwd_def = rand_layers(shapes(235, 512, 7, 3, True, 3))
     bwd_def = rand_layers(shapes(235, 512, 7, 3, False, 5))
     knn_layers = rand_layers(shapes(101, 200, 5, None, False, 1), slots=24)
     node_type = torch.tensor([slot_of(m) for m in range(40)])
 
-    def backward_full():
-        out = deformation(bwd_def)
-        q = torch.cat([x + out[:, :3], out[:, 3:]], 1)  # [P, 5]
+    def backward_sdf(points, cond=None):
+        n = points.shape[0]
+        out = deformation(bwd_def, points, cond)
+        q = torch.cat([points + out[:, :3], out[:, 3:]], 1)  # [P, 5]
         d_all = torch.cdist(q[:, :3], anchors)
         d8, idx = d_all.topk(8, largest=False)
-        nodes = torch.cat([idx, torch.full((n_pts, 1), 39)], 1)  # [P, 9]
+        nodes = torch.cat([idx, torch.full((n, 1), 39)], 1)  # [P, 9]
         pos = torch.cat([torch.cat([anchors, torch.zeros(39, 2)], 1), torch.zeros(1, 5)])
         delta = q.unsqueeze(1) - pos[nodes]
         odd = (nodes % 2 == 1) & (nodes < 32)
-        delta[..., 0] = torch.where(odd, -delta[..., 0], delta[..., 0])
-        inp = torch.cat([z_glob.expand(n_pts, 9, 64), z_loc[nodes], delta], -1)
-        f = torch.zeros(n_pts, 9)
+        flip = torch.ones_like(delta)
+        flip[..., 0] = torch.where(odd, -1.0, 1.0)
+        delta = delta * flip
+        inp = torch.cat([z_glob.expand(n, 9, 64), z_loc[nodes], delta], -1)
+        f = torch.zeros(n, 9)
         types = node_type[nodes]
         for t in range(24):
             sel = types == t
             if sel.any():
-                f[sel] = mlp([(w[t], b[t]) for w, b in knn_layers], inp[sel])[:, 0]
-        dist = torch.cat([d8, torch.full((n_pts, 1), 0.75)], 1)
+                f = f.index_put((sel,), mlp([(w[t], b[t]) for w, b in knn_layers], inp[sel])[:, 0])
+        dist = torch.cat([d8, torch.full((n, 1), 0.75)], 1)
         sigma = d8.max(1, keepdim=True).values / 4.0
         w = torch.exp(-((dist / sigma) ** 2) / 2)
         w = w / (w.sum(1, keepdim=True) + 1e-8)
         return (w * f).sum(1)
+
+    def backward_full():
+        return backward_sdf(x)
 
     for name, fn, mflop in [
         ("forward identity, every member", forward_identity, 9.62),
@@ -132,6 +145,35 @@ def main():
                 times.append(time.perf_counter() - s)
         t = statistics.median(times)
         print(f"pytorch {name:<40} {t / n_pts * 1e6:8.2f} us/point  {mflop * n_pts / t / 1e3:6.1f} GFLOP/s")
+
+    if a.fit_window > 0:
+        window, per_frame = a.fit_window, a.fit_points
+        fit_x = lo + (hi - lo) * torch.rand(window * per_frame, 3)
+        frame = torch.arange(window).repeat_interleave(per_frame)
+        codes = (0.02 * torch.randn(window, 232)).requires_grad_()
+        opt = torch.optim.Adam([codes], lr=1e-3)
+
+        def fit_iteration():
+            sdf = backward_sdf(fit_x, codes[frame])
+            loss = (
+                10.0 * sdf.abs().mean()
+                + 0.1 * F.huber_loss(codes[1:], codes[:-1], delta=1.0)
+                + 0.0025 * codes.pow(2).sum(-1).mean()
+            )
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        fit_iteration()
+        times = []
+        for _ in range(a.repeats):
+            s = time.perf_counter()
+            fit_iteration()
+            times.append(time.perf_counter() - s)
+        print(
+            f"pytorch fitting iteration, window of {window} frames x {per_frame} points: "
+            f"{statistics.median(times):.2f} s per iteration"
+        )
 
 
 if __name__ == "__main__":

@@ -9,14 +9,21 @@
 use burn::prelude::*;
 use rayon::prelude::*;
 
+/// Whether `x` may be computed on the host instead of through Burn ops: no gradient is being
+/// recorded for it and it lives on the CPU (flex), so a host pass is as good and does not cost
+/// a device transfer.
+pub fn host_evaluable<const D: usize>(x: &Tensor<D>) -> bool {
+    !x.is_tracked() && x.device().inner() == Device::flex()
+}
+
 /// `scalar` applied to every element of `x` in one parallel host pass where that is valid
-/// (untracked CPU tensor), `fallback(x)` elsewhere. Both must compute the same function.
+/// ([`host_evaluable`]), `fallback(x)` elsewhere. Both must compute the same function.
 pub fn map_fused<const D: usize>(
     x: Tensor<D>,
     scalar: impl Fn(f32) -> f32 + Sync,
     fallback: impl FnOnce(Tensor<D>) -> Tensor<D>,
 ) -> Tensor<D> {
-    if x.is_tracked() || x.device().inner() != Device::flex() {
+    if !host_evaluable(&x) {
         return fallback(x);
     }
     let device = x.device();

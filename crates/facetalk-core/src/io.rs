@@ -155,7 +155,9 @@ pub fn atomic_write(
         let mut w = BufWriter::new(File::create(&tmp)?);
         write(&mut w)?;
         let file = w.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
+        // The data (and the size needed to read it back) reach the disk before the rename makes
+        // the file visible; a power cut cannot leave a complete-looking name with torn content.
+        file.sync_data()?;
         std::fs::rename(&tmp, path)
     })();
     result.map_err(|e| {

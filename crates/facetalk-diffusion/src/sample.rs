@@ -258,15 +258,34 @@ impl<'a> GuidedDenoiser<'a> {
     }
 }
 
+/// The clean-data prediction the samplers step with: the guided network ([`GuidedDenoiser`]),
+/// or, in tests, a distribution whose prediction is known in closed form.
+pub trait Predictor {
+    /// Values of the state (samples x frames x expression dimensions).
+    fn state_len(&self) -> usize;
+    /// x0_hat of the state `x` at timestep `t`.
+    fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>>;
+}
+
+impl Predictor for GuidedDenoiser<'_> {
+    fn state_len(&self) -> usize {
+        self.samples * self.frames * self.dim
+    }
+
+    fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>> {
+        GuidedDenoiser::x0(self, x, t)
+    }
+}
+
 /// Runs the configured sampler from seeded noise; returns x0 [K, N, d] in the model's
 /// (normalised) space. `progress(done, total)` after every network call.
 pub fn run_sampler(
-    denoiser: &GuidedDenoiser<'_>,
+    denoiser: &impl Predictor,
     schedule: &CosineSchedule,
     config: &SampleConfig,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Vec<f32>> {
-    let len = denoiser.samples * denoiser.frames * denoiser.dim;
+    let len = denoiser.state_len();
     let mut rng = SeededRng::new(config.seed);
     let mut x = rng.normal_vec(len, 1.0);
     match config.sampler {
@@ -352,7 +371,7 @@ pub fn run_sampler(
 /// The loop of the few-step samplers: over `schedule.strided(steps)`, predict x0 at t, then
 /// `update(x, x0, abar_t, abar_next)`; the last pair steps to the clean data, i.e. x0 itself.
 fn strided(
-    denoiser: &GuidedDenoiser<'_>,
+    denoiser: &impl Predictor,
     schedule: &CosineSchedule,
     steps: usize,
     mut x: Vec<f32>,
@@ -403,5 +422,104 @@ mod tests {
         let last = blend_weights(ws[2], 500, 48);
         assert_eq!(last[239], 1.0);
         assert!(last[0] < 0.05);
+    }
+
+    /// Data x0 ~ N(mu, s^2) in every value: x0_hat (the posterior mean) is affine in x_t, and
+    /// the probability-flow ODE keeps each value's standard score, so the deterministic
+    /// samplers' exact answer is known in closed form.
+    struct Gaussian {
+        mu: f64,
+        s: f64,
+        schedule: CosineSchedule,
+        len: usize,
+    }
+
+    impl Gaussian {
+        fn mean(&self, x: f64, t: i64) -> f64 {
+            let (a, v) = (self.schedule.alpha_bar(t), self.s * self.s);
+            (v * a.sqrt() * x + (1.0 - a) * self.mu) / (a * v + 1.0 - a)
+        }
+
+        /// What an exact ODE solver returns from `noise` at T-1: the ODE's state at the last
+        /// timestep a `steps`-step sampler evaluates, then x0_hat there.
+        fn exact(&self, noise: f64, steps: usize) -> f64 {
+            let v = self.s * self.s;
+            let spread = |a: f64| (a * v + 1.0 - a).sqrt();
+            let t_max = self.schedule.timesteps() as i64 - 1;
+            let a = self.schedule.alpha_bar(t_max);
+            let z = (noise - self.mu * a.sqrt()) / spread(a);
+            let t_last = self.schedule.strided(steps).last().expect("a step").0;
+            let a = self.schedule.alpha_bar(t_last);
+            self.mean(self.mu * a.sqrt() + spread(a) * z, t_last)
+        }
+    }
+
+    impl Predictor for Gaussian {
+        fn state_len(&self) -> usize {
+            self.len
+        }
+
+        fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>> {
+            Ok(x.iter()
+                .map(|&v| self.mean(v as f64, t as i64) as f32)
+                .collect())
+        }
+    }
+
+    #[test]
+    fn dpm_solver_starts_as_ddim_and_converges_faster_to_the_exact_ode_solution() {
+        let schedule = CosineSchedule::new(&crate::config::ScheduleConfig::default());
+        let data = Gaussian {
+            mu: 0.5,
+            s: 0.3,
+            schedule: schedule.clone(),
+            len: 64,
+        };
+        let seed = 7;
+        let noise = SeededRng::new(seed).normal_vec(data.len, 1.0);
+        let sample = |sampler, steps| {
+            let config = SampleConfig {
+                sampler,
+                steps,
+                eta: 0.0,
+                seed,
+                ..SampleConfig::default()
+            };
+            run_sampler(&data, &schedule, &config, &mut |_, _| {}).unwrap()
+        };
+        let error = |sampler, steps| {
+            sample(sampler, steps)
+                .iter()
+                .zip(&noise)
+                .map(|(&x, &n)| (x as f64 - data.exact(n as f64, steps)).abs())
+                .fold(0.0f64, f64::max)
+        };
+
+        // Two network calls, one update: DPM-Solver++'s first step is DDIM's with eta 0.
+        let (ddim, dpm) = (sample(SamplerKind::Ddim, 2), sample(SamplerKind::Dpm, 2));
+        let first = ddim.iter().zip(&dpm).map(|(a, b)| (a - b).abs());
+        assert!(first.fold(0.0f32, f32::max) < 1e-6);
+
+        // Doubling the steps halves DDIM's error (first order); DPM-Solver++(2M)'s falls by
+        // 2.5-3 (second order but for its first, first-order step from T-1) and stays 4-12x
+        // below DDIM's (measured 2.6e-2 / 6.7e-3 at 50 steps ... 4.1e-3 / 3.4e-4 at 400).
+        let steps = [50, 100, 200, 400];
+        let ddim: Vec<f64> = steps.iter().map(|&n| error(SamplerKind::Ddim, n)).collect();
+        let dpm: Vec<f64> = steps.iter().map(|&n| error(SamplerKind::Dpm, n)).collect();
+        let show = |e: &[f64]| e.iter().map(|v| format!("{v:.1e}")).collect::<Vec<_>>();
+        println!(
+            "steps {steps:?}: DDIM errors {:?}, DPM-Solver++ errors {:?}",
+            show(&ddim),
+            show(&dpm)
+        );
+        for i in 0..steps.len() - 1 {
+            let (rd, rp) = (ddim[i] / ddim[i + 1], dpm[i] / dpm[i + 1]);
+            assert!((1.6..2.2).contains(&rd), "DDIM error ratio {rd}");
+            assert!(rp > 2.3, "DPM-Solver++ error ratio {rp}");
+        }
+        for (d, p) in ddim.iter().zip(&dpm) {
+            assert!(p * 3.5 < *d, "DPM-Solver++ {p} vs DDIM {d}");
+        }
+        assert!(dpm[3] < 5e-4, "{}", dpm[3]);
     }
 }

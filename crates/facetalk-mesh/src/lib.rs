@@ -23,6 +23,8 @@ pub use grid::Grid;
 pub use head::{HeadMeshConfig, HeadMesher};
 pub use mesh::Mesh;
 pub use sampling::{NarrowBand, evaluate_dense, evaluate_narrow_band};
-pub use sequence::{SequenceFiles, SequenceFormat, SequenceWriter, clear_sequence, sequence_files};
+pub use sequence::{
+    SequenceFiles, SequenceFormat, SequenceWriter, clear_sequence, sequence_files, write_frame_file,
+};
 pub use smoothing::FacialSmoothing;
 pub use tracking::{crossing_cells, evaluate_tracked};

@@ -97,8 +97,55 @@ impl Mesh {
             .collect();
     }
 
-    /// Wavefront OBJ (`v`, `vn`, `f v//vn`), written atomically.
+    /// Wavefront OBJ (`v`, `vn`, `f v//vn`, coordinates with 6 decimals), written atomically.
+    /// The text is formatted in parallel blocks (formatting, not the disk, is what costs: ~4 MB
+    /// per frame at 128^3).
     pub fn write_obj(&self, path: impl AsRef<Path>) -> Result<(), MeshError> {
+        use rayon::prelude::*;
+        const LINES_PER_BLOCK: usize = 4096;
+        let vectors = |tag: &'static [u8], rows: &[[f32; 3]]| -> Vec<Vec<u8>> {
+            rows.par_chunks(LINES_PER_BLOCK)
+                .map(|block| {
+                    let mut out = Vec::with_capacity(block.len() * 36);
+                    for p in block {
+                        out.extend_from_slice(tag);
+                        for &c in p {
+                            out.push(b' ');
+                            push_fixed6(&mut out, c);
+                        }
+                        out.push(b'\n');
+                    }
+                    out
+                })
+                .collect()
+        };
+        let with_normals = self.normals.len() == self.positions.len();
+        let faces: Vec<Vec<u8>> = self
+            .faces
+            .par_chunks(LINES_PER_BLOCK)
+            .map(|block| {
+                let mut out = Vec::with_capacity(block.len() * 40);
+                for f in block {
+                    out.push(b'f');
+                    for i in f {
+                        let i = i + 1; // OBJ indices are 1-based
+                        out.push(b' ');
+                        push_decimal(&mut out, i);
+                        if with_normals {
+                            out.extend_from_slice(b"//");
+                            push_decimal(&mut out, i);
+                        }
+                    }
+                    out.push(b'\n');
+                }
+                out
+            })
+            .collect();
+        let blocks = [
+            vectors(b"v", &self.positions),
+            vectors(b"vn", &self.normals),
+            faces,
+        ];
         atomic_write(path, |w| {
             writeln!(
                 w,
@@ -106,20 +153,8 @@ impl Mesh {
                 self.positions.len(),
                 self.faces.len()
             )?;
-            for p in &self.positions {
-                writeln!(w, "v {:.6} {:.6} {:.6}", p[0], p[1], p[2])?;
-            }
-            for n in &self.normals {
-                writeln!(w, "vn {:.6} {:.6} {:.6}", n[0], n[1], n[2])?;
-            }
-            let with_normals = self.normals.len() == self.positions.len();
-            for f in &self.faces {
-                let [a, b, c] = f.map(|i| i + 1); // OBJ indices are 1-based
-                if with_normals {
-                    writeln!(w, "f {a}//{a} {b}//{b} {c}//{c}")?;
-                } else {
-                    writeln!(w, "f {a} {b} {c}")?;
-                }
+            for block in blocks.iter().flatten() {
+                w.write_all(block)?;
             }
             Ok(())
         })?;
@@ -166,5 +201,100 @@ impl Mesh {
             Ok(())
         })?;
         Ok(())
+    }
+}
+
+/// Appends `x` as `format!("{x:.6}")` does, without the formatting machinery. An f32 has a
+/// 24-bit mantissa and 10^6 = 2^6 * 15625 a 14-bit odd part, so x * 10^6 is exact in f64 and
+/// rounding it half to even is exactly the decimal rounding `{:.6}` performs.
+fn push_fixed6(out: &mut Vec<u8>, x: f32) {
+    let scaled = (f64::from(x).abs() * 1e6).round_ties_even();
+    if !scaled.is_finite() || scaled >= 1e18 {
+        out.extend_from_slice(format!("{x:.6}").as_bytes());
+        return;
+    }
+    if x.is_sign_negative() {
+        out.push(b'-');
+    }
+    let scaled = scaled as u64;
+    push_decimal(out, scaled / 1_000_000);
+    out.push(b'.');
+    let frac = scaled % 1_000_000;
+    let mut digits = [b'0'; 6];
+    let mut rest = frac;
+    for d in digits.iter_mut().rev() {
+        *d = b'0' + (rest % 10) as u8;
+        rest /= 10;
+    }
+    out.extend_from_slice(&digits);
+}
+
+/// Appends the decimal digits of `n`.
+fn push_decimal(out: &mut Vec<u8>, n: impl Into<u64>) {
+    let mut n: u64 = n.into();
+    let mut digits = [0u8; 20];
+    let mut at = digits.len();
+    loop {
+        at -= 1;
+        digits[at] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&digits[at..]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_six_decimals_match_the_standard_formatting() {
+        let mut values: Vec<f32> = vec![
+            0.0,
+            -0.0,
+            1.0 / 128.0, // exactly 7812.5e-6: a tie, rounded to even
+            3.0 / 128.0,
+            -1.0 / 128.0,
+            5e-7,
+            -4e-7,
+            0.9999995,
+            999_999.94,
+            1e12,
+            -3.4e38,
+            f32::MIN_POSITIVE,
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ];
+        // Every float pattern from a simple generator, over the whole range and near the head.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        for i in 0..400_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let v = if i % 2 == 0 {
+                f32::from_bits(state as u32)
+            } else {
+                (state as u32 as f32 / u32::MAX as f32 - 0.5) * 1.2
+            };
+            values.push(v);
+        }
+        for v in values {
+            let mut out = Vec::new();
+            push_fixed6(&mut out, v);
+            assert_eq!(
+                String::from_utf8(out).unwrap(),
+                format!("{v:.6}"),
+                "{v:e} ({:#x})",
+                v.to_bits()
+            );
+        }
+        for n in [0u64, 1, 9, 10, 4_294_967_296, u64::MAX] {
+            let mut out = Vec::new();
+            push_decimal(&mut out, n);
+            assert_eq!(String::from_utf8(out).unwrap(), n.to_string());
+        }
     }
 }

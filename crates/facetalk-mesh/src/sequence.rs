@@ -57,6 +57,24 @@ pub fn frame_path(dir: &Path, f: usize, format: SequenceFormat) -> PathBuf {
     dir.join(format!("frame_{f:05}.{}", format.name()))
 }
 
+/// Writes frame `f` of a per-frame format (OBJ or PLY) into `dir`, atomically.
+pub fn write_frame_file(
+    dir: &Path,
+    f: usize,
+    format: SequenceFormat,
+    mesh: &Mesh,
+) -> Result<(), MeshError> {
+    let path = frame_path(dir, f, format);
+    match format {
+        SequenceFormat::Obj => mesh.write_obj(path),
+        SequenceFormat::Ply => mesh.write_ply(path),
+        SequenceFormat::Pc2 => Err(MeshError::Read {
+            path,
+            message: "a point cache is not written frame by frame".into(),
+        }),
+    }
+}
+
 /// Writes the frames of one sequence into a folder.
 pub struct SequenceWriter {
     dir: PathBuf,
@@ -116,10 +134,23 @@ impl SequenceWriter {
     /// Writes frame `f` (frames of a point cache come in order).
     pub fn write(&mut self, f: usize, mesh: &Mesh) -> Result<(), MeshError> {
         match self.format {
-            SequenceFormat::Obj => mesh.write_obj(frame_path(&self.dir, f, self.format)),
-            SequenceFormat::Ply => mesh.write_ply(frame_path(&self.dir, f, self.format)),
             SequenceFormat::Pc2 => self.append(f, mesh),
+            per_frame => write_frame_file(&self.dir, f, per_frame, mesh),
         }
+    }
+
+    /// Whether frames go to files of their own, which several threads may write at once
+    /// ([`write_frame_file`]); a point cache is one file written in order.
+    pub fn per_frame_files(&self) -> bool {
+        self.format != SequenceFormat::Pc2
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn format(&self) -> SequenceFormat {
+        self.format
     }
 
     fn append(&mut self, f: usize, mesh: &Mesh) -> Result<(), MeshError> {

@@ -294,3 +294,85 @@ fn the_mouth_opening_measured_on_meshes_follows_the_landmark_gap() {
         assert!((measured - exact).abs() < 1.0, "{measured} vs {exact}");
     }
 }
+
+/// Untracked CPU inputs run point by point on the host (each point's Newton and fixed-point
+/// iterations stopping once converged); inputs recorded for autodiff run the batched tensor
+/// formulas. Both must give the same head.
+#[test]
+fn per_point_evaluation_equals_the_batched_formulas() {
+    let dev = Device::flex().autodiff();
+    let head = ParametricHead::new(&dev);
+    let id = identity(
+        &head,
+        &[0.3, -0.5, 0.2, 0.4, -0.3, 0.6, -0.2, 0.5, -0.4, 0.3],
+        &dev,
+    );
+    // Vertices of the canonical surface (where the twists and displacements act) and points
+    // off it, inside and outside.
+    let mesh = canonical_mesh(&head, &id, 48);
+    let mut points: Vec<[f32; 3]> = mesh.positions.iter().step_by(2).copied().collect();
+    let off: Vec<[f32; 3]> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let s = 0.01 * ((i % 7) as f32 - 3.0);
+            [p[0] + s, p[1] - 0.5 * s, p[2] + s]
+        })
+        .collect();
+    points.extend(off);
+    let batched = |p: &[[f32; 3]]| tensor2(p, &dev).require_grad();
+    let per_point = |p: &[[f32; 3]]| tensor2(p, &dev);
+    let worst = |a: Vec<f32>, b: Vec<f32>| {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+
+    let canonical = worst(
+        host(head.canonical_sdf(batched(&points), &id).unwrap()),
+        host(head.canonical_sdf(per_point(&points), &id).unwrap()),
+    );
+    println!("canonical SDF: max difference {canonical:.2e}");
+    assert!(canonical < 1e-6, "{canonical}");
+
+    for values in [
+        vec![(JAW_OPEN, 0.8), (2, 0.5), (BLINK_LEFT, 0.7), (7, 0.6)],
+        vec![(1, 1.0), (3, 0.8), (4, 0.6), (BLINK_RIGHT, 1.2), (7, -0.8)],
+    ] {
+        let c = code(&values, &dev);
+        let ex = head.expression(&id, c.clone()).unwrap();
+        let posed = worst(
+            host(head.posed_sdf(batched(&points), &id, &ex).unwrap()),
+            host(head.posed_sdf(per_point(&points), &id, &ex).unwrap()),
+        );
+        let moved = worst(
+            host(head.deform(batched(&points), &ex).unwrap().offsets),
+            host(head.deform(per_point(&points), &ex).unwrap().offsets),
+        );
+        let frame = Tensor::<1, Int>::zeros([points.len()], &dev);
+        let codes = c.reshape([1, EXPRESSION_PARAMETERS.len()]);
+        let pulled = worst(
+            host(
+                head.canonical_points_frames(batched(&points), frame.clone(), &id, codes.clone())
+                    .unwrap()
+                    .unwrap(),
+            ),
+            host(
+                head.canonical_points_frames(per_point(&points), frame, &id, codes)
+                    .unwrap()
+                    .unwrap(),
+            ),
+        );
+        println!(
+            "{values:?}: max difference posed SDF {posed:.2e}, forward motion {moved:.2e}, \
+             backward map {pulled:.2e}"
+        );
+        assert!(posed < 1e-6, "{posed}");
+        assert!(pulled < 1e-6, "{pulled}");
+        // A point stops iterating at a Newton residual of 2.5e-7 rad (25 nm at the lips); the
+        // batch runs all 20 iterations. 2e-6 units is half a micrometre.
+        assert!(moved < 2e-6, "{moved}");
+    }
+}

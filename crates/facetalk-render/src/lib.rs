@@ -12,7 +12,9 @@ pub mod encode;
 pub mod preview;
 
 pub use encode::{ffmpeg_available, write_gif, write_mp4};
-pub use preview::{PreviewOptions, check_preview_path, preview};
+pub use preview::{
+    KeptMeshes, MeshSource, PreviewOptions, check_preview_path, png_frames, preview,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {

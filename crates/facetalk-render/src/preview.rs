@@ -1,6 +1,8 @@
-//! A preview of a mesh sequence on disk, by the output's extension: `.png` (one frame or a
-//! contact sheet), `.gif`, `.mp4` (with the speech).
+//! A preview of a mesh sequence, by the output's extension: `.png` (one frame or a contact
+//! sheet), `.gif`, `.mp4` (with the speech). The meshes come from files on disk or, in a run
+//! that has just made them, from memory ([`KeptMeshes`]).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use facetalk_mesh::{Mesh, SequenceFiles};
@@ -39,6 +41,78 @@ impl Default for PreviewOptions {
             fps: 24.0,
             audio: None,
         }
+    }
+}
+
+/// Where a preview's meshes come from.
+pub trait MeshSource: Sync {
+    fn frames(&self) -> Result<usize, RenderError>;
+    fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, RenderError>;
+}
+
+impl MeshSource for SequenceFiles {
+    fn frames(&self) -> Result<usize, RenderError> {
+        Ok(self.len()?)
+    }
+
+    fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, RenderError> {
+        Ok(SequenceFiles::read(self, picked)?)
+    }
+}
+
+/// Meshes a run kept in memory for its preview, the others read from the run's files (a resumed
+/// run meshes only some frames).
+pub struct KeptMeshes<'a> {
+    pub kept: BTreeMap<usize, Mesh>,
+    pub files: &'a SequenceFiles,
+}
+
+impl MeshSource for KeptMeshes<'_> {
+    fn frames(&self) -> Result<usize, RenderError> {
+        Ok(self.files.len()?)
+    }
+
+    fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, RenderError> {
+        let missing: Vec<usize> = picked
+            .iter()
+            .copied()
+            .filter(|k| !self.kept.contains_key(k))
+            .collect();
+        let read: BTreeMap<usize, Mesh> = missing
+            .iter()
+            .copied()
+            .zip(self.files.read(&missing)?)
+            .collect();
+        picked
+            .iter()
+            .map(|k| {
+                self.kept
+                    .get(k)
+                    .or_else(|| read.get(k))
+                    .cloned()
+                    .ok_or_else(|| RenderError::Empty(format!("frame {k} was not read")))
+            })
+            .collect()
+    }
+}
+
+/// The frames a `.png` preview draws out of `frames` (`None` for `.gif` / `.mp4`, which draw
+/// them all): a run meshing the frames keeps these in memory.
+pub fn png_frames(output: &Path, frames: usize, o: &PreviewOptions) -> Option<Vec<usize>> {
+    let png = output
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    png.then(|| picked_frames(frames, o))
+}
+
+fn picked_frames(frames: usize, o: &PreviewOptions) -> Vec<usize> {
+    if !o.at.is_empty() {
+        o.at.clone()
+    } else if o.frames <= 1 {
+        vec![frames / 2]
+    } else {
+        evenly_spaced(frames, o.frames)
     }
 }
 
@@ -86,10 +160,10 @@ pub fn check_preview_path(output: &Path) -> Result<(), RenderError> {
     }
 }
 
-/// Writes the preview of the meshes `files` to `output` (`.png`, `.gif` or `.mp4`); returns the
-/// number of frames drawn.
+/// Writes the preview of the meshes of `files` to `output` (`.png`, `.gif` or `.mp4`); returns
+/// the number of frames drawn.
 pub fn preview(
-    files: &SequenceFiles,
+    files: &impl MeshSource,
     output: &Path,
     o: &PreviewOptions,
 ) -> Result<usize, RenderError> {
@@ -99,7 +173,7 @@ pub fn preview(
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
-    let frames = files.len()?;
+    let frames = files.frames()?;
     if frames == 0 {
         return Err(RenderError::Empty("no meshes".into()));
     }
@@ -120,18 +194,12 @@ pub fn preview(
         }
         return Ok(images.len());
     }
-    let picked: Vec<usize> = if !o.at.is_empty() {
-        if let Some(k) = o.at.iter().find(|&&k| k >= frames) {
-            return Err(RenderError::Empty(format!(
-                "frame {k}: the sequence has {frames} frames"
-            )));
-        }
-        o.at.clone()
-    } else if o.frames <= 1 {
-        vec![frames / 2]
-    } else {
-        evenly_spaced(frames, o.frames)
-    };
+    if let Some(k) = o.at.iter().find(|&&k| k >= frames) {
+        return Err(RenderError::Empty(format!(
+            "frame {k}: the sequence has {frames} frames"
+        )));
+    }
+    let picked = picked_frames(frames, o);
     let meshes = files.read(&picked)?;
     let camera = Camera::framing(o.view, o.width, o.height, &framed_part(&meshes, o.face))?;
     let image = if meshes.len() == 1 {

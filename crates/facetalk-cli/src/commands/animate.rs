@@ -139,9 +139,35 @@ pub fn run(args: Args) -> Result<()> {
             write_codes(path, c, &diffusion, &model_path, &args.audio, &args.sampler)?;
         }
     }
+    let preview_options = match &args.preview {
+        Some(_) => Some(facetalk_render::PreviewOptions {
+            frames: 12,
+            audio: Some(args.audio.clone()),
+            fps: diffusion.fps,
+            ..args.preview_look.options()?
+        }),
+        None => None,
+    };
+    let preview_path = |k: usize| {
+        args.preview.as_ref().map(|p| {
+            if samples == 1 {
+                p.clone()
+            } else {
+                numbered(p, k)
+            }
+        })
+    };
     let mut runs = Vec::new();
-    for (folder, c) in folders.iter().zip(&codes) {
-        let run = mesh_frames(
+    let mut kept = Vec::new();
+    for (k, (folder, c)) in folders.iter().zip(&codes).enumerate() {
+        // A contact sheet's frames stay in memory for the preview; a video reads them back.
+        let keep = match (preview_path(k), &preview_options) {
+            (Some(path), Some(o)) => {
+                facetalk_render::png_frames(&path, c.shape[0], o).unwrap_or_default()
+            }
+            _ => Vec::new(),
+        };
+        let (run, meshes) = mesh_frames(
             &head,
             identity.clone(),
             c,
@@ -149,27 +175,23 @@ pub fn run(args: Args) -> Result<()> {
             folder,
             format,
             &device,
+            &keep,
         )?;
         runs.push(run);
+        kept.push(meshes);
     }
     seconds.insert("mesh".into(), runs.iter().map(|r| r.seconds_meshing).sum());
     seconds.insert("write".into(), runs.iter().map(|r| r.seconds_writing).sum());
     let t = Instant::now();
-    if let Some(preview) = &args.preview {
-        let options = facetalk_render::PreviewOptions {
-            frames: 12,
-            audio: Some(args.audio.clone()),
-            fps: diffusion.fps,
-            ..args.preview_look.options()?
-        };
-        for (k, folder) in folders.iter().enumerate() {
-            let path = if samples == 1 {
-                preview.clone()
-            } else {
-                numbered(preview, k)
-            };
+    if let Some(options) = &preview_options {
+        for (k, (folder, meshes)) in folders.iter().zip(kept).enumerate() {
+            let path = preview_path(k).expect("a preview was asked for");
             let files = facetalk_mesh::sequence_files(folder)?;
-            facetalk_render::preview(&files, &path, &options)
+            let source = facetalk_render::KeptMeshes {
+                kept: meshes,
+                files: &files,
+            };
+            facetalk_render::preview(&source, &path, options)
                 .with_context(|| format!("writing the preview {}", path.display()))?;
             tracing::info!("preview written to {}", path.display());
         }

@@ -1,11 +1,12 @@
 //! `facetalk mesh`: an expression-code sequence to one mesh per frame.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use facetalk_core::{CodeKind, DeviceChoice, HostTensor, load_toml};
-use facetalk_mesh::{HeadMeshConfig, HeadMesher, SequenceFormat, SequenceWriter};
+use facetalk_mesh::{HeadMeshConfig, HeadMesher, Mesh, SequenceFormat, SequenceWriter};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -121,12 +122,11 @@ pub fn run(args: Args) -> Result<()> {
         &args.output,
         format,
         &device,
+        &[],
     )?;
     Ok(())
 }
 
-/// Meshes every frame of `codes` [N, d_exp] into `out/frame_00000.EXT`, ...; frames already
-/// written are skipped, so an interrupted run resumes.
 /// What one meshing run did.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct MeshRun {
@@ -139,6 +139,10 @@ pub struct MeshRun {
     pub seconds_writing: f64,
 }
 
+/// Meshes every frame of `codes` [N, d_exp] into `out/frame_00000.EXT`, ...; frames already
+/// written are skipped, so an interrupted run resumes. The meshes of the frames in `keep` that
+/// were meshed now are also returned (a preview draws them without reading them back).
+#[allow(clippy::too_many_arguments)]
 pub fn mesh_frames(
     model: &NphmModel,
     identity: IdentityState,
@@ -147,7 +151,8 @@ pub fn mesh_frames(
     out: &Path,
     format: SequenceFormat,
     device: &Device,
-) -> Result<MeshRun> {
+    keep: &[usize],
+) -> Result<(MeshRun, BTreeMap<usize, Mesh>)> {
     let [frames, d] = codes.shape[..] else {
         bail!(
             "expression codes must be [N, d_exp], found {:?}",
@@ -164,8 +169,9 @@ pub fn mesh_frames(
     } else {
         format
     };
-    let mut writer = SequenceWriter::open(out, format, frames)
+    let writer = SequenceWriter::open(out, format, frames)
         .with_context(|| format!("opening {}", out.display()))?;
+    let already_written: Vec<bool> = (0..frames).map(|f| writer.done(f)).collect();
     let mut mesher = HeadMesher::new(model, identity, config, device)?;
     if let Some(s) = mesher.smoothing() {
         tracing::info!(center = ?s.center, sigma = ?s.sigma, "facial smoothing");
@@ -176,38 +182,97 @@ pub fn mesh_frames(
     );
     bar.set_message("meshing");
     let (mut queries, mut tracked, mut meshed) = (0usize, 0usize, 0usize);
-    let (mut seconds_meshing, mut seconds_writing) = (0.0f64, 0.0f64);
-    for f in 0..frames {
-        if writer.done(f) {
-            tracing::debug!(frame = f, "already written, skipped");
-            bar.inc(1);
-            continue;
+    let mut seconds_meshing = 0.0f64;
+    let mut kept = BTreeMap::new();
+    // Frames are written on other threads while the next is meshed: writing is mostly waiting
+    // for the disk (each file is synced before its rename), meshing is compute. Per-frame files
+    // are written by several threads at once, so their syncs overlap.
+    let (to_writer, frames_to_write) = std::sync::mpsc::sync_channel::<(usize, Mesh)>(4);
+    // A writer that fails drops the receiver, so the meshing loop's next send fails and stops.
+    let frames_to_write = std::sync::Mutex::new(Some(frames_to_write));
+    let writer_threads = if writer.per_frame_files() { 3 } else { 1 };
+    let (dir, per_frame) = (writer.dir().to_path_buf(), writer.per_frame_files());
+    let writer = std::sync::Mutex::new(writer);
+    let poisoned = || anyhow::anyhow!("a frame writer panicked");
+    let write = |f: usize, mesh: &Mesh| -> Result<()> {
+        if per_frame {
+            facetalk_mesh::write_frame_file(&dir, f, format, mesh)?;
+        } else {
+            writer.lock().map_err(|_| poisoned())?.write(f, mesh)?;
         }
-        let code = Tensor::<1>::from_data(
-            TensorData::new(codes.data[f * d..(f + 1) * d].to_vec(), [d]),
-            device,
-        );
-        let started = std::time::Instant::now();
-        let (mesh, stats) = mesher.frame(code).with_context(|| format!("frame {f}"))?;
-        let meshed_at = std::time::Instant::now();
-        seconds_meshing += (meshed_at - started).as_secs_f64();
-        writer
-            .write(f, &mesh)
-            .with_context(|| format!("writing frame {f} to {}", out.display()))?;
-        seconds_writing += meshed_at.elapsed().as_secs_f64();
-        queries += stats.deformed_queries + stats.identity_queries;
-        tracked += usize::from(stats.tracked);
-        meshed += 1;
-        tracing::debug!(
-            frame = f,
-            ?stats,
-            triangles = mesh.faces.len(),
-            "frame written"
-        );
-        bar.inc(1);
-    }
+        Ok(())
+    };
+    let seconds_writing = std::thread::scope(|scope| -> Result<f64> {
+        let writing: Vec<_> = (0..writer_threads)
+            .map(|_| {
+                scope.spawn(|| -> Result<f64> {
+                    let mut seconds = 0.0f64;
+                    let written = (|| loop {
+                        let next = match &*frames_to_write.lock().map_err(|_| poisoned())? {
+                            Some(frames) => frames.recv(),
+                            None => return Ok(()),
+                        };
+                        let Ok((f, mesh)) = next else {
+                            return Ok(());
+                        };
+                        let started = std::time::Instant::now();
+                        write(f, &mesh)
+                            .with_context(|| format!("writing frame {f} to {}", out.display()))?;
+                        seconds += started.elapsed().as_secs_f64();
+                        bar.inc(1);
+                    })();
+                    if written.is_err()
+                        && let Ok(mut frames) = frames_to_write.lock()
+                    {
+                        frames.take();
+                    }
+                    written.map(|()| seconds)
+                })
+            })
+            .collect();
+        let meshing = (|| -> Result<()> {
+            for (f, &written) in already_written.iter().enumerate() {
+                if written {
+                    tracing::debug!(frame = f, "already written, skipped");
+                    bar.inc(1);
+                    continue;
+                }
+                let code = Tensor::<1>::from_data(
+                    TensorData::new(codes.data[f * d..(f + 1) * d].to_vec(), [d]),
+                    device,
+                );
+                let started = std::time::Instant::now();
+                let (mesh, stats) = mesher.frame(code).with_context(|| format!("frame {f}"))?;
+                seconds_meshing += started.elapsed().as_secs_f64();
+                queries += stats.deformed_queries + stats.identity_queries;
+                tracked += usize::from(stats.tracked);
+                meshed += 1;
+                tracing::debug!(
+                    frame = f,
+                    ?stats,
+                    triangles = mesh.faces.len(),
+                    "frame meshed"
+                );
+                if keep.contains(&f) {
+                    kept.insert(f, mesh.clone());
+                }
+                if to_writer.send((f, mesh)).is_err() {
+                    // The writer stopped on an error, which its join reports.
+                    break;
+                }
+            }
+            Ok(())
+        })();
+        drop(to_writer);
+        let mut seconds = 0.0;
+        for thread in writing {
+            seconds += thread.join().map_err(|_| poisoned())??;
+        }
+        meshing?;
+        Ok(seconds)
+    })?;
     bar.finish_and_clear();
-    writer.finish()?;
+    writer.into_inner().map_err(|_| poisoned())?.finish()?;
     tracing::info!(
         frames,
         meshed,
@@ -216,12 +281,13 @@ pub fn mesh_frames(
         output = %out.display(),
         "meshes written"
     );
-    Ok(MeshRun {
+    let run = MeshRun {
         frames,
         meshed,
         tracked,
         queries_per_frame: queries / meshed.max(1),
         seconds_meshing,
         seconds_writing,
-    })
+    };
+    Ok((run, kept))
 }

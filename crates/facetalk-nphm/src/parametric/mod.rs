@@ -23,6 +23,8 @@ pub mod sdf;
 
 use burn::prelude::*;
 use facetalk_core::HostTensor;
+use facetalk_core::activation::host_evaluable;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{NphmError, Result};
@@ -31,7 +33,7 @@ use crate::model::{
     check_code, check_code_rows, check_points, chunked,
 };
 use sdf::{
-    Dual, Points, capsule, ellipsoid, plane, ramp, smax, smin, smoothstep, sphere, subtract,
+    Dual, Lane, Points, capsule, ellipsoid, plane, ramp, smax, smin, smoothstep, sphere, subtract,
 };
 
 /// Identity parameters, nominally in [-1, 1] (0: the average head).
@@ -142,7 +144,7 @@ fn mouth_angles() -> (f32, f32, f32) {
 
 /// Rotates the (y, z) of `p` by `angle` (radians, from +z towards +y) about the x-parallel axis
 /// through (y, z) = `axis`.
-fn rotate_yz(p: &Points, axis: [f32; 2], angle: f32) -> Points {
+fn rotate_yz<T: Lane>(p: &Points<T>, axis: [f32; 2], angle: f32) -> Points<T> {
     let (s, c) = angle.sin_cos();
     let (y, z) = (p.y.clone() - axis[0], p.z.clone() - axis[1]);
     Points {
@@ -153,7 +155,7 @@ fn rotate_yz(p: &Points, axis: [f32; 2], angle: f32) -> Points {
 }
 
 /// Canonical SDF of the head with geometry `g` at `p` (negative inside).
-pub fn canonical_sdf(p: &Points, g: &Geometry) -> Tensor<1> {
+pub fn canonical_sdf<T: Lane>(p: &Points<T>, g: &Geometry) -> T {
     let (_, _, gap) = mouth_angles();
     let m = p.abs_x();
     let [hw, hh, hl] = g.head;
@@ -207,7 +209,7 @@ pub fn canonical_sdf(p: &Points, g: &Geometry) -> Tensor<1> {
     // Neck stump, cut flat above the box's floor.
     let neck = capsule(p, [0.0, -0.15, -0.20], [0.0, -0.8, -0.24], 0.19);
     head = smin(head, neck, 0.06);
-    head = smax(head, (p.y.clone() + 0.47).neg(), 0.01);
+    head = smax(head, -(p.y.clone() + 0.47), 0.01);
 
     // Eye sockets, eyeballs, lids.
     let ec = g.eye_centre(1.0);
@@ -215,9 +217,9 @@ pub fn canonical_sdf(p: &Points, g: &Geometry) -> Tensor<1> {
     head = subtract(head, socket, 0.015);
     let eyeball = sphere(&m, ec, EYE_RADIUS);
     // Lids 3.5 mm thick: a closed lid stands out from the eyeball, as a blink does on a scan.
-    let shell = (sphere(&m, ec, EYE_RADIUS + 0.009)).abs() - 0.007;
+    let shell = sphere(&m, ec, EYE_RADIUS + 0.009).abs() - 0.007;
     let normal = |a: f32| [0.0, a.cos(), -a.sin()];
-    let upper_lid = smax(shell.clone(), plane(&m, ec, normal(LID_OPEN)).neg(), 0.003);
+    let upper_lid = smax(shell.clone(), -plane(&m, ec, normal(LID_OPEN)), 0.003);
     let lower_lid = smax(shell, plane(&m, ec, normal(LID_LOWER)), 0.003);
     head = smin(head, eyeball, 0.002);
     head = smin(head, smin(upper_lid, lower_lid, 0.002), 0.004);
@@ -238,43 +240,44 @@ pub fn canonical_sdf(p: &Points, g: &Geometry) -> Tensor<1> {
 
     // Oral cavity: the band between the lips (angles about the hinge), to a depth behind them.
     let (dy, dz) = (p.y.clone() - HINGE[0], p.z.clone() - HINGE[1]);
-    let r = (dy.clone().powf_scalar(2.0) + dz.clone().powf_scalar(2.0)).sqrt();
+    let r = (dy.clone().square() + dz.clone().square()).sqrt();
     let phi = dy.atan2(dz);
     let cavity = smax(
         smax(
             r.clone() * (phi.clone() - phi_m),
-            r.clone() * (phi_m - gap - phi),
+            r.clone() * phi.sub_from(phi_m - gap),
             0.004,
         ),
-        smax(0.22 - r, m.x.clone() - g.mouth_half_width(), 0.006),
+        smax(r.sub_from(0.22), m.x.clone() - g.mouth_half_width(), 0.006),
         0.004,
     );
     subtract(head, cavity, 0.003)
 }
 
-/// One column of per-point expression parameters.
-fn column(e: &Tensor<2>, k: usize) -> Tensor<1> {
-    let [p, _] = e.dims();
-    e.clone().slice([0..p, k..k + 1]).reshape([p])
+/// The columns of per-point expression parameters [P, n].
+fn columns(e: &Tensor<2>) -> Vec<Tensor<1>> {
+    let [p, n] = e.dims();
+    (0..n)
+        .map(|k| e.clone().slice([0..p, k..k + 1]).reshape([p]))
+        .collect()
 }
 
-fn gauss(p: &Points, c: [f32; 3], s: [f32; 3]) -> Tensor<1> {
+fn gauss<T: Lane>(p: &Points<T>, c: [f32; 3], s: [f32; 3]) -> T {
     let q = p.minus(c);
-    ((q.x / s[0]).powf_scalar(2.0) + (q.y / s[1]).powf_scalar(2.0) + (q.z / s[2]).powf_scalar(2.0))
-        .neg()
-        .exp()
+    (-((q.x / s[0]).square() + (q.y / s[1]).square() + (q.z / s[2]).square())).exp()
 }
 
-/// The local displacement field D(x) (posed space) of the expression `e` [P, 8].
-fn local_displacement(p: &Points, e: &Tensor<2>) -> Points {
+/// The local displacement field D(x) (posed space) of the expression `e` (one lane per
+/// parameter).
+fn local_displacement<T: Lane>(p: &Points<T>, e: &[T]) -> Points<T> {
     let mouth = gauss(p, [0.0, MOUTH_Y, 0.21], [0.10, 0.05, 0.07]);
     let lower_lip = gauss(p, [0.0, MOUTH_Y - 0.022, 0.21], [0.08, 0.025, 0.05]);
     let brows = gauss(p, [0.0, 0.15, 0.17], [0.16, 0.05, 0.08]);
-    let round = column(e, LIP_ROUND) * mouth.clone();
-    let spread = column(e, LIP_SPREAD) * mouth.clone();
-    let press = column(e, LIP_PRESS) * mouth;
-    let tuck = column(e, LIP_TUCK) * lower_lip;
-    let brow = column(e, BROW_RAISE) * brows;
+    let round = e[LIP_ROUND].clone() * mouth.clone();
+    let spread = e[LIP_SPREAD].clone() * mouth.clone();
+    let press = e[LIP_PRESS].clone() * mouth;
+    let tuck = e[LIP_TUCK].clone() * lower_lip;
+    let brow = e[BROW_RAISE].clone() * brows;
     Points {
         x: p.x.clone() * (spread.clone() * 0.22 - round.clone() * 0.35),
         y: spread.clone() * 0.004 + tuck.clone() * 0.008 + brow.clone() * 0.02,
@@ -284,22 +287,28 @@ fn local_displacement(p: &Points, e: &Tensor<2>) -> Points {
 
 /// A rotation about an x-parallel axis whose angle depends on the angle around the axis: the map
 /// keeps the distance from the axis and x, so it is a 1-D map of the angle.
-struct Twist {
+struct Twist<T, F> {
     axis: [f32; 2],
     /// Per point: a bound on |angle| (brackets the inverse).
-    bound: Tensor<1>,
+    bound: T,
     /// Rotation (radians) and its derivative at a posed angle.
-    angle: Box<dyn Fn(Tensor<1>) -> Dual>,
+    angle: F,
 }
 
-impl Twist {
-    fn polar(&self, p: &Points) -> (Tensor<1>, Tensor<1>) {
+/// Newton's residual (radians) at which a single point stops: ~1 ulp of an angle near 2, 25 nm
+/// at the lips.
+const NEWTON_TOLERANCE: f32 = 2.5e-7;
+/// The fixed-point step (NPHM units) at which a single point stops: ~1 ulp at 0.5.
+const FIXED_POINT_TOLERANCE: f32 = 1e-7;
+
+impl<T: Lane, F: Fn(T) -> Dual<T>> Twist<T, F> {
+    fn polar(&self, p: &Points<T>) -> (T, T) {
         let (dy, dz) = (p.y.clone() - self.axis[0], p.z.clone() - self.axis[1]);
-        let r = (dy.clone().powf_scalar(2.0) + dz.clone().powf_scalar(2.0)).sqrt();
+        let r = (dy.clone().square() + dz.clone().square()).sqrt();
         (r, dy.atan2(dz))
     }
 
-    fn place(&self, p: &Points, r: Tensor<1>, angle: Tensor<1>) -> Points {
+    fn place(&self, p: &Points<T>, r: T, angle: T) -> Points<T> {
         Points {
             x: p.x.clone(),
             y: r.clone() * angle.clone().sin() + self.axis[0],
@@ -308,7 +317,7 @@ impl Twist {
     }
 
     /// Posed -> canonical: a + angle(a).
-    fn backward(&self, p: &Points) -> Points {
+    fn backward(&self, p: &Points<T>) -> Points<T> {
         let (r, a) = self.polar(p);
         let turn = (self.angle)(a.clone()).v;
         self.place(p, r, a + turn)
@@ -318,7 +327,7 @@ impl Twist {
     /// [a_c - bound, a_c + bound] and f increases there, so Newton steps are kept in a bracket
     /// that shrinks with every evaluation, bisecting where a step would leave it (plain Newton
     /// cycles on the S-shaped ramps).
-    fn forward(&self, p: &Points, iterations: usize) -> Points {
+    fn forward(&self, p: &Points<T>, iterations: usize) -> Points<T> {
         let (r, target) = self.polar(p);
         let mut lo = target.clone() - self.bound.clone();
         let mut hi = target.clone() + self.bound.clone();
@@ -326,16 +335,16 @@ impl Twist {
         for _ in 0..iterations {
             let turn = (self.angle)(a.clone());
             let f = a.clone() + turn.v - target.clone();
-            let above = f.clone().greater_elem(0.0);
-            hi = hi.mask_where(above.clone(), a.clone());
-            lo = lo.mask_where(above.bool_not(), a.clone());
+            if T::PER_POINT && f.negligible(NEWTON_TOLERANCE) {
+                break;
+            }
+            let above = f.positive();
+            hi = hi.replace_where(above.clone(), a.clone());
+            lo = lo.replace_where(T::not(above), a.clone());
             let df = (turn.d + 1.0).clamp_min(0.05);
             let step = a - f / df;
-            let outside = step
-                .clone()
-                .lower_equal(lo.clone())
-                .bool_or(step.clone().greater_equal(hi.clone()));
-            a = step.mask_where(outside, (lo.clone() + hi.clone()) * 0.5);
+            let outside = step.outside(&lo, &hi);
+            a = step.replace_where(outside, (lo.clone() + hi.clone()) * 0.5);
         }
         self.place(p, r, a)
     }
@@ -345,22 +354,22 @@ impl Twist {
 /// less the canonical gap); `lip_press` turns the lower lip back up against it by C, bounded so
 /// the map stays monotone, leaving the lips a gap G = J + rest - C. A steep ramp across that gap
 /// at the mouth, a wide one over the cheeks, off at the throat.
-fn jaw_twist(p: &Points, e: &Tensor<2>) -> Twist {
+fn jaw_twist<T: Lane>(p: &Points<T>, e: &[T]) -> Twist<T, impl Fn(T) -> Dual<T>> {
     let (phi_m, r_lip, gap_c) = mouth_angles();
     let (rest, pressed) = (REST_GAP_MM * MM / r_lip, PRESSED_GAP_MM * MM / r_lip);
-    let jaw: Tensor<1> = column(e, JAW_OPEN) * JAW_OPEN_RAD + (rest - pressed);
+    let jaw: T = e[JAW_OPEN].clone() * JAW_OPEN_RAD + (rest - pressed);
     let press =
-        (column(e, LIP_PRESS) * jaw.clone()).clamp(-LIP_COMPENSATION_RAD, LIP_COMPENSATION_RAD);
+        (e[LIP_PRESS].clone() * jaw.clone()).clamp(-LIP_COMPENSATION_RAD, LIP_COMPENSATION_RAD);
     let gap = (jaw.clone() - press.clone() + pressed).clamp_min(0.5 * pressed);
     let jaw = jaw + pressed - gap_c;
     let ax = p.x.clone().abs();
     let lateral = smoothstep(ax.clone(), 0.17, 0.26).complement().v;
     let narrow = smoothstep(ax, 0.05, 0.10).complement().v;
     let bound = (jaw.clone().abs() + press.clone().abs()) * lateral.clone();
-    let angle = move |phi: Tensor<1>| {
-        let band = ramp(phi.clone().neg(), -phi_m, gap.clone());
+    let angle = move |phi: T| {
+        let band = ramp(-phi.clone(), -phi_m, gap.clone());
         let band = Dual {
-            d: band.d.neg(),
+            d: -band.d,
             v: band.v,
         };
         // 1 below the lower lip (posed), 0 over it and above.
@@ -377,7 +386,7 @@ fn jaw_twist(p: &Points, e: &Tensor<2>) -> Twist {
             .scale(jaw.clone());
         let mix = lips
             .scale(narrow.clone())
-            .plus(wide.scale(1.0 - narrow.clone()));
+            .plus(wide.scale(narrow.clone().sub_from(1.0)));
         smoothstep(phi, -1.78, -1.30)
             .times(mix)
             .scale(lateral.clone())
@@ -385,27 +394,32 @@ fn jaw_twist(p: &Points, e: &Tensor<2>) -> Twist {
     Twist {
         axis: HINGE,
         bound,
-        angle: Box::new(angle),
+        angle,
     }
 }
 
 /// The upper-lid twist of one eye (`side` +1: the subject's left, +x).
-fn lid_twist(p: &Points, e: &Tensor<2>, g: &Geometry, side: f32) -> Twist {
+fn lid_twist<T: Lane>(
+    p: &Points<T>,
+    e: &[T],
+    g: &Geometry,
+    side: f32,
+) -> Twist<T, impl Fn(T) -> Dual<T>> {
     let c = g.eye_centre(side);
-    let blink = column(e, if side > 0.0 { BLINK_LEFT } else { BLINK_RIGHT });
+    let blink = e[if side > 0.0 { BLINK_LEFT } else { BLINK_RIGHT }].clone();
     let travel = LID_OPEN - LID_LOWER - 0.02;
     // The open band narrows to its 0.02 floor at blink 1 and stays there beyond, while the lid
     // keeps turning: a code past 1 over-closes instead of folding back to an open eye, whose
     // landmarks would then match an open scan again (a false minimum for fitting).
-    let closing: Tensor<1> = (1.0 - blink.clone()) * travel;
+    let closing: T = blink.clone().sub_from(1.0) * travel;
     let band = closing.clamp_min(0.0) + 0.02;
     let (dy, dz) = (p.y.clone() - c[1], p.z.clone() - c[2]);
-    let r = (dy.powf_scalar(2.0) + dz.powf_scalar(2.0)).sqrt();
+    let r = (dy.square() + dz.square()).sqrt();
     let radial = smoothstep(r, EYE_RADIUS + 0.018, EYE_RADIUS + 0.036).complement();
     let lateral = smoothstep((p.x.clone() - c[0]).abs(), 0.055, 0.08).complement();
     let amount = blink * travel * radial.v * lateral.v;
     let bound = amount.clone().abs();
-    let angle = move |psi: Tensor<1>| {
+    let angle = move |psi: T| {
         // 0 below the lower lid, a ramp across the open eye, 1 over the lid, off behind the eye.
         let back = smoothstep(psi.clone(), 2.2, 2.9).complement();
         ramp(psi, LID_LOWER, band.clone())
@@ -415,12 +429,12 @@ fn lid_twist(p: &Points, e: &Tensor<2>, g: &Geometry, side: f32) -> Twist {
     Twist {
         axis: [c[1], c[2]],
         bound,
-        angle: Box::new(angle),
+        angle,
     }
 }
 
-/// Posed -> canonical points for expressions `e` [P, 8] (one row per point).
-pub fn backward(p: &Points, e: &Tensor<2>, g: &Geometry) -> Points {
+/// Posed -> canonical points for expressions `e` (one lane per parameter).
+pub fn backward<T: Lane>(p: &Points<T>, e: &[T], g: &Geometry) -> Points<T> {
     let d = local_displacement(p, e);
     let x1 = Points {
         x: p.x.clone() - d.x,
@@ -433,7 +447,7 @@ pub fn backward(p: &Points, e: &Tensor<2>, g: &Geometry) -> Points {
 }
 
 /// Canonical -> posed points (the inverse of [`backward`], iterated to float precision).
-pub fn forward(c: &Points, e: &Tensor<2>, g: &Geometry) -> Points {
+pub fn forward<T: Lane>(c: &Points<T>, e: &[T], g: &Geometry) -> Points<T> {
     const NEWTON: usize = 20;
     const FIXED_POINT: usize = 24;
     let x3 = lid_twist(c, e, g, -1.0).forward(c, NEWTON);
@@ -443,13 +457,45 @@ pub fn forward(c: &Points, e: &Tensor<2>, g: &Geometry) -> Points {
     let mut x = x1.clone();
     for _ in 0..FIXED_POINT {
         let d = local_displacement(&x, e);
-        x = Points {
+        let next = Points {
             x: x1.x.clone() + d.x,
             y: x1.y.clone() + d.y,
             z: x1.z.clone() + d.z,
         };
+        let settled = T::PER_POINT
+            && (next.x.clone() - x.x).negligible(FIXED_POINT_TOLERANCE)
+            && (next.y.clone() - x.y).negligible(FIXED_POINT_TOLERANCE)
+            && (next.z.clone() - x.z).negligible(FIXED_POINT_TOLERANCE);
+        x = next;
+        if settled {
+            break;
+        }
     }
     x
+}
+
+/// `f` of every row of `rows` [P, W] as [P, N] ([P] when N = 1), in parallel on the host: the
+/// per-point path, where each point's iterations stop once converged.
+fn per_row<const N: usize, const D: usize>(
+    rows: Tensor<2>,
+    f: impl Fn(&[f32]) -> [f32; N] + Sync,
+) -> Tensor<D> {
+    const ROWS_PER_TASK: usize = 512;
+    let [p, width] = rows.dims();
+    let device = rows.device();
+    let values = HostTensor::from_tensor(rows).data;
+    let mut out = vec![0.0f32; p * N];
+    if width > 0 {
+        out.par_chunks_mut(ROWS_PER_TASK * N)
+            .zip(values.par_chunks(ROWS_PER_TASK * width))
+            .for_each(|(out, rows)| {
+                for (o, r) in out.chunks_exact_mut(N).zip(rows.chunks_exact(width)) {
+                    o.copy_from_slice(&f(r));
+                }
+            });
+    }
+    let shape: Vec<usize> = if D == 1 { vec![p] } else { vec![p, N] };
+    Tensor::from_data(TensorData::new(out, shape), &device)
 }
 
 /// The parametric head as a model: dimensions, landmarks and evaluation options.
@@ -522,19 +568,25 @@ impl ParametricHead {
         Geometry::new(&HostTensor::from_tensor(identity.code.clone()).data)
     }
 
-    /// The posed SDF at `points` [P, 3] with per-point expressions `e` [P, 8], in chunks (the
-    /// two travel together as the columns of one tensor).
+    /// The posed SDF at `points` [P, 3] with per-point expressions `e` [P, 8]: point by point
+    /// on the host when nothing is recorded for autodiff, else in batched chunks (the two
+    /// travel together as the columns of one tensor).
     fn posed(&self, points: Tensor<2>, e: Tensor<2>, g: &Geometry) -> Tensor<1> {
         let width = 3 + self.info.expression_dim;
-        chunked(
-            Tensor::cat(vec![points, e], 1),
-            self.options.chunk_points,
-            |rows| {
-                let [p, _] = rows.dims();
-                let x = Points::from_rows(rows.clone().slice([0..p, 0..3]));
-                canonical_sdf(&backward(&x, &rows.slice([0..p, 3..width]), g), g)
-            },
-        )
+        let rows = Tensor::cat(vec![points, e], 1);
+        if host_evaluable(&rows) {
+            return per_row(rows, |r| {
+                [canonical_sdf(
+                    &backward(&Points::new([r[0], r[1], r[2]]), &r[3..], g),
+                    g,
+                )]
+            });
+        }
+        chunked(rows, self.options.chunk_points, |rows| {
+            let [p, _] = rows.dims();
+            let x = Points::from_rows(rows.clone().slice([0..p, 0..3]));
+            canonical_sdf(&backward(&x, &columns(&rows.slice([0..p, 3..width])), g), g)
+        })
     }
 
     /// Posed positions of canonical `points` [P, 3] under expression `code` [8].
@@ -546,10 +598,16 @@ impl ParametricHead {
     ) -> Tensor<2> {
         let g = self.geometry(identity);
         let n = self.info.expression_dim;
+        if host_evaluable(&points) && host_evaluable(&code) {
+            let e = HostTensor::from_tensor(code).data;
+            return per_row(points, |r| {
+                forward(&Points::new([r[0], r[1], r[2]]), &e, &g).to_array()
+            });
+        }
         chunked(points, self.options.chunk_points, |x| {
             let [p, _] = x.dims();
             let e = code.clone().reshape([1, n]).repeat_dim(0, p);
-            forward(&Points::from_rows(x), &e, &g).into_rows()
+            forward(&Points::from_rows(x), &columns(&e), &g).into_rows()
         })
     }
 
@@ -588,18 +646,16 @@ impl ParametricHead {
     fn outermost_crossing(&self, g: &Geometry, x: f32, phi: f32) -> [f32; 3] {
         const SAMPLES: usize = 512;
         let (r0, r1) = (0.15f32, 0.5f32);
-        let at = |r: &[f32]| -> Vec<f32> {
-            let flat: Vec<f32> = r
-                .iter()
-                .flat_map(|&r| [x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()])
-                .collect();
-            let pts = Tensor::<2>::from_data(TensorData::new(flat, [r.len(), 3]), &self.device);
-            HostTensor::from_tensor(canonical_sdf(&Points::from_rows(pts), g)).data
+        let at = |r: f32| {
+            canonical_sdf(
+                &Points::new([x, HINGE[0] + r * phi.sin(), HINGE[1] + r * phi.cos()]),
+                g,
+            )
         };
         let rs: Vec<f32> = (0..SAMPLES)
             .map(|i| r0 + (r1 - r0) * i as f32 / (SAMPLES - 1) as f32)
             .collect();
-        let v = at(&rs);
+        let v: Vec<f32> = rs.iter().map(|&r| at(r)).collect();
         let i = (0..SAMPLES - 1)
             .rev()
             .find(|&i| v[i] <= 0.0 && v[i + 1] > 0.0)
@@ -607,7 +663,7 @@ impl ParametricHead {
         let (mut lo, mut hi) = (rs[i], rs[i + 1]);
         for _ in 0..30 {
             let mid = 0.5 * (lo + hi);
-            if at(&[mid])[0] <= 0.0 {
+            if at(mid) <= 0.0 {
                 lo = mid;
             } else {
                 hi = mid;
@@ -701,6 +757,11 @@ impl HeadModel for ParametricHead {
     fn canonical_sdf(&self, queries: Tensor<2>, identity: &IdentityState) -> Result<Tensor<1>> {
         check_points(&queries, 3)?;
         let g = self.geometry(identity);
+        if host_evaluable(&queries) {
+            return Ok(per_row(queries, |r| {
+                [canonical_sdf(&Points::new([r[0], r[1], r[2]]), &g)]
+            }));
+        }
         Ok(chunked(queries, self.options.chunk_points, |q| {
             canonical_sdf(&Points::from_rows(q), &g)
         }))
@@ -747,8 +808,16 @@ impl HeadModel for ParametricHead {
         check_code_rows(&codes, self.info.expression_dim)?;
         let e = codes.select(0, frame);
         let g = self.geometry(identity);
+        let rows = Tensor::cat(vec![points, e], 1);
+        if host_evaluable(&rows) {
+            return Ok(Some(per_row(rows, |r| {
+                backward(&Points::new([r[0], r[1], r[2]]), &r[3..], &g).to_array()
+            })));
+        }
+        let [p, width] = rows.dims();
+        let x = Points::from_rows(rows.clone().slice([0..p, 0..3]));
         Ok(Some(
-            backward(&Points::from_rows(points), &e, &g).into_rows(),
+            backward(&x, &columns(&rows.slice([0..p, 3..width])), &g).into_rows(),
         ))
     }
 }
