@@ -14,8 +14,8 @@ python=${1:?usage: scripts/bench_all.sh PYTHON [THREADS] [ROUNDS]}
 threads=${2:-2}
 rounds=${3:-2}
 export RAYON_NUM_THREADS=$threads
-log=$(mktemp -d)
-trap 'rm -rf "$log"' EXIT
+log=$(mktemp -d)  # raw outputs, kept (the table's last line names the folder)
+bin="${CARGO_TARGET_DIR:-target}/release/facetalk"
 
 cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
 flags=$(grep -m1 "^flags" /proc/cpuinfo | tr ' ' '\n' |
@@ -46,9 +46,9 @@ done
 echo "the main job on the bundled demo" >&2
 main_job() {
   local out="$log/animate.$1"
-  RAYON_NUM_THREADS=$1 target/release/facetalk animate examples/speech.wav \
-    --id assets/demo/identity.bin -o "$out" >/dev/null 2>&1
-  grep -oP '"real_time_factor": \K[0-9.]+' "$out/report.json"
+  RAYON_NUM_THREADS=$1 "$bin" animate examples/speech.wav \
+    --id assets/demo/identity.bin -o "$out" >"$out.log" 2>&1 || true
+  grep -oP '"real_time_factor": \K[0-9.]+' "$out/report.json" 2>/dev/null || echo "? (see $out.log)"
 }
 rtf1=$(main_job 1)
 rtf2=$(main_job "$threads")
@@ -87,3 +87,5 @@ row "fitting iteration, full size, 10 frames x 5,000 points, forward + backward"
 echo
 echo "Main job (facetalk animate examples/speech.wav on the bundled demo, 128^3, OBJ): real-time" \
   "factor $rtf1 on 1 thread, $rtf2 on $threads (below 1: faster than real time)."
+echo
+echo "Raw outputs: $log"

@@ -96,6 +96,19 @@ fn names(result: Result<(), String>, path: &Path) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// A two-frame glTF animation of one triangle.
+fn glb_seed() -> Vec<u8> {
+    let (_dir, path) = file("seed.glb", &[]);
+    let base = facetalk_mesh::Mesh {
+        positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        normals: Vec::new(),
+        faces: vec![[0, 1, 2]],
+    };
+    let moved = vec![[0.0, 0.0, 0.5], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+    facetalk_mesh::write_glb(&path, &base, &[base.positions.clone(), moved], 24.0).unwrap();
+    std::fs::read(&path).unwrap()
+}
+
 fn safetensors_seed(name: &str, t: &HostTensor) -> Vec<u8> {
     let (_dir, path) = file("seed.safetensors", &[]);
     write_safetensors(&path, &[(name, t)], Default::default()).unwrap();
@@ -161,6 +174,15 @@ proptest! {
     fn ply_meshes(bytes in input(ply_binary_seed())) {
         let (_dir, path) = file("mesh.ply", &bytes);
         let r = facetalk_mesh::Mesh::read_ply(&path).map(|_| ());
+        names(r.map_err(|e| e.to_string()), &path)?;
+    }
+
+    #[test]
+    fn gltf_animations(bytes in input(glb_seed())) {
+        let (_dir, path) = file("animation.glb", &bytes);
+        let r = facetalk_mesh::read_glb(&path).map(|_| ());
+        names(r.map_err(|e| e.to_string()), &path)?;
+        let r = facetalk_mesh::gltf::glb_frames(&path).map(|_| ());
         names(r.map_err(|e| e.to_string()), &path)?;
     }
 

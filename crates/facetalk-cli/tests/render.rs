@@ -138,3 +138,62 @@ fn point_caches_match_per_frame_meshes_and_resume_after_a_torn_frame() {
         "32x32",
     ]));
 }
+
+#[test]
+fn gltf_animations_match_per_frame_meshes_and_the_mesh_flags_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let ply = frames(dir.path());
+    let glb = dir.path().join("gltf");
+    mesh(dir.path(), &glb, "gltf");
+    let (topology, positions) = facetalk_mesh::read_glb(&glb.join("animation.glb")).unwrap();
+    assert_eq!(positions.len(), 4);
+    for (f, frame) in positions.iter().enumerate() {
+        let per_frame = facetalk_mesh::Mesh::read(ply.join(format!("frame_{f:05}.ply"))).unwrap();
+        assert_eq!(per_frame.faces, topology.faces);
+        // Stored as frame 0 plus a delta: equal to rounding.
+        for (a, b) in frame.iter().zip(&per_frame.positions) {
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() < 1e-6, "frame {f}");
+            }
+        }
+    }
+    // Previews read glTF animations too.
+    let sheet = dir.path().join("sheet.png");
+    ok(&facetalk(&[
+        "render",
+        glb.to_str().unwrap(),
+        "-o",
+        sheet.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--size",
+        "32x32",
+    ]));
+    assert!(sheet.exists());
+
+    // `--ply` is `--format ply`, and a `--config` file's grid is the `--resolution` flag's.
+    let config = dir.path().join("mesh.toml");
+    std::fs::write(&config, "[grid]\nresolution = 32\n").unwrap();
+    let flags = dir.path().join("flags");
+    ok(&facetalk(&[
+        "mesh",
+        dir.path().join("codes.safetensors").to_str().unwrap(),
+        "--nphm",
+        fixture("forward_small.safetensors").to_str().unwrap(),
+        "--id",
+        dir.path().join("id.safetensors").to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--ply",
+        "-o",
+        flags.to_str().unwrap(),
+    ]));
+    for f in 0..4 {
+        let name = format!("frame_{f:05}.ply");
+        assert_eq!(
+            std::fs::read(flags.join(&name)).unwrap(),
+            std::fs::read(ply.join(&name)).unwrap(),
+            "{name}"
+        );
+    }
+}

@@ -7,6 +7,7 @@
 
 pub mod error;
 pub mod extract;
+pub mod gltf;
 pub mod grid;
 pub mod head;
 pub mod mesh;
@@ -19,6 +20,7 @@ pub mod tracking;
 
 pub use error::MeshError;
 pub use extract::{marching_cubes, marching_cubes_box};
+pub use gltf::{read_glb, write_glb};
 pub use grid::Grid;
 pub use head::{HeadMeshConfig, HeadMesher};
 pub use mesh::Mesh;

@@ -5,7 +5,9 @@
 //! rate, frame count; then frame-major f32 xyz, little-endian).
 //!
 //! The point cache grows frame by frame in `animation.pc2.partial` (so a rerun resumes after
-//! the last whole frame) and is renamed when the sequence is complete.
+//! the last whole frame) and is renamed when the sequence is complete. A glTF sequence
+//! (`animation.glb`, [`crate::gltf`]) is staged the same way (`animation.glb.partial` and the
+//! topology in `animation.glb.topology.partial`) and assembled when the last frame is in.
 
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
@@ -19,6 +21,7 @@ pub enum SequenceFormat {
     Obj,
     Ply,
     Pc2,
+    Gltf,
 }
 
 impl SequenceFormat {
@@ -27,6 +30,7 @@ impl SequenceFormat {
             "obj" => Some(Self::Obj),
             "ply" => Some(Self::Ply),
             "pc2" => Some(Self::Pc2),
+            "gltf" | "glb" => Some(Self::Gltf),
             _ => None,
         }
     }
@@ -36,12 +40,20 @@ impl SequenceFormat {
             Self::Obj => "obj",
             Self::Ply => "ply",
             Self::Pc2 => "pc2",
+            Self::Gltf => "gltf",
         }
+    }
+
+    /// One file for the whole sequence, staged frame by frame in order (point cache, glTF).
+    pub fn single_file(self) -> bool {
+        matches!(self, Self::Pc2 | Self::Gltf)
     }
 }
 
 pub const TOPOLOGY: &str = "topology.obj";
 pub const POINT_CACHE: &str = "animation.pc2";
+pub const ANIMATION_GLB: &str = "animation.glb";
+const GLB_TOPOLOGY: &str = "animation.glb.topology.partial";
 const MAGIC: &[u8; 12] = b"POINTCACHE2\0";
 const HEADER: u64 = 32;
 
@@ -68,9 +80,9 @@ pub fn write_frame_file(
     match format {
         SequenceFormat::Obj => mesh.write_obj(path),
         SequenceFormat::Ply => mesh.write_ply(path),
-        SequenceFormat::Pc2 => Err(MeshError::Read {
+        SequenceFormat::Pc2 | SequenceFormat::Gltf => Err(MeshError::Read {
             path,
-            message: "a point cache is not written frame by frame".into(),
+            message: "a single-file sequence is not written frame by frame".into(),
         }),
     }
 }
@@ -80,7 +92,9 @@ pub struct SequenceWriter {
     dir: PathBuf,
     format: SequenceFormat,
     frames: usize,
-    /// Point cache: the partial file and the frames already in it.
+    /// Frames per second (glTF keyframe times).
+    fps: f64,
+    /// Point cache or glTF: the partial file, its vertex count and the frames already in it.
     cache: Option<(std::fs::File, usize, usize)>,
 }
 
@@ -92,9 +106,10 @@ impl SequenceWriter {
             dir: dir.into(),
             format,
             frames,
+            fps: 24.0,
             cache: None,
         };
-        if format == SequenceFormat::Pc2 && !dir.join(POINT_CACHE).exists() {
+        if format.single_file() && !w.final_file().exists() {
             let partial = w.partial();
             if let Ok(mut file) = std::fs::OpenOptions::new()
                 .read(true)
@@ -117,24 +132,47 @@ impl SequenceWriter {
         Ok(w)
     }
 
+    /// The frame rate glTF keyframes are timed at (24 unless set).
+    pub fn with_fps(mut self, fps: f64) -> Self {
+        self.fps = fps;
+        self
+    }
+
+    /// The sequence's one file (single-file formats).
+    fn final_file(&self) -> PathBuf {
+        self.dir.join(match self.format {
+            SequenceFormat::Gltf => ANIMATION_GLB,
+            _ => POINT_CACHE,
+        })
+    }
+
     fn partial(&self) -> PathBuf {
-        self.dir.join(format!("{POINT_CACHE}.partial"))
+        let mut name = self.final_file().into_os_string();
+        name.push(".partial");
+        name.into()
+    }
+
+    /// Where the topology of a single-file sequence is kept.
+    fn topology(&self) -> PathBuf {
+        self.dir.join(match self.format {
+            SequenceFormat::Gltf => GLB_TOPOLOGY,
+            _ => TOPOLOGY,
+        })
     }
 
     /// Whether frame `f` is already written (a rerun skips it).
     pub fn done(&self, f: usize) -> bool {
-        match self.format {
-            SequenceFormat::Pc2 => {
-                self.dir.join(POINT_CACHE).exists() || self.cache.as_ref().is_some_and(|c| f < c.2)
-            }
-            other => frame_path(&self.dir, f, other).exists(),
+        if self.format.single_file() {
+            self.final_file().exists() || self.cache.as_ref().is_some_and(|c| f < c.2)
+        } else {
+            frame_path(&self.dir, f, self.format).exists()
         }
     }
 
     /// Writes frame `f` (frames of a point cache come in order).
     pub fn write(&mut self, f: usize, mesh: &Mesh) -> Result<(), MeshError> {
         match self.format {
-            SequenceFormat::Pc2 => self.append(f, mesh),
+            SequenceFormat::Pc2 | SequenceFormat::Gltf => self.append(f, mesh),
             per_frame => write_frame_file(&self.dir, f, per_frame, mesh),
         }
     }
@@ -142,7 +180,7 @@ impl SequenceWriter {
     /// Whether frames go to files of their own, which several threads may write at once
     /// ([`write_frame_file`]); a point cache is one file written in order.
     pub fn per_frame_files(&self) -> bool {
-        self.format != SequenceFormat::Pc2
+        !self.format.single_file()
     }
 
     pub fn dir(&self) -> &Path {
@@ -160,7 +198,7 @@ impl SequenceWriter {
                 normals: Vec::new(),
                 ..mesh.clone()
             };
-            topology.write_obj(self.dir.join(TOPOLOGY))?;
+            topology.write_obj(self.topology())?;
             let mut file = std::fs::File::create(&partial).map_err(|e| io(&partial, e))?;
             let mut head = Vec::with_capacity(HEADER as usize);
             head.extend_from_slice(MAGIC);
@@ -177,7 +215,7 @@ impl SequenceWriter {
             return Err(MeshError::Read {
                 path: partial,
                 message: format!(
-                    "frame {f} has {} vertices, the point cache {points}: the topology changes \
+                    "frame {f} has {} vertices, the sequence {points}: the topology changes \
                      between frames (use --format obj or ply)",
                     mesh.positions.len()
                 ),
@@ -187,7 +225,8 @@ impl SequenceWriter {
             return Err(MeshError::Read {
                 path: partial,
                 message: format!(
-                    "frame {f} comes after {done} frames; a point cache is written in order"
+                    "frame {f} comes after {done} frames; a single-file sequence is written in \
+                     order"
                 ),
             });
         }
@@ -202,16 +241,28 @@ impl SequenceWriter {
         Ok(())
     }
 
-    /// Completes the sequence (renames a finished point cache into place).
-    pub fn finish(self) -> Result<(), MeshError> {
-        if let Some((file, _, done)) = self.cache {
-            file.sync_all().map_err(|e| io(&self.dir, e))?;
-            drop(file);
-            if done == self.frames {
-                let partial = self.dir.join(format!("{POINT_CACHE}.partial"));
-                std::fs::rename(&partial, self.dir.join(POINT_CACHE))
-                    .map_err(|e| io(&partial, e))?;
+    /// Completes the sequence: renames a finished point cache into place, or assembles the
+    /// glTF file from the staged frames.
+    pub fn finish(mut self) -> Result<(), MeshError> {
+        let Some((file, _, done)) = self.cache.take() else {
+            return Ok(());
+        };
+        let partial = self.partial();
+        file.sync_all().map_err(|e| io(&partial, e))?;
+        drop(file);
+        if done != self.frames {
+            return Ok(());
+        }
+        match self.format {
+            SequenceFormat::Gltf => {
+                let base = Mesh::read_obj(self.topology())?;
+                let frames = read_point_cache(&partial)?;
+                crate::gltf::write_glb(&self.final_file(), &base, &frames, self.fps)?;
+                for staged in [partial, self.topology()] {
+                    std::fs::remove_file(&staged).map_err(|e| io(&staged, e))?;
+                }
             }
+            _ => std::fs::rename(&partial, self.final_file()).map_err(|e| io(&partial, e))?,
         }
         Ok(())
     }
@@ -264,8 +315,9 @@ pub fn clear_sequence(dir: &Path) -> Result<(), MeshError> {
         let name = entry.file_name().to_string_lossy().into_owned();
         let frame =
             name.starts_with("frame_") && (name.ends_with(".obj") || name.ends_with(".ply"));
-        let cache = [TOPOLOGY, POINT_CACHE].contains(&name.as_str())
-            || name == format!("{POINT_CACHE}.partial");
+        let cache = [TOPOLOGY, POINT_CACHE, ANIMATION_GLB, GLB_TOPOLOGY].contains(&name.as_str())
+            || name == format!("{POINT_CACHE}.partial")
+            || name == format!("{ANIMATION_GLB}.partial");
         if (frame || cache) && path.is_file() {
             std::fs::remove_file(&path).map_err(|e| io(&path, e))?;
         }
@@ -273,17 +325,21 @@ pub fn clear_sequence(dir: &Path) -> Result<(), MeshError> {
     Ok(())
 }
 
-/// The frames of a sequence folder: per-frame `frame_*.obj` / `frame_*.ply`, or
-/// `topology.obj` + `animation.pc2`.
+/// The frames of a sequence folder: per-frame `frame_*.obj` / `frame_*.ply`,
+/// `topology.obj` + `animation.pc2`, or `animation.glb`.
 pub enum SequenceFiles {
     PerFrame(Vec<PathBuf>),
     PointCache { topology: PathBuf, cache: PathBuf },
+    Gltf(PathBuf),
 }
 
 pub fn sequence_files(dir: &Path) -> Result<SequenceFiles, MeshError> {
     let (topology, cache) = (dir.join(TOPOLOGY), dir.join(POINT_CACHE));
     if topology.exists() && cache.exists() {
         return Ok(SequenceFiles::PointCache { topology, cache });
+    }
+    if dir.join(ANIMATION_GLB).exists() {
+        return Ok(SequenceFiles::Gltf(dir.join(ANIMATION_GLB)));
     }
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| io(dir, e))?
@@ -297,7 +353,9 @@ pub fn sequence_files(dir: &Path) -> Result<SequenceFiles, MeshError> {
     if files.is_empty() {
         return Err(MeshError::Read {
             path: dir.into(),
-            message: "no frame_*.obj / frame_*.ply meshes, nor topology.obj + animation.pc2".into(),
+            message: "no frame_*.obj / frame_*.ply meshes, topology.obj + animation.pc2 or \
+                      animation.glb"
+                .into(),
         });
     }
     Ok(SequenceFiles::PerFrame(files))
@@ -314,6 +372,7 @@ impl SequenceFiles {
                     .map_err(|e| io(cache, e))?;
                 Ok(i32::from_le_bytes(head[28..32].try_into().expect("4")).max(0) as usize)
             }
+            Self::Gltf(path) => crate::gltf::glb_frames(path),
         }
     }
 
@@ -321,9 +380,28 @@ impl SequenceFiles {
         Ok(self.len()? == 0)
     }
 
-    /// The meshes of frames `picked` (normals recomputed for point-cache frames).
+    /// The meshes of frames `picked` (normals recomputed for point-cache and glTF frames).
     pub fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, MeshError> {
         match self {
+            Self::Gltf(path) => {
+                let (base, frames) = crate::gltf::read_glb(path)?;
+                picked
+                    .iter()
+                    .map(|&k| {
+                        let positions = frames.get(k).cloned().ok_or_else(|| MeshError::Read {
+                            path: path.clone(),
+                            message: format!("frame {k}: the file has {} frames", frames.len()),
+                        })?;
+                        let mut m = Mesh {
+                            positions,
+                            normals: Vec::new(),
+                            faces: base.faces.clone(),
+                        };
+                        m.compute_normals();
+                        Ok(m)
+                    })
+                    .collect()
+            }
             Self::PerFrame(files) => picked.par_iter().map(|&k| Mesh::read(&files[k])).collect(),
             Self::PointCache { topology, cache } => {
                 let base = Mesh::read_obj(topology)?;

@@ -175,6 +175,7 @@ pub fn run(args: Args) -> Result<()> {
             folder,
             format,
             &device,
+            diffusion.fps,
             &keep,
         )?;
         runs.push(run);

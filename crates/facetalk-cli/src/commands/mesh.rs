@@ -50,7 +50,9 @@ pub struct MeshArgs {
     #[arg(long, value_name = "N")]
     pub keyframe_every: Option<usize>,
     /// Output format: obj or ply (binary) per frame; pc2: one topology.obj and a point cache of
-    /// the vertex positions (constant-topology models; Blender's Mesh Cache modifier).
+    /// the vertex positions (constant-topology models; Blender's Mesh Cache modifier); gltf:
+    /// one animation.glb, the mesh with a morph target per frame keyed by an animation
+    /// (constant-topology models; Blender, three.js, Unreal).
     #[arg(long, default_value = "obj")]
     pub format: String,
     /// Same as --format ply.
@@ -82,7 +84,7 @@ impl MeshArgs {
             return Ok(SequenceFormat::Ply);
         }
         SequenceFormat::parse(&self.format)
-            .with_context(|| format!("--format {:?}: expected obj, ply or pc2", self.format))
+            .with_context(|| format!("--format {:?}: expected obj, ply, pc2 or gltf", self.format))
     }
 }
 
@@ -92,6 +94,13 @@ pub fn run(args: Args) -> Result<()> {
     let model = load_head_model(&args.nphm, &device)?;
     let info = model.info().clone();
     let codes = read_expression(&args.codes)?;
+    // `sample` and `animate` record the rate in the codes file; 24 fps otherwise.
+    let fps = facetalk_core::TensorFile::open(&args.codes)?
+        .metadata
+        .get("fps")
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|f| f.is_finite() && *f > 0.0)
+        .unwrap_or(24.0);
     let d = codes.shape[1];
     if d != info.expression_dim {
         bail!(
@@ -122,6 +131,7 @@ pub fn run(args: Args) -> Result<()> {
         &args.output,
         format,
         &device,
+        fps,
         &[],
     )?;
     Ok(())
@@ -151,6 +161,7 @@ pub fn mesh_frames(
     out: &Path,
     format: SequenceFormat,
     device: &Device,
+    fps: f64,
     keep: &[usize],
 ) -> Result<(MeshRun, BTreeMap<usize, Mesh>)> {
     let [frames, d] = codes.shape[..] else {
@@ -159,18 +170,20 @@ pub fn mesh_frames(
             codes.shape
         );
     };
-    let format = if format == SequenceFormat::Pc2 && !model.info().variant.constant_topology() {
+    let format = if format.single_file() && !model.info().variant.constant_topology() {
         tracing::warn!(
-            "the {} head model's topology changes per frame: writing per-frame PLY instead of a \
-             point cache",
-            model.info().variant.name()
+            "the {} head model's topology changes per frame: writing per-frame PLY instead of \
+             one {} file",
+            model.info().variant.name(),
+            format.name()
         );
         SequenceFormat::Ply
     } else {
         format
     };
     let writer = SequenceWriter::open(out, format, frames)
-        .with_context(|| format!("opening {}", out.display()))?;
+        .with_context(|| format!("opening {}", out.display()))?
+        .with_fps(fps);
     let already_written: Vec<bool> = (0..frames).map(|f| writer.done(f)).collect();
     let mut mesher = HeadMesher::new(model, identity, config, device)?;
     if let Some(s) = mesher.smoothing() {
