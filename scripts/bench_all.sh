@@ -48,7 +48,10 @@ main_job() {
   local out="$log/animate.$1"
   RAYON_NUM_THREADS=$1 "$bin" animate examples/speech.wav \
     --id assets/demo/identity.bin -o "$out" >"$out.log" 2>&1 || true
-  grep -oP '"real_time_factor": \K[0-9.]+' "$out/report.json" 2>/dev/null || echo "? (see $out.log)"
+  local rtf
+  rtf=$(grep -oP '"real_time_factor": \K[0-9.]+' "$out/report.json" 2>/dev/null) ||
+    { echo "? (see $out.log)"; return; }
+  printf "%.2f" "$rtf"
 }
 rtf1=$(main_job 1)
 rtf2=$(main_job "$threads")

@@ -388,17 +388,8 @@ impl SequenceFiles {
                 picked
                     .iter()
                     .map(|&k| {
-                        let positions = frames.get(k).cloned().ok_or_else(|| MeshError::Read {
-                            path: path.clone(),
-                            message: format!("frame {k}: the file has {} frames", frames.len()),
-                        })?;
-                        let mut m = Mesh {
-                            positions,
-                            normals: Vec::new(),
-                            faces: base.faces.clone(),
-                        };
-                        m.compute_normals();
-                        Ok(m)
+                        let positions = frame_of(&frames, k, path)?;
+                        Ok(with_positions(&base, positions))
                     })
                     .collect()
             }
@@ -409,7 +400,7 @@ impl SequenceFiles {
                 picked
                     .iter()
                     .map(|&k| {
-                        let positions = frames[k].clone();
+                        let positions = frame_of(&frames, k, cache)?;
                         if positions.len() != base.positions.len() {
                             return Err(MeshError::Read {
                                 path: cache.clone(),
@@ -421,16 +412,29 @@ impl SequenceFiles {
                                 ),
                             });
                         }
-                        let mut m = Mesh {
-                            positions,
-                            normals: Vec::new(),
-                            faces: base.faces.clone(),
-                        };
-                        m.compute_normals();
-                        Ok(m)
+                        Ok(with_positions(&base, positions))
                     })
                     .collect()
             }
         }
     }
+}
+
+/// Frame `k` of a single-file sequence, or an error naming the file.
+fn frame_of(frames: &[Vec<[f32; 3]>], k: usize, path: &Path) -> Result<Vec<[f32; 3]>, MeshError> {
+    frames.get(k).cloned().ok_or_else(|| MeshError::Read {
+        path: path.into(),
+        message: format!("frame {k}: the file has {} frames", frames.len()),
+    })
+}
+
+/// `base`'s triangles at `positions`, with normals.
+fn with_positions(base: &Mesh, positions: Vec<[f32; 3]>) -> Mesh {
+    let mut m = Mesh {
+        positions,
+        normals: Vec::new(),
+        faces: base.faces.clone(),
+    };
+    m.compute_normals();
+    m
 }
