@@ -25,6 +25,20 @@ fn mesh(dir: &std::path::Path, out: &std::path::Path, format: &str) {
     ]));
 }
 
+/// `facetalk render` of the four frames in `meshes` as a small contact sheet.
+fn contact_sheet(meshes: &std::path::Path, sheet: &std::path::Path) {
+    ok(&facetalk(&[
+        "render",
+        meshes.to_str().unwrap(),
+        "-o",
+        sheet.to_str().unwrap(),
+        "--frames",
+        "4",
+        "--size",
+        "32x32",
+    ]));
+}
+
 /// A few frames of the forward fixture (constant topology), written as PLY.
 fn frames(dir: &std::path::Path) -> std::path::PathBuf {
     let io = facetalk_core::TensorFile::open(fixture("forward_small.safetensors")).unwrap();
@@ -126,17 +140,7 @@ fn point_caches_match_per_frame_meshes_and_resume_after_a_torn_frame() {
     assert!(!pc2.join("animation.pc2.partial").exists());
 
     // Previews read point caches too.
-    let sheet = dir.path().join("sheet.png");
-    ok(&facetalk(&[
-        "render",
-        pc2.to_str().unwrap(),
-        "-o",
-        sheet.to_str().unwrap(),
-        "--frames",
-        "4",
-        "--size",
-        "32x32",
-    ]));
+    contact_sheet(&pc2, &dir.path().join("sheet.png"));
 }
 
 #[test]
@@ -159,16 +163,7 @@ fn gltf_animations_match_per_frame_meshes_and_the_mesh_flags_agree() {
     }
     // Previews read glTF animations too.
     let sheet = dir.path().join("sheet.png");
-    ok(&facetalk(&[
-        "render",
-        glb.to_str().unwrap(),
-        "-o",
-        sheet.to_str().unwrap(),
-        "--frames",
-        "4",
-        "--size",
-        "32x32",
-    ]));
+    contact_sheet(&glb, &sheet);
     assert!(sheet.exists());
 
     // `--ply` is `--format ply`, and a `--config` file's grid is the `--resolution` flag's.

@@ -106,9 +106,7 @@ pub fn write_glb(
         return Err(bad(format!("frame rate {fps} is not positive")));
     }
     let mut b = Builder::default();
-    let mut head = base.clone();
-    head.positions = first.clone();
-    head.compute_normals();
+    let head = base.with_positions(first.clone());
     let position = b.vec3(&head.positions);
     let normal = b.vec3(&head.normals);
     let indices: Vec<u8> = head
@@ -207,6 +205,22 @@ pub fn write_glb(
     Ok(())
 }
 
+/// The length of the JSON chunk from a GLB's first 20 bytes (file header and chunk header).
+fn json_chunk_length(head: &[u8]) -> Result<usize, &'static str> {
+    let word = |at: usize| {
+        head.get(at..at + 4)
+            .map(|w| u32::from_le_bytes(w.try_into().expect("4")))
+    };
+    if head.get(..4) != Some(GLB_MAGIC.as_slice()) || word(4) != Some(2) {
+        return Err("not a binary glTF 2.0 file");
+    }
+    match (word(12), word(16)) {
+        (Some(len), Some(CHUNK_JSON)) => Ok(len as usize),
+        (Some(_), Some(_)) => Err("the first chunk is not JSON"),
+        _ => Err("truncated GLB"),
+    }
+}
+
 /// Reads back an `animation.glb` this module wrote: the first frame's mesh and every frame's
 /// positions (base + target).
 pub fn read_glb(path: &Path) -> Result<(Mesh, FramePositions), MeshError> {
@@ -224,10 +238,7 @@ pub fn read_glb(path: &Path) -> Result<(Mesh, FramePositions), MeshError> {
             .map(|w| u32::from_le_bytes(w.try_into().expect("4")) as usize)
             .ok_or_else(|| bad("truncated GLB"))
     };
-    if bytes.get(..4) != Some(GLB_MAGIC.as_slice()) || word(4)? != 2 {
-        return Err(bad("not a binary glTF 2.0 file"));
-    }
-    let json_len = word(12)?;
+    let json_len = json_chunk_length(&bytes).map_err(bad)?;
     let json_end = 20usize
         .checked_add(json_len)
         .filter(|&e| e <= bytes.len())
@@ -322,10 +333,7 @@ pub fn glb_frames(path: &Path) -> Result<usize, MeshError> {
     let mut file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
     let mut head = [0u8; 20];
     std::io::Read::read_exact(&mut file, &mut head).map_err(|e| bad(e.to_string()))?;
-    if &head[..4] != GLB_MAGIC {
-        return Err(bad("not a binary glTF file".into()));
-    }
-    let json_len = u32::from_le_bytes(head[12..16].try_into().expect("4")) as usize;
+    let json_len = json_chunk_length(&head).map_err(|e| bad(e.into()))?;
     let file_len = file.metadata().map_err(|e| bad(e.to_string()))?.len() as usize;
     if json_len > file_len.saturating_sub(20) {
         return Err(bad("truncated JSON chunk".into()));

@@ -309,18 +309,15 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
             .model
             .deform(self.tensor(&canonical.positions), expression)?;
         let offsets = host(d.offsets);
-        let mut mesh = Mesh {
-            positions: canonical
+        let mesh = canonical.with_positions(
+            canonical
                 .positions
                 .iter()
                 .zip(offsets.chunks_exact(3))
                 .zip(&weights)
                 .map(|((p, o), &w)| [p[0] + w * o[0], p[1] + w * o[1], p[2] + w * o[2]])
                 .collect(),
-            normals: Vec::new(),
-            faces: canonical.faces.clone(),
-        };
-        mesh.compute_normals();
+        );
         let deformed_queries = mesh.positions.len();
         Ok((
             mesh,

@@ -97,6 +97,17 @@ impl Mesh {
             .collect();
     }
 
+    /// This mesh's triangles at other vertex `positions` (one per vertex), normals recomputed.
+    pub fn with_positions(&self, positions: Vec<[f32; 3]>) -> Mesh {
+        let mut m = Mesh {
+            positions,
+            normals: Vec::new(),
+            faces: self.faces.clone(),
+        };
+        m.compute_normals();
+        m
+    }
+
     /// Wavefront OBJ (`v`, `vn`, `f v//vn`, coordinates with 6 decimals), written atomically.
     /// The text is formatted in parallel blocks (formatting, not the disk, is what costs: ~4 MB
     /// per frame at 128^3).

@@ -389,7 +389,7 @@ impl SequenceFiles {
                     .iter()
                     .map(|&k| {
                         let positions = frame_of(&frames, k, path)?;
-                        Ok(with_positions(&base, positions))
+                        Ok(base.with_positions(positions))
                     })
                     .collect()
             }
@@ -412,7 +412,7 @@ impl SequenceFiles {
                                 ),
                             });
                         }
-                        Ok(with_positions(&base, positions))
+                        Ok(base.with_positions(positions))
                     })
                     .collect()
             }
@@ -426,15 +426,4 @@ fn frame_of(frames: &[Vec<[f32; 3]>], k: usize, path: &Path) -> Result<Vec<[f32;
         path: path.into(),
         message: format!("frame {k}: the file has {} frames", frames.len()),
     })
-}
-
-/// `base`'s triangles at `positions`, with normals.
-fn with_positions(base: &Mesh, positions: Vec<[f32; 3]>) -> Mesh {
-    let mut m = Mesh {
-        positions,
-        normals: Vec::new(),
-        faces: base.faces.clone(),
-    };
-    m.compute_normals();
-    m
 }

@@ -99,11 +99,16 @@ impl MeshSource for KeptMeshes<'_> {
 /// The frames a `.png` preview draws out of `frames` (`None` for `.gif` / `.mp4`, which draw
 /// them all): a run meshing the frames keeps these in memory.
 pub fn png_frames(output: &Path, frames: usize, o: &PreviewOptions) -> Option<Vec<usize>> {
-    let png = output
+    (extension(output) == "png").then(|| picked_frames(frames, o))
+}
+
+/// The preview kind a path names: its extension, lower case.
+fn extension(output: &Path) -> String {
+    output
         .extension()
         .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-    png.then(|| picked_frames(frames, o))
+        .unwrap_or("")
+        .to_ascii_lowercase()
 }
 
 fn picked_frames(frames: usize, o: &PreviewOptions) -> Vec<usize> {
@@ -144,11 +149,7 @@ fn framed_part(meshes: &[Mesh], face: bool) -> Vec<Mesh> {
 /// Checks that `output` names a preview this build can write: `.png`, `.gif`, or `.mp4` with
 /// ffmpeg on PATH.
 pub fn check_preview_path(output: &Path) -> Result<(), RenderError> {
-    let ext = output
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let ext = extension(output);
     match ext.as_str() {
         "png" | "gif" => Ok(()),
         "mp4" if crate::ffmpeg_available() => Ok(()),
@@ -168,11 +169,7 @@ pub fn preview(
     o: &PreviewOptions,
 ) -> Result<usize, RenderError> {
     check_preview_path(output)?;
-    let ext = output
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let ext = extension(output);
     let frames = files.frames()?;
     if frames == 0 {
         return Err(RenderError::Empty("no meshes".into()));
