@@ -18,36 +18,45 @@ jobs=${JOBS:-2}
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 start=$(date +%s)
 
-# 1. Speech and captures. Ten subjects speak four sentences each and are scanned at 128^3 (the
-#    fitting set); more subjects speak eight sentences each, scanned coarsely, only to give the
-#    audio encoder more speech; the held-out set has other sentences and the ten voices the
-#    training corpus leaves out. The fitting set runs beside the other two (one core each).
+# 1. Speech and captures. Twenty subjects speak four sentences each and are scanned at 128^3
+#    (the fitting set, in two halves of two corpora); a hundred more speak eight sentences each,
+#    scanned coarsely, only to give the audio encoder more speech (with an accent more), and two
+#    speak its validation sentences in an accent of their own; the held-out set has other
+#    sentences and the ten voices that none of them uses. The fitting set runs beside the others.
 log "synth"
 "$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 10 --sentences 4 --seed 1 &
 fit_set=$!
-"$ft" synth configs/demo-corpus.toml -o "$work/speech" --subjects 24 --sentences 8 --seed 2 \
+"$ft" synth configs/demo-encoder-corpus.toml -o "$work/fit-b" --subjects 10 --sentences 4 \
+  --seed 21
+"$ft" synth configs/demo-encoder-corpus.toml -o "$work/encoder-speech" --subjects 100 \
+  --sentences 8 --seed 4 --resolution 24 --points 64
+"$ft" synth configs/demo-validation.toml -o "$work/validation" --subjects 2 --seed 5 \
   --resolution 24 --points 64
 "$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
 wait "$fit_set"
 
-# 2. The audio encoder.
+# 2. The audio encoder, its frame accuracy on the validation speech in encoder/validation.csv.
 log "train-encoder"
-"$ft" train-encoder "$work/fit" "$work/speech" --config configs/encoder.toml -o "$work/encoder"
+"$ft" train-encoder "$work/fit" "$work/encoder-speech" --validate "$work/validation" \
+  --config configs/encoder.toml -o "$work/encoder"
 
 # 3. Expression codes fitted to the scans and their landmarks (configs/demo-fitting.toml), one
 #    shard per core.
 log "fit"
-for subject in "$work"/fit/subject_*; do
-  name=$(basename "$subject")
-  pids=()
-  for ((i = 0; i < jobs; i++)); do
-    RAYON_NUM_THREADS=1 "$ft" fit "$subject" --nphm "$work/fit/head.safetensors" \
-      --id "$subject/identity.bin" -o "$work/codes/$name" --shard "$i/$jobs" \
-      --config configs/demo-fitting.toml \
-      > "$work/fit-$name-$i.log" 2>&1 &
-    pids+=($!)
+for half in fit fit-b; do
+  codes=$work/codes${half#fit}
+  for subject in "$work/$half"/subject_*; do
+    name=$(basename "$subject")
+    pids=()
+    for ((i = 0; i < jobs; i++)); do
+      RAYON_NUM_THREADS=1 "$ft" fit "$subject" --nphm "$work/$half/head.safetensors" \
+        --id "$subject/identity.bin" -o "$codes/$name" --shard "$i/$jobs" \
+        --config configs/demo-fitting.toml \
+        > "$work/$half-$name-$i.log" 2>&1 &
+      pids+=($!)
+    done
+    for pid in "${pids[@]}"; do wait "$pid"; done
   done
-  for pid in "${pids[@]}"; do wait "$pid"; done
 done
 
 # 4. The diffusion model on the fitted codes with the encoder's features of their audio.
@@ -55,12 +64,14 @@ log "train"
 manifest="$work/manifest.toml"
 {
   echo "# Fitted codes of the demo's fitting set with their speech (scripts/build_demo.sh)."
-  for codes in "$work"/codes/subject_*/seq_*.safetensors; do
-    subject=$(basename "$(dirname "$codes")")
-    seq=$(basename "$codes" .safetensors)
-    echo "[[sequence]]"
-    echo "codes = \"$(realpath "$codes")\""
-    echo "audio = \"$(realpath "$work/fit/$subject/$seq/audio.wav")\""
+  for half in fit fit-b; do
+    for codes in "$work/codes${half#fit}"/subject_*/seq_*.safetensors; do
+      subject=$(basename "$(dirname "$codes")")
+      seq=$(basename "$codes" .safetensors)
+      echo "[[sequence]]"
+      echo "codes = \"$(realpath "$codes")\""
+      echo "audio = \"$(realpath "$work/$half/$subject/$seq/audio.wav")\""
+    done
   done
 } > "$manifest"
 "$ft" train --data "$manifest" --config configs/demo-diffusion.toml --wav2vec2 "$work/encoder" \

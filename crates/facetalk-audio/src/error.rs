@@ -27,11 +27,6 @@ pub enum AudioError {
     Resample { from: u32, to: u32, message: String },
     #[error("{path}: invalid wav2vec 2.0 config: {message}")]
     Config { path: PathBuf, message: String },
-    #[error("{path}: weights do not match the config:\n{}", .problems.join("\n"))]
-    Weights {
-        path: PathBuf,
-        problems: Vec<String>,
-    },
     #[error(transparent)]
     Core(#[from] facetalk_core::CoreError),
     #[error("invalid request: {0}")]

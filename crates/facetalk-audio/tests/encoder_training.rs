@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::normalize_waveform;
 use facetalk_audio::wav2vec2::{
-    EncoderTrainer, EncoderTrainingConfig, LabelledUtterance, PhonemeVocab, Wav2Vec2Config,
-    hf_tensors, loader,
+    EncoderTrainer, EncoderTrainingConfig, LabelledUtterance, PhonemeVocab, UNKNOWN_PHONEME,
+    Wav2Vec2Config, hf_tensors, loader,
 };
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use facetalk_core::{HostTensor, TensorFile};
@@ -82,8 +82,8 @@ fn training_forward_matches_inference() {
 }
 
 /// A two-"phoneme" language: a low hum and a high whistle alternating every 150-300 ms.
-fn tone_corpus(n: usize, config: &Wav2Vec2Config, vocab: &PhonemeVocab) -> Vec<LabelledUtterance> {
-    (0..n)
+fn tone_corpus(utterances: std::ops::Range<usize>, vocab: &PhonemeVocab) -> Vec<LabelledUtterance> {
+    utterances
         .map(|u| {
             let mut samples = Vec::new();
             let mut phonemes = Vec::new();
@@ -104,7 +104,7 @@ fn tone_corpus(n: usize, config: &Wav2Vec2Config, vocab: &PhonemeVocab) -> Vec<L
                 );
                 k += 1;
             }
-            LabelledUtterance::new(&samples, &phonemes, vocab, config).unwrap()
+            LabelledUtterance::new(&samples, &phonemes, vocab).unwrap()
         })
         .collect()
 }
@@ -131,6 +131,7 @@ fn run_config(steps: usize) -> EncoderTrainingConfig {
         warmup_steps: 10,
         checkpoint_every: 10,
         seed: 3,
+        speed_perturbation: [0.9, 1.1],
     }
 }
 
@@ -139,7 +140,7 @@ fn a_phoneme_classifier_learns_the_tones() {
     let device = Device::flex().autodiff();
     let vocab = PhonemeVocab::from_symbols(["s", "a"]);
     assert_eq!(vocab.symbols, ["a", "s"]);
-    let data = tone_corpus(6, &small(), &vocab);
+    let data = tone_corpus(0..6, &vocab);
     let mut trainer = EncoderTrainer::new(small(), run_config(80), vocab, &device).unwrap();
     let first = trainer.train_step(&data).unwrap();
     let mut last = first;
@@ -154,6 +155,15 @@ fn a_phoneme_classifier_learns_the_tones() {
         first.accuracy,
         last.accuracy
     );
+    // Utterances it never saw, whole, without speed perturbation.
+    let unseen = tone_corpus(6..10, &trainer.vocab);
+    let held_out = trainer.accuracy(&unseen);
+    let frames: usize = unseen
+        .iter()
+        .map(|u| small().num_frames(u.input_values.len()))
+        .sum();
+    assert_eq!(held_out.frames, frames);
+    assert!(held_out.fraction() >= 0.9, "{held_out:?}");
     // The export is a model folder the encoder loads, with the vocabulary beside it.
     let dir = tempfile::tempdir().unwrap();
     trainer.export(dir.path()).unwrap();
@@ -169,7 +179,7 @@ fn a_phoneme_classifier_learns_the_tones() {
 fn resumed_training_is_the_uninterrupted_run() {
     let device = Device::flex().autodiff();
     let vocab = PhonemeVocab::from_symbols(["a", "s"]);
-    let data = tone_corpus(3, &small(), &vocab);
+    let data = tone_corpus(0..3, &vocab);
     let mut whole = EncoderTrainer::new(small(), run_config(4), vocab.clone(), &device).unwrap();
     let losses: Vec<f64> = (0..4)
         .map(|_| whole.train_step(&data).unwrap().loss)
@@ -197,19 +207,35 @@ fn resumed_training_is_the_uninterrupted_run() {
 
 #[test]
 fn labels_follow_the_phoneme_at_each_frame_centre() {
-    let config = small();
     let vocab = PhonemeVocab::from_symbols(["_", "m", "a"]);
     let phonemes = vec![(0, "_".to_string()), (100, "m".into()), (300, "a".into())];
-    let u = LabelledUtterance::new(&vec![0.1; 8000], &phonemes, &vocab, &config).unwrap();
-    // Frame f's centre is at (320 f + 200) / 16 ms: 12.5, 32.5, ... ms.
-    let class = |ms: f64| {
-        let f = ((ms * 16.0 - 200.0) / 320.0).round() as usize;
-        vocab.symbols[u.labels_per_hop[f]].clone()
-    };
-    assert_eq!(class(72.5), "_");
-    assert_eq!(class(112.5), "m");
-    assert_eq!(class(292.5), "m");
+    let u = LabelledUtterance::new(&vec![0.1; 8000], &phonemes, &vocab).unwrap();
+    let class = |ms: f64| vocab.symbols[u.label_at(ms * 16.0)].clone();
+    assert_eq!(class(0.0), "_");
+    assert_eq!(class(99.9), "_");
+    assert_eq!(class(100.0), "m");
+    assert_eq!(class(299.0), "m");
     assert_eq!(class(312.5), "a");
-    let unknown = vec![(0, "x".to_string())];
-    assert!(LabelledUtterance::new(&vec![0.1; 8000], &unknown, &vocab, &config).is_err());
+    assert_eq!(class(1e6), "a", "the last phoneme lasts to the end");
+    // Training speech must be in the vocabulary; held-out speech may not be.
+    let unknown = vec![(0, "_".to_string()), (200, "x".into())];
+    assert!(LabelledUtterance::new(&vec![0.1; 8000], &unknown, &vocab).is_err());
+    let held_out = LabelledUtterance::held_out(&vec![0.1; 8000], &unknown, &vocab).unwrap();
+    assert_eq!(held_out.label_at(250.0 * 16.0), UNKNOWN_PHONEME);
+}
+
+#[test]
+fn speed_perturbation_reads_the_source_at_the_scaled_times() {
+    // On a ramp, linear interpolation is exact: output sample j is the source at start + j s.
+    let vocab = PhonemeVocab::from_symbols(["a"]);
+    let ramp: Vec<f32> = (0..4000).map(|i| i as f32).collect();
+    let u = LabelledUtterance::new(&ramp, &[(0, "a".to_string())], &vocab).unwrap();
+    let (mean, std) = (1999.5f64, (4000.0f64 * 4000.0 - 1.0).sqrt() / 12f64.sqrt());
+    for speed in [0.9, 1.0, 1.13] {
+        let clip: Vec<f32> = u.resampled(100, speed, 3000).collect();
+        for (j, x) in clip.iter().enumerate().step_by(97) {
+            let want = ((100.0 + j as f64 * speed) - mean) / std;
+            assert!((*x as f64 - want).abs() < 1e-5, "speed {speed}, sample {j}");
+        }
+    }
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::{Wav2Vec2Config, loader};
 use facetalk_audio::{AudioError, FrameRate, Wav2Vec2, Waveform, WindowConfig};
-use facetalk_core::{HostTensor, TensorFile, write_safetensors};
+use facetalk_core::{CoreError, HostTensor, TensorFile, write_safetensors};
 
 fn tiny() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/wav2vec2/tiny")
@@ -74,7 +74,7 @@ fn every_bad_key_is_listed_with_expected_and_found_shapes() {
         );
     });
     let err = Wav2Vec2::load(&broken, &Device::flex()).unwrap_err();
-    let AudioError::Weights { problems, .. } = &err else {
+    let AudioError::Core(CoreError::Weights { problems, .. }) = &err else {
         panic!("expected a weights error, got {err}")
     };
     assert_eq!(problems.len(), 3, "{problems:#?}");

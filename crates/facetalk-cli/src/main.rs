@@ -2,6 +2,8 @@
 
 mod commands;
 mod demo;
+mod fingerprint;
+mod stages;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

@@ -6,12 +6,12 @@
 
 mod common;
 
-/// Correlation of the mouth opening with the truth on clip1 (measured 0.383 at 64^3).
-const CORRELATION: f64 = 0.33;
-/// Bilabials of clip1 at which the lips close (measured 2 of 11).
-const CLOSURE: f64 = 0.15;
-/// Largest difference of a blink parameter between seeds 1 and 2 on clip2 (measured 0.118).
-const BLINK_DIFFERENCE: f32 = 0.08;
+/// Correlation of the mouth opening with the truth on clip1 (measured 0.349 at 64^3).
+const CORRELATION: f64 = 0.30;
+/// Bilabials of clip1 at which the lips close (measured 6 of 11).
+const CLOSURE: f64 = 0.45;
+/// Largest difference of a blink parameter between seeds 1 and 2 on clip2 (measured 0.232).
+const BLINK_DIFFERENCE: f32 = 0.15;
 
 use std::path::Path;
 

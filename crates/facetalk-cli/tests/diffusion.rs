@@ -345,6 +345,60 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
 }
 
 #[test]
+fn animate_samples_are_the_sample_commands_draws() {
+    // `animate --samples K` writes sample_k/ folders; `sample --samples K` with the same seed
+    // draws the same K sequences into OUT.k.safetensors.
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("tone.wav");
+    write_tone(&wav, 1.0);
+    let out = dir.path().join("anim");
+    let id = root().join("assets/demo/identity.bin");
+    ok(&facetalk(&[
+        "animate",
+        s(&wav),
+        "--id",
+        s(&id),
+        "-o",
+        s(&out),
+        "--resolution",
+        "24",
+        "--samples",
+        "2",
+        "--seed",
+        "3",
+    ]));
+    let codes = dir.path().join("codes.safetensors");
+    let model = root().join("assets/demo/diffusion.safetensors");
+    ok(&facetalk(&[
+        "sample",
+        s(&wav),
+        "--model",
+        s(&model),
+        "--samples",
+        "2",
+        "--seed",
+        "3",
+        "-o",
+        s(&codes),
+    ]));
+    let read = |p: PathBuf| TensorFile::open(p).unwrap().tensors["expression"].clone();
+    let animated: Vec<HostTensor> = (0..2)
+        .map(|k| read(out.join(format!("sample_{k}/codes.safetensors"))))
+        .collect();
+    for (k, a) in animated.iter().enumerate() {
+        assert_eq!(a.shape, [24, 8]);
+        assert!(out.join(format!("sample_{k}/frame_00023.obj")).exists());
+        assert_eq!(
+            *a,
+            read(dir.path().join(format!("codes.{k}.safetensors"))),
+            "sample {k}"
+        );
+    }
+    assert_ne!(animated[0], animated[1], "two draws differ");
+    assert!(!out.join("codes.safetensors").exists());
+}
+
+#[test]
 fn bad_flags_fail_before_any_work_with_one_line() {
     let dir = tempfile::tempdir().unwrap();
     let wav = dir.path().join("tone.wav");

@@ -103,3 +103,94 @@ fn an_empty_folder_is_an_error_and_writes_nothing() {
     assert!(err.contains("no point clouds"), "{err}");
     assert!(!out.exists(), "no output, not even an empty folder");
 }
+
+#[test]
+fn a_transform_fits_scans_in_their_own_units_as_if_given_in_nphm_units() {
+    // Scans in metres, rotated and shifted: p_nphm = 4 R p_scan + t. With --transform the fit
+    // sees the same points as a fit of the NPHM-unit scans, so it finds the same codes.
+    let dir = tempfile::tempdir().unwrap();
+    let io = TensorFile::open(fixture("backward_small.safetensors")).unwrap();
+    let pts = &io.tensors["in.x_posed"].data;
+    let (scale, t) = (4.0f32, [0.01f32, -0.02, 0.03]);
+    let rotation = [[0.0f32, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+    let (nphm, scans) = (dir.path().join("nphm"), dir.path().join("scans"));
+    for f in 0..3 {
+        let frame: Vec<f32> = pts[f * 450..(f + 1) * 450].to_vec();
+        // p_scan = R^T (p_nphm - t) / 4
+        let scan: Vec<f32> = frame
+            .chunks_exact(3)
+            .flat_map(|p| {
+                let d = [p[0] - t[0], p[1] - t[1], p[2] - t[2]];
+                (0..3).map(move |j| (0..3).map(|i| rotation[i][j] * d[i]).sum::<f32>() / scale)
+            })
+            .collect();
+        for (folder, points) in [(&nphm, frame), (&scans, scan)] {
+            std::fs::create_dir_all(folder).unwrap();
+            let name = folder.join(format!("frame_{f}.npy"));
+            write_npy(name, &HostTensor::new(vec![150, 3], points)).unwrap();
+        }
+    }
+    let transform = dir.path().join("transform.toml");
+    std::fs::write(
+        &transform,
+        "scale = 4.0\nrotation = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]\n\
+         translation = [0.01, -0.02, 0.03]\n",
+    )
+    .unwrap();
+    let id = dir.path().join("id.safetensors");
+    write_safetensors(
+        &id,
+        &[("identity", &io.tensors["in.z_geo"])],
+        BTreeMap::new(),
+    )
+    .unwrap();
+    let config = dir.path().join("fit.toml");
+    std::fs::write(&config, "iterations = 3\npoints_per_frame = 50\n").unwrap();
+    let model = fixture("backward_small.safetensors");
+    let fit = |data: &std::path::Path, name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "fit",
+            data.to_str().unwrap(),
+            "--nphm",
+            model.to_str().unwrap(),
+            "--id",
+            id.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        let o = facetalk(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        TensorFile::open(&out).unwrap().tensors["expression"].clone()
+    };
+    let reference = fit(&nphm, "nphm.safetensors", &[]);
+    let transformed = fit(
+        &scans,
+        "transformed.safetensors",
+        &["--transform", transform.to_str().unwrap()],
+    );
+    let untransformed = fit(&scans, "untransformed.safetensors", &[]);
+    let diff = |a: &HostTensor, b: &HostTensor| {
+        a.data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    assert!(
+        reference.data.iter().any(|v| v.abs() > 1e-3),
+        "the fit moved"
+    );
+    assert!(
+        diff(&reference, &transformed) < 1e-4,
+        "{}",
+        diff(&reference, &transformed)
+    );
+    assert!(
+        diff(&reference, &untransformed) > 1e-3,
+        "the transform matters"
+    );
+}

@@ -59,6 +59,8 @@ fn trains_a_loadable_encoder_and_resumes() {
             &p("enc"),
             "--steps",
             steps,
+            "--validate",
+            &p("data"),
         ]))
     };
     train("3");
@@ -73,6 +75,17 @@ fn trains_a_loadable_encoder_and_resumes() {
         .map(|l| l.split(',').next().unwrap())
         .collect();
     assert_eq!(steps, ["1", "2", "3", "4", "5", "6"]);
+    // Held-out frame accuracy at each checkpoint, the resumed run's appended.
+    let validation = std::fs::read_to_string(p("enc/validation.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = validation.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows[0], ["step", "accuracy", "frames"]);
+    assert_eq!(rows.len(), 3, "{validation}");
+    for (row, step) in rows[1..].iter().zip(["3", "6"]) {
+        assert_eq!(row[0], step);
+        let accuracy: f64 = row[1].parse().unwrap();
+        assert!((0.0..=1.0).contains(&accuracy), "{validation}");
+        assert!(row[2].parse::<usize>().unwrap() > 50, "{validation}");
+    }
     // Another architecture into the same folder: refused, naming what differs.
     std::fs::write(
         p("other.toml"),
@@ -99,6 +112,12 @@ fn trains_a_loadable_encoder_and_resumes() {
         vocab.get("b").is_some() && vocab.get("m").is_some(),
         "{vocab}"
     );
+    // config.json tells `transformers` what the folder holds.
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(p("enc/config.json")).unwrap()).unwrap();
+    assert_eq!(config["vocab_size"], vocab.as_object().unwrap().len());
+    assert_eq!(config["architectures"][0], "Wav2Vec2ForCTC");
+    assert_eq!(config["model_type"], "wav2vec2");
 
     let wav = dir.path().join("data/subject_000/seq_000/audio.wav");
     ok(&facetalk(&[

@@ -28,6 +28,18 @@ pub enum CoreError {
         expected: String,
         found: Vec<usize>,
     },
+    #[error("{path}: tensor `{key}` value {index} is not finite")]
+    NotFinite {
+        path: PathBuf,
+        key: String,
+        index: usize,
+    },
+    /// Tensors missing, unexpected or of the wrong shape for the model the config describes.
+    #[error("{path}: the weights do not fit the model's config:\n{}", .problems.join("\n"))]
+    Weights {
+        path: PathBuf,
+        problems: Vec<String>,
+    },
     #[error("{path}: invalid config: {message}")]
     Config { path: PathBuf, message: String },
     #[error("{path}: not a readable PyTorch checkpoint: {message}")]

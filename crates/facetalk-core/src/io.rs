@@ -85,15 +85,41 @@ impl TensorFile {
         })
     }
 
-    /// The tensor `key`, which must exist and have exactly `shape`.
-    pub fn get(&self, key: &str, shape: &[usize]) -> Result<&HostTensor, CoreError> {
-        let t = self
-            .tensors
+    /// The tensor `key`, which must exist.
+    pub fn tensor(&self, key: &str) -> Result<&HostTensor, CoreError> {
+        self.tensors
             .get(key)
             .ok_or_else(|| CoreError::MissingTensor {
                 path: self.path.clone(),
                 key: key.into(),
-            })?;
+            })
+    }
+
+    /// The per-frame sequence `key` [frames, dim] (expression codes, audio features): at
+    /// least one frame, every value finite.
+    pub fn frames(&self, key: &str) -> Result<&HostTensor, CoreError> {
+        let t = self.tensor(key)?;
+        if t.shape.len() != 2 || t.shape[0] == 0 {
+            return Err(CoreError::Shape {
+                path: self.path.clone(),
+                key: key.into(),
+                expected: "[frames, dim] with at least one frame".into(),
+                found: t.shape.clone(),
+            });
+        }
+        if let Some(index) = t.data.iter().position(|v| !v.is_finite()) {
+            return Err(CoreError::NotFinite {
+                path: self.path.clone(),
+                key: key.into(),
+                index,
+            });
+        }
+        Ok(t)
+    }
+
+    /// The tensor `key`, which must exist and have exactly `shape`.
+    pub fn get(&self, key: &str, shape: &[usize]) -> Result<&HostTensor, CoreError> {
+        let t = self.tensor(key)?;
         if t.shape != shape {
             return Err(CoreError::Shape {
                 path: self.path.clone(),

@@ -16,6 +16,7 @@ pub mod params;
 pub mod rng;
 pub mod timing;
 pub mod torch;
+pub mod windows;
 
 pub use codes::{CodeKind, read_code};
 pub use config::load_toml;
@@ -27,3 +28,4 @@ pub use npy::{read_npy, write_npy};
 pub use optim::Adam;
 pub use params::{Init, ParamSource};
 pub use rng::SeededRng;
+pub use windows::window_starts;

@@ -112,25 +112,10 @@ pub struct TrainData {
     pub audio_encoder: Option<String>,
 }
 
-/// Reads tensor `key` [N, dim] of a safetensors file, naming the file in errors.
+/// Reads the per-frame tensor `key` [N, dim] of a safetensors file, naming the file in errors.
 pub fn read_matrix(path: &Path, key: &str) -> Result<(HostTensor, TensorFile)> {
     let file = TensorFile::open(path)?;
-    let t = file.tensors.get(key).cloned().ok_or_else(|| {
-        DiffusionError::Features(format!("{}: no tensor `{key}`", path.display()))
-    })?;
-    if t.shape.len() != 2 || t.shape[0] == 0 {
-        return Err(DiffusionError::Shape(format!(
-            "{}: tensor `{key}` must be [frames, dim], found {:?}",
-            path.display(),
-            t.shape
-        )));
-    }
-    if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
-        return Err(DiffusionError::Shape(format!(
-            "{}: tensor `{key}` value {i} is not finite",
-            path.display()
-        )));
-    }
+    let t = file.frames(key)?.clone();
     Ok((t, file))
 }
 

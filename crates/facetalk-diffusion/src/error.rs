@@ -18,11 +18,6 @@ pub enum DiffusionError {
     Manifest { path: PathBuf, message: String },
     #[error("{path}: not a facetalk diffusion checkpoint: {message}")]
     Checkpoint { path: PathBuf, message: String },
-    #[error("{path}: the checkpoint's tensors do not fit its config:\n{}", problems.join("\n"))]
-    Weights {
-        path: PathBuf,
-        problems: Vec<String>,
-    },
     #[error("no training data: {0}")]
     NoData(String),
     #[error("{0}")]

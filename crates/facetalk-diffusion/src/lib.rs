@@ -7,18 +7,20 @@ pub mod config;
 pub mod data;
 pub mod diversity;
 pub mod error;
+pub mod inference;
 pub mod model;
 pub mod sample;
 pub mod schedule;
 pub mod train;
 
-pub use checkpoint::{Checkpoint, DiffusionModel, Normalization};
+pub use checkpoint::{Checkpoint, Normalization};
 pub use config::{
     DenoiserConfig, DiffusionConfig, SampleConfig, SamplerKind, ScheduleConfig, TrainConfig,
 };
 pub use data::{Manifest, ManifestEntry, Sequence, TrainData};
 pub use diversity::diversity;
 pub use error::DiffusionError;
+pub use inference::DiffusionModel;
 pub use model::{AudioContext, Denoiser};
 pub use schedule::CosineSchedule;
 pub use train::{TrainEvent, Trainer, train_run};

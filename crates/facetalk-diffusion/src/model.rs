@@ -19,6 +19,10 @@
 //! query: the block computes that directly (its query/key projections and LN_2 would receive no
 //! gradient), once per sequence rather than once per denoising step ([`AudioContext`]). The
 //! equivalence with masked attention is a test.
+//!
+//! FaceTalk's code is not released. The look-ahead mask with ALiBi biases and the alignment
+//! mask follow [FaceFormer](https://github.com/EvelynFan/FaceFormer) at `dfaea81`,
+//! `faceformer.py` (`init_biased_mask`, `enc_dec_mask`).
 
 use burn::module::Param;
 use std::cell::RefCell;

@@ -23,27 +23,14 @@ pub struct Window {
     pub len: usize,
 }
 
-/// Windows covering `n` frames: one if `n <= window`, else starts every `window - overlap`
-/// frames with the last one aligned to the end.
+/// Windows covering `n` frames, overlapping by at least `overlap` (the audio encoder's rule,
+/// [`facetalk_core::window_starts`]).
 pub fn windows(n: usize, window: usize, overlap: usize) -> Vec<Window> {
-    let window = window.max(1);
-    if n <= window {
-        return vec![Window { start: 0, len: n }];
-    }
-    let stride = window.saturating_sub(overlap).max(1);
-    let mut out = Vec::new();
-    let mut start = 0;
-    loop {
-        if start + window >= n {
-            out.push(Window {
-                start: n - window,
-                len: window,
-            });
-            return out;
-        }
-        out.push(Window { start, len: window });
-        start += stride;
-    }
+    let len = window.max(1).min(n);
+    facetalk_core::window_starts(n, window, overlap)
+        .into_iter()
+        .map(|start| Window { start, len })
+        .collect()
 }
 
 /// Blending weight of each frame of `w`: 1 inside, ramping down towards a window edge that
@@ -403,7 +390,7 @@ mod tests {
             vec![
                 Window { start: 0, len: 240 },
                 Window {
-                    start: 192,
+                    start: 130,
                     len: 240
                 },
                 Window {

@@ -98,10 +98,7 @@ impl Trainer {
             ));
         }
         let model = assign_params(checkpoint.config.model.init(device), &checkpoint.weights)
-            .map_err(|problems| DiffusionError::Weights {
-                path: "<checkpoint>".into(),
-                problems,
-            })?;
+            .map_err(|problems| checkpoint.weights_error(problems))?;
         for (name, group) in [
             ("ema", &checkpoint.ema),
             ("adam.m", &checkpoint.adam_m),
@@ -112,12 +109,9 @@ impl Trainer {
                     .iter()
                     .any(|(k, v)| checkpoint.weights.get(k).map(|w| &w.shape) != Some(&v.shape))
             {
-                return Err(DiffusionError::Weights {
-                    path: "<checkpoint>".into(),
-                    problems: vec![format!(
-                        "  {name}.*: does not match the weights' names and shapes"
-                    )],
-                });
+                return Err(checkpoint.weights_error(vec![format!(
+                    "  {name}.*: does not match the weights' names and shapes"
+                )]));
             }
         }
         Ok(Self {
@@ -149,6 +143,7 @@ impl Trainer {
             head_model: self.head_model.clone(),
             audio_encoder: self.audio_encoder.clone(),
             fps: self.fps,
+            source: None,
         }
     }
 

@@ -307,5 +307,64 @@ fn learns_audio_driven_motion_and_keeps_independent_motion_diverse() {
             s.pulse_diversity
         );
     }
+
+    // Guidance (Eq. 10): with the same noise, w = 0 is the unconditional model and w > 1
+    // moves the samples further along the audio's direction than the conditional model does.
+    let draws = |guidance: f64| -> Vec<HostTensor> {
+        let sampling = SampleConfig {
+            guidance,
+            ..SampleConfig::default()
+        };
+        data.validation
+            .iter()
+            .flat_map(|s| {
+                model
+                    .sample(&s.audio, 3, &sampling, &Device::flex(), &mut |_, _| {})
+                    .expect("sampling")
+            })
+            .collect()
+    };
+    let unconditional = draws(0.0);
+    let audio_effect = |samples: &[HostTensor]| {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for (x, u) in samples.iter().zip(&unconditional) {
+            for (row_x, row_u) in x
+                .data
+                .chunks(EXPRESSION_DIM)
+                .zip(u.data.chunks(EXPRESSION_DIM))
+            {
+                for d in 0..DRIVEN {
+                    sum += ((row_x[d] - row_u[d]) as f64).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        (sum / n as f64).sqrt()
+    };
+    // Per sequence, how much its three samples disagree on the audio-driven dims.
+    let agreement = |samples: &[HostTensor]| {
+        samples
+            .chunks(3)
+            .map(|draws| diversity(draws, 0..DRIVEN))
+            .sum::<f64>()
+            / data.validation.len() as f64
+    };
+    let (conditional, guided) = (draws(1.0), draws(2.0));
+    let (effect_1, effect_2) = (audio_effect(&conditional), audio_effect(&guided));
+    let (spread_1, spread_2) = (agreement(&conditional), agreement(&guided));
+    eprintln!(
+        "audio-driven dims, w = 1 / w = 2: RMS distance from the w = 0 samples {effect_1:.3} / \
+         {effect_2:.3}, diversity (Eq. 20) {spread_1:.3} / {spread_2:.3}"
+    );
+    assert!(
+        effect_1 > 0.05,
+        "the conditional model follows the audio: {effect_1}"
+    );
+    // The model already follows the audio closely here (correlation 0.998), so guidance has
+    // little to add: measured 0.941 -> 0.963, diversity 0.132 -> 0.131.
+    assert!(
+        effect_2 > 1.01 * effect_1 && spread_2 <= spread_1,
+        "w = 2 moves further from the unconditional samples, and they do not spread more"
+    );
     let _ = Checkpoint::load(dir.path().join("checkpoint.safetensors")).unwrap();
 }

@@ -1,5 +1,8 @@
 //! Sliding-window optimisation of expression codes against point clouds (paper Sec. 5, Eq. 16-18).
 //!
+//! The schedule follows [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `scripts/fitting/fitting_pointclouds.py`; FaceTalk's fitting code is not released.
+//!
 //! Windows of `window` frames overlap by `overlap`. Each iteration samples `points_per_frame`
 //! points of every frame of the window, evaluates the posed SDF of all of them in one call, and
 //! minimises with Adam, the identity fixed:

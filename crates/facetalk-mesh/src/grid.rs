@@ -1,5 +1,8 @@
 //! Regular grids over a box, NPHM convention: `linspace(min, max, res)` per axis, the same
 //! resolution on every axis, values in C order with x slowest and z fastest.
+//!
+//! Follows [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `src/NPHM/utils/reconstruction.py`.
 
 use serde::{Deserialize, Serialize};
 

@@ -108,6 +108,19 @@ impl Mesh {
         m
     }
 
+    /// Writes OBJ or binary PLY by the file's extension (`.obj`, `.ply`).
+    pub fn write(&self, path: impl AsRef<Path>) -> Result<(), MeshError> {
+        let path = path.as_ref();
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("ply") => self.write_ply(path),
+            Some("obj") => self.write_obj(path),
+            _ => Err(MeshError::Read {
+                path: path.into(),
+                message: "unknown mesh format (use .obj or .ply)".into(),
+            }),
+        }
+    }
+
     /// Wavefront OBJ (`v`, `vn`, `f v//vn`, coordinates with 6 decimals), written atomically.
     /// The text is formatted in parallel blocks (formatting, not the disk, is what costs: ~4 MB
     /// per frame at 128^3).

@@ -1,4 +1,7 @@
 //! Anchor positions of an identity: mean anchors + MLP_pos(z_glob).
+//!
+//! Follows [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `src/NPHM/models/EnsembledDeepSDF.py` (the anchor MLP `mlp_pos`).
 
 use burn::nn::Linear;
 use burn::prelude::*;

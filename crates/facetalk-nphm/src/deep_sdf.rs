@@ -1,4 +1,7 @@
 //! The DeepSDF-style MLP every NPHM network is built from, and its activation.
+//!
+//! Follows [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `src/NPHM/models/deepSDF.py`.
 
 use burn::nn::Linear;
 use burn::prelude::*;

@@ -1,4 +1,9 @@
 //! The expression (deformation) network: compressor + DeepSDF MLP (paper's E, Sec. 3).
+//!
+//! Follows [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `src/NPHM/models/deepSDF.py` (`DeformationNetwork`, forward), and
+//! [DPHM](https://github.com/tangjiapeng/DPHM) at `d2a48d4`, `src/dphm_tum/models/deformations.py`
+//! (backward).
 
 use burn::nn::Linear;
 use burn::prelude::*;

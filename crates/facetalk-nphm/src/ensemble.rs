@@ -1,6 +1,11 @@
 //! The two identity networks: ensembles of small SDF MLPs around the anchors, blended with
 //! Gaussian weights. Both evaluate (point, member) pairs grouped by MLP slot, so a member is run
 //! only on the points it contributes to.
+//!
+//! Follows [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `src/NPHM/models/EnsembledDeepSDF.py` (dense, mirrored), and
+//! [DPHM](https://github.com/tangjiapeng/DPHM) at `d2a48d4`,
+//! `src/dphm_tum/models/canonical_space.py` (kNN).
 
 use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;

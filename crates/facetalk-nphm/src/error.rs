@@ -7,11 +7,6 @@ pub enum NphmError {
     Core(#[from] facetalk_core::CoreError),
     #[error("{path}: not an NPHM head model: {message}")]
     NotAModel { path: PathBuf, message: String },
-    #[error("{path}: weights are inconsistent:\n{}", .problems.join("\n"))]
-    Weights {
-        path: PathBuf,
-        problems: Vec<String>,
-    },
     #[error("{path}: invalid `config` metadata: {message}")]
     Config { path: PathBuf, message: String },
     #[error("{what} code has {found} values, the model expects {expected}")]

@@ -12,6 +12,7 @@
 //! Fitting and meshing use the [`HeadModel`] trait and do not need to know which it is.
 
 pub mod anchors;
+pub mod config;
 pub mod convert;
 pub mod deep_sdf;
 pub mod deformation;
@@ -21,8 +22,9 @@ pub mod loader;
 pub mod model;
 pub mod parametric;
 
+pub use config::Architecture;
 pub use error::{NphmError, Result};
-pub use loader::{Architecture, load};
+pub use loader::load;
 pub use model::{
     BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState,
     ModelInfo, NphmModel, Variant,

@@ -1,5 +1,10 @@
 //! The head-model abstraction and the two NPHM variants.
 //!
+//! Follows [DPHM](https://github.com/tangjiapeng/DPHM) at `d2a48d4`,
+//! `src/dphm_tum/models/neural3dmm.py` (`nn3dmm.forward`, backward), and
+//! [NPHM](https://github.com/SimonGiebenhain/NPHM) at `60a7424`,
+//! `src/NPHM/models/reconstruction.py` (`deform_mesh`, forward).
+//!
 //! Notation of the paper (Sec. 3): the identity network F_id(x; theta_id) gives the canonical SDF,
 //! the expression network E(x; theta_id, theta_exp) a deformation. Backward (DPHM style, what
 //! FaceTalk used): posed -> canonical, sdf(x) = F_id(x + E(x)). Forward (released NPHM):

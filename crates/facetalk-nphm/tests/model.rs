@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, TensorFile, write_safetensors};
+use facetalk_core::{CoreError, HostTensor, TensorFile, write_safetensors};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, HeadModel, NphmError, load};
 
@@ -144,7 +144,7 @@ fn bad_files_name_the_key_with_expected_and_found_shapes() {
         );
     });
     let e = load(&broken, &dev).unwrap_err();
-    let NphmError::Weights { problems, .. } = &e else {
+    let NphmError::Core(CoreError::Weights { problems, .. }) = &e else {
         panic!("{e}")
     };
     assert_eq!(problems.len(), 3, "{problems:#?}");

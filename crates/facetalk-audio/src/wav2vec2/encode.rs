@@ -5,6 +5,7 @@ use std::path::Path;
 
 use burn::prelude::*;
 use facetalk_core::HostTensor;
+pub use facetalk_core::window_starts;
 use serde::{Deserialize, Serialize};
 
 use super::config::Wav2Vec2Config;
@@ -330,18 +331,6 @@ impl Wav2Vec2 {
         }
         HostTensor::new(vec![n, h], acc)
     }
-}
-
-/// Start frames of the windows that cover `n` frames with windows of `win` frames overlapping by
-/// at least `overlap`: the fewest windows, spread evenly, the last one ending at frame `n`.
-pub fn window_starts(n: usize, win: usize, overlap: usize) -> Vec<usize> {
-    if n <= win {
-        return vec![0];
-    }
-    let count = (n - overlap).div_ceil(win - overlap);
-    (0..count)
-        .map(|i| ((i * (n - win)) as f64 / (count - 1) as f64).round() as usize)
-        .collect()
 }
 
 /// Frames in `seconds` at `fps` (at least one; infinite windows stay unbounded).

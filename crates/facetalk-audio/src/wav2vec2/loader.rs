@@ -18,7 +18,7 @@ use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, PaddingConfig1d};
 use burn::prelude::*;
-use facetalk_core::{HostTensor, Init, ParamSource, TensorFile, write_safetensors};
+use facetalk_core::{CoreError, HostTensor, Init, ParamSource, TensorFile, write_safetensors};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
 use super::model::*;
@@ -262,10 +262,11 @@ pub fn from_tensor_file(
     if problems.is_empty() {
         Ok(model)
     } else {
-        Err(AudioError::Weights {
+        Err(CoreError::Weights {
             path: file.path.clone(),
             problems,
-        })
+        }
+        .into())
     }
 }
 
@@ -293,7 +294,16 @@ pub fn save_hf(
         path: dir.into(),
         source,
     })?;
-    let json = serde_json::to_string_pretty(config).expect("config serialises");
+    let mut json = serde_json::to_value(config).expect("config serialises");
+    // What `transformers` needs to load the folder as the model it is.
+    json["model_type"] = "wav2vec2".into();
+    json["architectures"] = if let Some(head) = tensors.get("lm_head.weight") {
+        json["vocab_size"] = head.shape[0].into();
+        serde_json::json!(["Wav2Vec2ForCTC"])
+    } else {
+        serde_json::json!(["Wav2Vec2Model"])
+    };
+    let json = serde_json::to_string_pretty(&json).expect("a JSON value serialises");
     facetalk_core::atomic_write(dir.join("config.json"), |w| {
         use std::io::Write;
         w.write_all(json.as_bytes())

@@ -13,6 +13,6 @@ pub use encode::{
 };
 pub use model::{Wav2Vec2Model, normalize_waveform};
 pub use train::{
-    EncoderRunConfig, EncoderTrainer, EncoderTrainingConfig, LabelledUtterance, PhonemeVocab,
-    hf_tensors,
+    EncoderRunConfig, EncoderTrainer, EncoderTrainingConfig, HeldOutAccuracy, LabelledUtterance,
+    PhonemeVocab, UNKNOWN_PHONEME, hf_tensors,
 };

@@ -1,5 +1,8 @@
 //! wav2vec 2.0 (`transformers.Wav2Vec2Model`) in Burn, inference path.
 //!
+//! Follows [transformers](https://github.com/huggingface/transformers) v5.27.1,
+//! `src/transformers/models/wav2vec2/modeling_wav2vec2.py`.
+//!
 //! Module and field names follow the Hugging Face state dict, so the loader's key for every
 //! parameter is its path here (see `loader.rs`).
 

@@ -21,8 +21,8 @@ use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 use facetalk_core::optim::zeros_like;
 use facetalk_core::{
-    Adam, HostTensor, ParamSource, SeededRng, TensorFile, assign_params, named_grads, named_params,
-    write_safetensors,
+    Adam, CoreError, HostTensor, ParamSource, SeededRng, TensorFile, assign_params, named_grads,
+    named_params, write_safetensors,
 };
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +44,11 @@ pub struct EncoderTrainingConfig {
     pub warmup_steps: usize,
     pub checkpoint_every: usize,
     pub seed: u64,
+    /// Speed perturbation (Ko et al. 2015, as Kaldi recipes train): each clip is resampled
+    /// by a factor drawn uniformly from `[low, high]`, which shifts pitch and formants together
+    /// as another speaker's vocal tract would, and stretches the phonemes with them. `[1, 1]`
+    /// turns it off.
+    pub speed_perturbation: [f64; 2],
 }
 
 impl Default for EncoderTrainingConfig {
@@ -56,6 +61,7 @@ impl Default for EncoderTrainingConfig {
             warmup_steps: 100,
             checkpoint_every: 250,
             seed: 0,
+            speed_perturbation: [0.9, 1.1],
         }
     }
 }
@@ -72,6 +78,13 @@ impl EncoderTrainingConfig {
             return Err(format!(
                 "learning_rate must be finite and positive, found {}",
                 self.learning_rate
+            ));
+        }
+        let [low, high] = self.speed_perturbation;
+        if !(low.is_finite() && high.is_finite() && 0.5 <= low && low <= high && high <= 2.0) {
+            return Err(format!(
+                "speed_perturbation must be [low, high] with 0.5 <= low <= high <= 2, found \
+                 [{low}, {high}]"
             ));
         }
         Ok(())
@@ -130,49 +143,85 @@ impl PhonemeVocab {
     }
 }
 
-/// One training utterance: the normalised 16 kHz waveform and the class of every native frame.
+/// One labelled utterance: the normalised 16 kHz waveform and its phonemes.
 #[derive(Debug, Clone)]
 pub struct LabelledUtterance {
     pub input_values: Vec<f32>,
-    /// The class of the frame starting at sample `p * hop` (the phoneme at the centre of its
-    /// receptive field), for every `p`: a crop starting at a multiple of `hop` reads its frames'
-    /// labels directly.
-    pub labels_per_hop: Vec<usize>,
+    /// `(start_ms, class)` in order; each phoneme lasts until the next starts, the last until
+    /// the end of the audio. [`UNKNOWN_PHONEME`] in held-out speech only.
+    pub phonemes: Vec<(u32, usize)>,
 }
 
+/// The class of a held-out phoneme that the training vocabulary lacks: never predicted, so it
+/// counts as an error.
+pub const UNKNOWN_PHONEME: usize = usize::MAX;
+
 impl LabelledUtterance {
-    /// `phonemes`: `(start_ms, symbol)`, in order; each lasts until the next starts, the last
-    /// until the end of the audio. A frame's label is the phoneme at its receptive field's
-    /// centre.
+    /// Training speech: every phoneme must be in `vocab`.
     pub fn new(
         samples_16k: &[f32],
         phonemes: &[(u32, String)],
         vocab: &PhonemeVocab,
-        config: &Wav2Vec2Config,
     ) -> Result<Self> {
+        let classes = phonemes
+            .iter()
+            .map(|(ms, symbol)| match vocab.index(symbol) {
+                Some(class) => Ok((*ms, class)),
+                None => Err(AudioError::Invalid(format!(
+                    "phoneme {symbol:?} is not in the vocabulary"
+                ))),
+            })
+            .collect::<Result<_>>()?;
+        Self::from_classes(samples_16k, classes)
+    }
+
+    /// Held-out speech: phonemes the training vocabulary lacks become [`UNKNOWN_PHONEME`].
+    pub fn held_out(
+        samples_16k: &[f32],
+        phonemes: &[(u32, String)],
+        vocab: &PhonemeVocab,
+    ) -> Result<Self> {
+        let classes = phonemes
+            .iter()
+            .map(|(ms, symbol)| (*ms, vocab.index(symbol).unwrap_or(UNKNOWN_PHONEME)))
+            .collect();
+        Self::from_classes(samples_16k, classes)
+    }
+
+    fn from_classes(samples_16k: &[f32], phonemes: Vec<(u32, usize)>) -> Result<Self> {
         if phonemes.is_empty() {
             return Err(AudioError::Invalid("an utterance without phonemes".into()));
         }
-        let hop = config.hop_samples();
-        let centre = config.receptive_field() / 2;
-        let positions = samples_16k.len() / hop + 1;
-        let mut labels_per_hop = Vec::with_capacity(positions);
-        let mut k = 0;
-        for p in 0..positions {
-            let ms = ((p * hop + centre) as f64 / 16.0) as u32;
-            while k + 1 < phonemes.len() && phonemes[k + 1].0 <= ms {
-                k += 1;
-            }
-            let symbol = &phonemes[k].1;
-            let class = vocab.index(symbol).ok_or_else(|| {
-                AudioError::Invalid(format!("phoneme {symbol:?} is not in the vocabulary"))
-            })?;
-            labels_per_hop.push(class);
+        if phonemes.windows(2).any(|w| w[1].0 < w[0].0) {
+            return Err(AudioError::Invalid(
+                "phoneme start times must not decrease".into(),
+            ));
         }
         Ok(Self {
             input_values: normalize_waveform(samples_16k),
-            labels_per_hop,
+            phonemes,
         })
+    }
+
+    /// `len` samples read from `start` at `speed` source samples per output sample (linear
+    /// interpolation): output sample `j` is the source at `start + j * speed`. The source must
+    /// hold `ceil(len * speed) + 1` samples from `start`.
+    pub fn resampled(&self, start: usize, speed: f64, len: usize) -> impl Iterator<Item = f32> {
+        let source = &self.input_values[start..];
+        (0..len).map(move |j| {
+            let x = j as f64 * speed;
+            let (k, t) = (x.floor() as usize, (x - x.floor()) as f32);
+            source[k] + t * (source[k + 1] - source[k])
+        })
+    }
+
+    /// The class sounding at `sample` (16 kHz, fractional).
+    pub fn label_at(&self, sample: f64) -> usize {
+        let ms = sample / 16.0;
+        let next = self
+            .phonemes
+            .partition_point(|(start, _)| *start as f64 <= ms);
+        self.phonemes[next.saturating_sub(1)].1
     }
 }
 
@@ -191,6 +240,19 @@ impl PhonemeClassifier {
                 .forward(self.wav2vec2.forward_batch(input_values)),
             2,
         )
+    }
+}
+
+/// Frames classified right, of all frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeldOutAccuracy {
+    pub correct: usize,
+    pub frames: usize,
+}
+
+impl HeldOutAccuracy {
+    pub fn fraction(&self) -> f64 {
+        self.correct as f64 / self.frames.max(1) as f64
     }
 }
 
@@ -258,9 +320,14 @@ impl EncoderTrainer {
         let len = self.clip_samples();
         let frames = self.model_config.num_frames(len);
         let hop = self.model_config.hop_samples();
+        let centre = (self.model_config.receptive_field() / 2) as f64;
+        let [slowest, fastest] = self.config.speed_perturbation;
+        // Source samples a clip reads at the fastest speed, the last one's right neighbour
+        // included for the interpolation.
+        let longest = (len as f64 * fastest).ceil() as usize + 1;
         let usable: Vec<&LabelledUtterance> = utterances
             .iter()
-            .filter(|u| u.input_values.len() >= len)
+            .filter(|u| u.input_values.len() >= longest)
             .collect();
         if usable.is_empty() {
             return Err(AudioError::Invalid(format!(
@@ -278,11 +345,11 @@ impl EncoderTrainer {
         let mut labels = Vec::with_capacity(b * frames);
         for i in 0..b {
             let u = usable[(rng.next_u64() % usable.len() as u64) as usize];
-            let start_hops =
-                (rng.next_u64() % ((u.input_values.len() - len) / hop + 1) as u64) as usize;
-            wave.extend_from_slice(&u.input_values[start_hops * hop..start_hops * hop + len]);
+            let speed = slowest + (fastest - slowest) * rng.uniform();
+            let start = (rng.next_u64() % (u.input_values.len() - longest + 1) as u64) as usize;
+            wave.extend(u.resampled(start, speed, len));
             for f in 0..frames {
-                let class = u.labels_per_hop[(start_hops + f).min(u.labels_per_hop.len() - 1)];
+                let class = u.label_at(start as f64 + ((f * hop) as f64 + centre) * speed);
                 one_hot[(i * frames + f) * v + class] = 1.0;
                 labels.push(class);
             }
@@ -328,6 +395,31 @@ impl EncoderTrainer {
         })
     }
 
+    /// Frame accuracy on whole utterances (held-out speech), no speed perturbation: the
+    /// fraction of frames whose most likely class is the phoneme at their receptive field's
+    /// centre.
+    pub fn accuracy(&self, utterances: &[LabelledUtterance]) -> HeldOutAccuracy {
+        let model = self.model.valid();
+        let hop = self.model_config.hop_samples() as f64;
+        let centre = (self.model_config.receptive_field() / 2) as f64;
+        let device = model.lm_head.weight.device();
+        let (mut correct, mut frames) = (0, 0);
+        for u in utterances {
+            let n = u.input_values.len();
+            if n < self.model_config.receptive_field() {
+                continue;
+            }
+            let wave =
+                Tensor::<2>::from_data(TensorData::new(u.input_values.clone(), [1, n]), &device);
+            let predicted = HostTensor::from_tensor(model.forward(wave).argmax(2).float());
+            for (f, p) in predicted.data.iter().enumerate() {
+                correct += usize::from(*p as usize == u.label_at(f as f64 * hop + centre));
+            }
+            frames += predicted.data.len();
+        }
+        HeldOutAccuracy { correct, frames }
+    }
+
     /// Writes weights, Adam moments and the step (safetensors; metadata `step`).
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, &HostTensor)> = Vec::new();
@@ -350,9 +442,11 @@ impl EncoderTrainer {
     /// Continues a checkpoint of the same architecture and vocabulary.
     pub fn resume(&mut self, path: &Path) -> Result<()> {
         let file = TensorFile::open(path)?;
-        let problem = |message: String| AudioError::Weights {
-            path: path.into(),
-            problems: vec![message],
+        let problem = |message: String| {
+            AudioError::from(CoreError::Weights {
+                path: path.into(),
+                problems: vec![message],
+            })
         };
         let vocab = file.metadata.get("vocab").cloned().unwrap_or_default();
         if vocab != self.vocab.symbols.join(" ") {
@@ -374,10 +468,10 @@ impl EncoderTrainer {
         }
         let [weights, m, v] = groups;
         self.model = assign_params(self.model.clone(), &weights).map_err(|problems| {
-            AudioError::Weights {
+            AudioError::from(CoreError::Weights {
                 path: path.into(),
                 problems,
-            }
+            })
         })?;
         (self.weights, self.adam_m, self.adam_v, self.step) = (weights, m, v, step);
         Ok(())

@@ -5,12 +5,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::audio::Encoder;
-use super::fingerprint::{self, Claim, Fingerprint};
-use super::mesh::{MeshArgs, mesh_frames};
-use super::sample::{SamplerArgs, audio_features, load_model, sample_codes, write_codes};
-use super::{code_tensor, load_head_model, read_expression};
 use crate::demo;
+use crate::fingerprint::{self, Claim, Fingerprint};
+use crate::stages::encode::Encoder;
+use crate::stages::mesh::{MeshArgs, MeshRun, mesh_frames};
+use crate::stages::preview::PreviewArgs;
+use crate::stages::sample::{SamplerArgs, audio_features, load_model, sample_codes, write_codes};
+use crate::stages::{code_tensor, load_head_model, numbered, read_frames};
 use anyhow::{Context, Result, bail};
 use facetalk_core::{CodeKind, DeviceChoice};
 use facetalk_nphm::HeadModel;
@@ -56,7 +57,7 @@ pub struct Args {
     #[arg(long)]
     pub preview: Option<PathBuf>,
     #[command(flatten)]
-    pub preview_look: super::render::PreviewArgs,
+    pub preview_look: PreviewArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -122,7 +123,7 @@ pub fn run(args: Args) -> Result<()> {
     let codes_resumed = claim == Claim::Resume && code_paths.iter().all(|p| p.exists());
     if codes_resumed {
         for p in &code_paths {
-            codes.push(read_expression(p)?);
+            codes.push(read_frames(p, "expression")?);
         }
         tracing::info!(output = %args.output.display(), "resuming: codes already sampled");
     } else {
@@ -315,7 +316,7 @@ pub struct Report {
     /// Whether codes or frames of an earlier run were kept (the times then cover less).
     pub resumed: bool,
     /// Per sample: frames meshed and tracked, queries per frame, meshing and writing seconds.
-    pub meshing: Vec<super::mesh::MeshRun>,
+    pub meshing: Vec<MeshRun>,
     /// Peak resident memory of the process (Linux; 0 elsewhere).
     pub peak_memory_mb: f64,
 }
@@ -364,17 +365,4 @@ fn peak_memory_mb() -> f64 {
                 .and_then(|kb| kb.parse::<f64>().ok())
         })
         .map_or(0.0, |kb| kb / 1024.0)
-}
-
-/// `NAME.EXT` -> `NAME.k.EXT`.
-fn numbered(path: &std::path::Path, k: usize) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let ext = path
-        .extension()
-        .map(|e| format!(".{}", e.to_string_lossy()))
-        .unwrap_or_default();
-    path.with_file_name(format!("{stem}.{k}{ext}"))
 }

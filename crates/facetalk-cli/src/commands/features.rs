@@ -8,7 +8,7 @@ use anyhow::Result;
 use facetalk_audio::{AudioConfig, FrameRate};
 use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
 
-use super::audio::Encoder;
+use crate::stages::encode::Encoder;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -57,9 +57,13 @@ fn settings(args: &Args) -> Result<AudioConfig> {
     if !(config.fps.is_finite() && config.fps > 0.0) {
         anyhow::bail!("fps must be a positive number, got {}", config.fps);
     }
-    if !(config.window.window_s > 0.0 && config.window.overlap_s >= 0.0) {
+    if !(config.window.window_s > 0.0
+        && config.window.overlap_s >= 0.0
+        && config.window.overlap_s < config.window.window_s)
+    {
         anyhow::bail!(
-            "the window must be positive and the overlap non-negative, got {} s and {} s",
+            "the window must be positive and the overlap non-negative and shorter, got {} s \
+             and {} s",
             config.window.window_s,
             config.window.overlap_s
         );

@@ -11,8 +11,8 @@ use facetalk_nphm::{HeadModel, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use super::fingerprint::{self, Claim, Fingerprint};
-use super::{code_tensor, load_head_model};
+use crate::fingerprint::{self, Claim, Fingerprint};
+use crate::stages::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

@@ -29,7 +29,7 @@ pub fn run(args: Args) -> Result<()> {
             return Ok(());
         }
     }
-    let model = super::load_head_model(&args.model, &Device::flex())?;
+    let model = crate::stages::load_head_model(&args.model, &Device::flex())?;
     let i = model.info();
     if i.variant == Variant::Parametric {
         println!(

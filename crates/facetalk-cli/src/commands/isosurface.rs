@@ -1,10 +1,10 @@
 //! `facetalk isosurface`: a signed-distance grid to a mesh.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use facetalk_core::read_npy;
-use facetalk_mesh::{Grid, Mesh, MeshError, marching_cubes_box};
+use facetalk_mesh::{Grid, MeshError, marching_cubes_box};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -30,16 +30,6 @@ fn parse_point(s: &str) -> Result<[f32; 3], String> {
         .map_err(|v: Vec<f32>| format!("expected x,y,z, got {} values", v.len()))
 }
 
-/// Writes `mesh` as OBJ or PLY by the file's extension.
-pub fn write_mesh(mesh: &Mesh, path: &Path) -> Result<()> {
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("ply") => mesh.write_ply(path)?,
-        Some("obj") => mesh.write_obj(path)?,
-        _ => bail!("{}: unknown mesh format (use .obj or .ply)", path.display()),
-    }
-    Ok(())
-}
-
 pub fn run(args: Args) -> Result<()> {
     let values = read_npy(&args.grid)?;
     let dims = match values.shape[..] {
@@ -59,7 +49,7 @@ pub fn run(args: Args) -> Result<()> {
     );
     let mesh = marching_cubes_box(min, max, dims, &values.data)
         .with_context(|| format!("meshing {}", args.grid.display()))?;
-    write_mesh(&mesh, &args.output)?;
+    mesh.write(&args.output)?;
     tracing::info!(
         vertices = mesh.positions.len(),
         triangles = mesh.faces.len(),

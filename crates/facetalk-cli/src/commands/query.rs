@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use facetalk_core::{CodeKind, DeviceChoice, HostTensor, read_npy, write_safetensors};
 use facetalk_nphm::{EvalOptions, HeadModel, Variant};
 
-use super::{code_tensor, load_head_model};
+use crate::stages::{code_tensor, load_head_model};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

@@ -1,76 +1,16 @@
 //! `facetalk sample`: speech (or its features) to expression-code sequences with a trained
 //! diffusion model.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
-use burn::prelude::Device;
-use facetalk_audio::{FrameRate, WindowConfig};
-use facetalk_core::{DeviceChoice, HostTensor, TensorFile, write_safetensors};
-use facetalk_diffusion::{DiffusionModel, SampleConfig, SamplerKind};
-use indicatif::{ProgressBar, ProgressStyle};
+use anyhow::{Result, bail};
+use facetalk_core::DeviceChoice;
 
-use super::audio::Encoder;
-
-/// The sampler flags, shared with `animate`.
-#[derive(clap::Args, Debug, Clone)]
-pub struct SamplerArgs {
-    /// ddpm (the paper's 1000 steps), ddim or dpm (DPM-Solver++(2M)) [config: sampling.sampler].
-    #[arg(long)]
-    pub sampler: Option<SamplerKind>,
-    /// Network evaluations for ddim / dpm [config: sampling.steps].
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// DDIM noise, 0 (deterministic) to 1 [config: sampling.eta].
-    #[arg(long)]
-    pub eta: Option<f64>,
-    /// Classifier-free guidance weight w (paper Eq. 10): 1 conditional, > 1 stronger audio
-    /// [config: sampling.guidance].
-    #[arg(long)]
-    pub guidance: Option<f64>,
-    /// Seeds the noise: the same seed gives the same codes [config: sampling.seed].
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Sequences to draw for the same audio (diversity).
-    #[arg(long, default_value_t = 1)]
-    pub samples: usize,
-}
-
-impl SamplerArgs {
-    /// Rejects flags no sampler can use, before any work (NaN or infinite weights, no steps).
-    pub fn validate(&self) -> Result<()> {
-        if self.samples == 0 {
-            bail!("--samples must be at least 1");
-        }
-        if self.steps == Some(0) {
-            bail!("--steps must be at least 1");
-        }
-        if let Some(w) = self.guidance
-            && !w.is_finite()
-        {
-            bail!("--guidance must be a finite number, got {w}");
-        }
-        if let Some(eta) = self.eta
-            && !(eta.is_finite() && eta >= 0.0)
-        {
-            bail!("--eta must be a finite number >= 0, got {eta}");
-        }
-        Ok(())
-    }
-
-    /// The model's sampling config with these flags applied.
-    pub fn apply(&self, base: &SampleConfig) -> SampleConfig {
-        let mut c = base.clone();
-        c.sampler = self.sampler.unwrap_or(c.sampler);
-        c.steps = self.steps.unwrap_or(c.steps);
-        c.eta = self.eta.unwrap_or(c.eta);
-        c.guidance = self.guidance.unwrap_or(c.guidance);
-        c.seed = self.seed.unwrap_or(c.seed);
-        c
-    }
-}
+use crate::stages::encode::Encoder;
+use crate::stages::read_frames;
+use crate::stages::sample::{
+    SamplerArgs, audio_features, load_model, output_paths, sample_codes, write_codes,
+};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -101,7 +41,7 @@ pub fn run(args: Args) -> Result<()> {
     let device = args.device.device();
     let model = load_model(&args.model, &device)?;
     let features = match (&args.features, &args.audio) {
-        (Some(path), _) => read_features(path)?,
+        (Some(path), _) => read_frames(path, "features")?,
         (None, Some(wav)) => {
             let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
             audio_features(&encoder, &model, wav)?
@@ -119,132 +59,5 @@ pub fn run(args: Args) -> Result<()> {
         write_codes(path, &sample, &model, &args.model, source, &args.sampler)?;
     }
     tracing::info!(samples = outputs.len(), output = %outputs[0].display(), "expression codes written");
-    Ok(())
-}
-
-pub fn load_model(path: &Path, device: &Device) -> Result<DiffusionModel> {
-    let model = DiffusionModel::load(path, device)
-        .with_context(|| format!("loading diffusion model {}", path.display()))?;
-    tracing::info!(
-        step = model.step,
-        expression_dim = model.config.model.expression_dim,
-        head_model = model.head_model.as_deref().unwrap_or("unknown"),
-        "diffusion model"
-    );
-    Ok(model)
-}
-
-/// Features of `wav` at the model's frame rate, warning when the encoder is not the one the
-/// model was trained with.
-pub fn audio_features(encoder: &Encoder, model: &DiffusionModel, wav: &Path) -> Result<HostTensor> {
-    if let Some(trained) = &model.audio_encoder
-        && trained != &encoder.name
-    {
-        tracing::warn!(trained_with = %trained, using = %encoder.name, "the audio encoder differs from the model's");
-    }
-    let (features, _) = encoder.encode(wav, FrameRate::Fps(model.fps), &WindowConfig::default())?;
-    Ok(features)
-}
-
-fn read_features(path: &Path) -> Result<HostTensor> {
-    let file = TensorFile::open(path)?;
-    let t = file
-        .tensors
-        .get("features")
-        .with_context(|| format!("{}: no tensor `features`", path.display()))?;
-    if t.shape.len() != 2 {
-        bail!(
-            "{}: `features` must be [N, hidden], found {:?}",
-            path.display(),
-            t.shape
-        );
-    }
-    Ok(t.clone())
-}
-
-/// OUT itself for one sample, OUT.0.safetensors ... for several.
-pub fn output_paths(out: &Path, samples: usize) -> Vec<PathBuf> {
-    if samples <= 1 {
-        return vec![out.to_path_buf()];
-    }
-    let stem = out
-        .file_stem()
-        .map_or("codes".into(), |s| s.to_string_lossy().to_string());
-    (0..samples)
-        .map(|k| out.with_file_name(format!("{stem}.{k}.safetensors")))
-        .collect()
-}
-
-/// Samples `args.samples` sequences with a progress bar.
-pub fn sample_codes(
-    model: &DiffusionModel,
-    model_path: &Path,
-    features: &HostTensor,
-    args: &SamplerArgs,
-    device: &Device,
-) -> Result<Vec<HostTensor>> {
-    let config = args.apply(&model.config.sampling);
-    let bar = ProgressBar::new(0).with_style(
-        ProgressStyle::with_template(
-            "sampling [{bar:40}] {pos}/{len} steps, {elapsed} (eta {eta})",
-        )
-        .expect("valid template"),
-    );
-    let started = Instant::now();
-    let codes = model
-        .sample(
-            features,
-            args.samples.max(1),
-            &config,
-            device,
-            &mut |done, total| {
-                bar.set_length(total as u64);
-                bar.set_position(done as u64);
-            },
-        )
-        .with_context(|| format!("sampling with {}", model_path.display()))?;
-    bar.finish_and_clear();
-    let frames = features.shape[0];
-    tracing::info!(
-        frames,
-        sampler = ?config.sampler,
-        seconds = format!("{:.2}", started.elapsed().as_secs_f64()),
-        "sampled"
-    );
-    Ok(codes)
-}
-
-/// An expression sequence file (design: tensor `expression`, metadata fps, model, provenance).
-pub fn write_codes(
-    path: &Path,
-    codes: &HostTensor,
-    model: &DiffusionModel,
-    model_path: &Path,
-    source: &Path,
-    args: &SamplerArgs,
-) -> Result<()> {
-    let config = args.apply(&model.config.sampling);
-    let mut metadata = BTreeMap::from([
-        ("fps".to_string(), model.fps.to_string()),
-        ("frames".into(), codes.shape[0].to_string()),
-        ("source".into(), source.display().to_string()),
-        ("diffusion_model".into(), model_path.display().to_string()),
-        (
-            "sampler".into(),
-            format!("{:?}", config.sampler).to_lowercase(),
-        ),
-        ("steps".into(), config.steps.to_string()),
-        ("eta".into(), config.eta.to_string()),
-        ("guidance".into(), config.guidance.to_string()),
-        ("seed".into(), config.seed.to_string()),
-        (
-            "producer".into(),
-            format!("facetalk {} sample", env!("CARGO_PKG_VERSION")),
-        ),
-    ]);
-    if let Some(m) = &model.head_model {
-        metadata.insert("model".into(), m.clone());
-    }
-    write_safetensors(path, &[("expression", codes)], metadata)?;
     Ok(())
 }

@@ -12,9 +12,9 @@ use facetalk_diffusion::{
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::audio::Encoder;
-use super::fingerprint::{self, Fingerprint};
 use crate::demo;
+use crate::fingerprint::{self, Fingerprint};
+use crate::stages::encode::Encoder;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

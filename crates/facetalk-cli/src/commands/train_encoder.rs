@@ -11,7 +11,7 @@ use facetalk_audio::wav2vec2::{EncoderRunConfig, EncoderTrainer, LabelledUtteran
 use facetalk_core::{DeviceChoice, load_toml};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::fingerprint::{self, Fingerprint};
+use crate::fingerprint::{self, Fingerprint};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -28,6 +28,11 @@ pub struct Args {
     /// settings resumes (a larger --steps trains on); another run's folder is refused.
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Held-out speech (folders searched as for the training data): its frame accuracy is
+    /// measured at every checkpoint and appended to validation.csv in the output folder.
+    /// Phonemes the training speech lacks count as errors.
+    #[arg(long, num_args = 1..)]
+    pub validate: Vec<PathBuf>,
     /// Replace another run in the output folder.
     #[arg(long)]
     pub overwrite: bool,
@@ -36,6 +41,52 @@ pub struct Args {
     pub steps: Option<usize>,
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
+}
+
+/// The utterance folders under `roots`; an error when there are none.
+fn utterances_under(roots: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut dirs = Vec::new();
+    for root in roots {
+        utterance_dirs(root, &mut dirs)?;
+    }
+    if dirs.is_empty() {
+        bail!(
+            "no utterances (folders with audio.wav and phonemes.tsv) under {}",
+            roots
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(dirs)
+}
+
+/// Each folder's `phonemes.tsv`.
+fn phoneme_timings(dirs: &[PathBuf]) -> Result<Vec<Vec<(u32, String)>>> {
+    Ok(dirs
+        .iter()
+        .map(|d| facetalk_synth::read_phonemes(&d.join("phonemes.tsv")))
+        .collect::<std::result::Result<_, _>>()?)
+}
+
+/// Each folder's audio labelled by `label`, and the seconds of speech in all.
+fn load_utterances(
+    dirs: &[PathBuf],
+    timings: &[Vec<(u32, String)>],
+    label: impl Fn(&[f32], &[(u32, String)]) -> facetalk_audio::Result<LabelledUtterance>,
+) -> Result<(Vec<LabelledUtterance>, f64)> {
+    let mut utterances = Vec::with_capacity(dirs.len());
+    let mut seconds = 0.0;
+    for (dir, phonemes) in dirs.iter().zip(timings) {
+        let wav = load_wav_16k(dir.join("audio.wav"))?;
+        seconds += wav.duration_s();
+        utterances.push(
+            label(&wav.samples, phonemes)
+                .with_context(|| format!("labelling {}", dir.display()))?,
+        );
+    }
+    Ok((utterances, seconds))
 }
 
 /// Every folder at or below `root` holding both files, sorted.
@@ -67,35 +118,21 @@ pub fn run(args: Args) -> Result<()> {
     run.training
         .validate()
         .map_err(|e| anyhow::anyhow!("{}: [training]: {e}", args.config.display()))?;
-    let mut dirs = Vec::new();
-    for root in &args.data {
-        utterance_dirs(root, &mut dirs)?;
-    }
-    if dirs.is_empty() {
-        bail!(
-            "no utterances (folders with audio.wav and phonemes.tsv) under {}",
-            args.data
-                .iter()
-                .map(|p| p.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-    }
-    let timings: Vec<Vec<(u32, String)>> = dirs
-        .iter()
-        .map(|d| facetalk_synth::read_phonemes(&d.join("phonemes.tsv")))
-        .collect::<std::result::Result<_, _>>()?;
+    let dirs = utterances_under(&args.data)?;
+    let timings = phoneme_timings(&dirs)?;
     let vocab = PhonemeVocab::from_symbols(timings.iter().flatten().map(|(_, p)| p.as_str()));
-    let mut utterances = Vec::with_capacity(dirs.len());
-    let mut seconds = 0.0;
-    for (dir, phonemes) in dirs.iter().zip(&timings) {
-        let wav = load_wav_16k(dir.join("audio.wav"))?;
-        seconds += wav.duration_s();
-        utterances.push(
-            LabelledUtterance::new(&wav.samples, phonemes, &vocab, &run.model)
-                .with_context(|| format!("labelling {}", dir.display()))?,
-        );
-    }
+    let (utterances, seconds) = load_utterances(&dirs, &timings, |samples, phonemes| {
+        LabelledUtterance::new(samples, phonemes, &vocab)
+    })?;
+    let held_out = if args.validate.is_empty() {
+        Vec::new()
+    } else {
+        let dirs = utterances_under(&args.validate)?;
+        load_utterances(&dirs, &phoneme_timings(&dirs)?, |samples, phonemes| {
+            LabelledUtterance::held_out(samples, phonemes, &vocab)
+        })?
+        .0
+    };
     tracing::info!(
         utterances = utterances.len(),
         minutes = format!("{:.1}", seconds / 60.0),
@@ -125,6 +162,7 @@ pub fn run(args: Args) -> Result<()> {
                 [
                     "checkpoint.safetensors",
                     "loss.csv",
+                    "validation.csv",
                     "config.json",
                     "model.safetensors",
                     "vocab.json",
@@ -139,6 +177,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut trainer = EncoderTrainer::new(run.model, run.training, vocab, &device)?;
     let checkpoint = args.output.join("checkpoint.safetensors");
     let loss_csv = args.output.join("loss.csv");
+    let validation_csv = args.output.join("validation.csv");
     if checkpoint.exists() {
         trainer
             .resume(&checkpoint)
@@ -173,6 +212,20 @@ pub fn run(args: Args) -> Result<()> {
                 .with_context(|| format!("appending to {}", loss_csv.display()))?;
             rows.clear();
             trainer.save_checkpoint(&checkpoint)?;
+            if !held_out.is_empty() {
+                let a = trainer.accuracy(&held_out);
+                tracing::info!(
+                    step = trainer.step,
+                    accuracy = format!("{:.4}", a.fraction()),
+                    frames = a.frames,
+                    "held-out frame accuracy"
+                );
+                append_line(
+                    &validation_csv,
+                    "step,accuracy,frames\n",
+                    &format!("{},{:.4},{}\n", trainer.step, a.fraction(), a.frames),
+                )?;
+            }
         }
     }
     bar.finish_and_clear();
@@ -183,4 +236,21 @@ pub fn run(args: Args) -> Result<()> {
         "encoder written (config.json, model.safetensors, vocab.json)"
     );
     Ok(())
+}
+
+/// Appends `line` to `path`, writing `header` first when the file is new.
+fn append_line(path: &Path, header: &str, line: &str) -> Result<()> {
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    let text = if new {
+        format!("{header}{line}")
+    } else {
+        line.to_string()
+    };
+    f.write_all(text.as_bytes())
+        .with_context(|| format!("appending to {}", path.display()))
 }

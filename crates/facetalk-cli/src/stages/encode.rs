@@ -1,5 +1,4 @@
-//! Speech to frame-aligned wav2vec 2.0 features, shared by `features`, `train`, `sample` and
-//! `animate`.
+//! Speech to frame-aligned wav2vec 2.0 features: `features`, `train`, `sample` and `animate`.
 
 use std::path::Path;
 

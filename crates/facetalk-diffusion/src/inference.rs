@@ -1,0 +1,88 @@
+//! Inference: a trained model read from its checkpoint, sampling expression sequences for
+//! speech (paper Sec. 3.3, Eq. 10 guidance; samplers in [`crate::sample`]).
+
+use std::path::Path;
+
+use burn::prelude::*;
+use facetalk_core::{HostTensor, TensorFile, assign_params};
+
+use crate::checkpoint::{Checkpoint, Normalization};
+use crate::config::{DiffusionConfig, SampleConfig};
+use crate::model::Denoiser;
+use crate::sample::{GuidedDenoiser, run_sampler};
+use crate::schedule::CosineSchedule;
+use crate::{DiffusionError, Result};
+
+/// A trained model ready to sample: the denoiser (EMA weights), its schedule and normalisation.
+#[derive(Debug)]
+pub struct DiffusionModel {
+    pub config: DiffusionConfig,
+    pub denoiser: Denoiser,
+    pub schedule: CosineSchedule,
+    pub normalization: Normalization,
+    pub head_model: Option<String>,
+    pub audio_encoder: Option<String>,
+    pub fps: f64,
+    pub step: usize,
+}
+
+impl DiffusionModel {
+    /// Loads a checkpoint for sampling, with its EMA weights (or the raw ones if it has none).
+    pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<Self> {
+        Self::from_file(&TensorFile::open(path)?, device)
+    }
+
+    pub fn from_file(file: &TensorFile, device: &Device) -> Result<Self> {
+        Self::from_checkpoint(&Checkpoint::from_file(file)?, device)
+    }
+
+    pub fn from_checkpoint(checkpoint: &Checkpoint, device: &Device) -> Result<Self> {
+        let config = checkpoint.config.clone();
+        config.model.validate().map_err(DiffusionError::Config)?;
+        let weights = if checkpoint.ema.is_empty() {
+            &checkpoint.weights
+        } else {
+            &checkpoint.ema
+        };
+        let denoiser = assign_params(config.model.init(device), weights)
+            .map_err(|problems| checkpoint.weights_error(problems))?
+            .valid();
+        Ok(Self {
+            schedule: CosineSchedule::new(&config.schedule),
+            denoiser,
+            normalization: checkpoint.normalization.clone(),
+            head_model: checkpoint.head_model.clone(),
+            audio_encoder: checkpoint.audio_encoder.clone(),
+            fps: checkpoint.fps,
+            step: checkpoint.step,
+            config,
+        })
+    }
+
+    /// `samples` expression sequences [N, d_exp] for audio features [N, d_audio].
+    pub fn sample(
+        &self,
+        audio: &HostTensor,
+        samples: usize,
+        config: &SampleConfig,
+        device: &Device,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Vec<HostTensor>> {
+        let expected = self.config.model.audio_dim;
+        if audio.shape.len() != 2 || audio.shape[1] != expected {
+            return Err(DiffusionError::Shape(format!(
+                "audio features are {:?}, the model expects [frames, {expected}]",
+                audio.shape
+            )));
+        }
+        let d = self.config.model.expression_dim;
+        let guided = GuidedDenoiser::new(&self.denoiser, audio, d, samples, config, device)?;
+        let mut x0 = run_sampler(&guided, &self.schedule, config, progress)?;
+        self.normalization.denormalize(&mut x0);
+        let n = audio.shape[0];
+        Ok(x0
+            .chunks_exact(n * d)
+            .map(|c| HostTensor::new(vec![n, d], c.to_vec()))
+            .collect())
+    }
+}
