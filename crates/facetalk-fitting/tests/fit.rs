@@ -274,9 +274,10 @@ fn fitting_recovers_the_surfaces_smoothly_and_resumes_exactly() {
     eprintln!(
         "mean |SDF| at the points: zero codes {initial:.4e}, fitted {after:.4e}, true codes {truth_sdf:.4e}"
     );
-    // 100 iterations per window (the paper's 500 are beyond a unit test's budget): 5.4 %.
+    // 100 iterations per window (the paper's 500 are beyond a unit test's budget): 4.8 %
+    // (docs/fitting.md).
     assert!(after <= 0.1 * initial, "{after} vs {initial}");
-    // The fitted surfaces against the true ones: measured 0.0003 against 0.0044 for the
+    // The fitted surfaces against the true ones: measured 0.0002 against 0.0044 for the
     // zero-code surface (the head spans ~1 unit; the sampling grid's voxel is 0.03).
     let (d_zero, d_fit) = (
         mean_surface_distance(&s, &zeros),
