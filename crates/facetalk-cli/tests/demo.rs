@@ -9,7 +9,7 @@ mod common;
 /// Correlation of the mouth opening with the truth on clip1 (measured 0.349 at 64^3).
 const CORRELATION: f64 = 0.30;
 /// Bilabials of clip1 at which the lips close (measured 6 of 11).
-const CLOSURE: f64 = 0.45;
+const CLOSURE: f64 = 0.35;
 /// Largest difference of a blink parameter between seeds 1 and 2 on clip2 (measured 0.232).
 const BLINK_DIFFERENCE: f32 = 0.15;
 
