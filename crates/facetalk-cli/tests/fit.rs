@@ -7,6 +7,23 @@ use std::collections::BTreeMap;
 use common::{facetalk, fixture};
 use facetalk_core::{HostTensor, TensorFile, write_npy, write_safetensors};
 
+/// The fixture's identity code and a three-iteration fitting config, written into `dir`.
+fn identity_and_short_schedule(
+    dir: &std::path::Path,
+    io: &TensorFile,
+) -> (std::path::PathBuf, std::path::PathBuf) {
+    let id = dir.join("id.safetensors");
+    write_safetensors(
+        &id,
+        &[("identity", &io.tensors["in.z_geo"])],
+        BTreeMap::new(),
+    )
+    .unwrap();
+    let config = dir.join("fit.toml");
+    std::fs::write(&config, "iterations = 3\npoints_per_frame = 50\n").unwrap();
+    (id, config)
+}
+
 #[test]
 fn fits_a_sharded_dataset_and_reports_each_frame() {
     let dir = tempfile::tempdir().unwrap();
@@ -25,15 +42,7 @@ fn fits_a_sharded_dataset_and_reports_each_frame() {
             .unwrap();
         }
     }
-    let id = dir.path().join("id.safetensors");
-    write_safetensors(
-        &id,
-        &[("identity", &io.tensors["in.z_geo"])],
-        BTreeMap::new(),
-    )
-    .unwrap();
-    let config = dir.path().join("fit.toml");
-    std::fs::write(&config, "iterations = 3\npoints_per_frame = 50\n").unwrap();
+    let (id, config) = identity_and_short_schedule(dir.path(), &io);
     let out = dir.path().join("codes");
     let run = |shard: &str| {
         facetalk(&[
@@ -137,15 +146,7 @@ fn a_transform_fits_scans_in_their_own_units_as_if_given_in_nphm_units() {
          translation = [0.01, -0.02, 0.03]\n",
     )
     .unwrap();
-    let id = dir.path().join("id.safetensors");
-    write_safetensors(
-        &id,
-        &[("identity", &io.tensors["in.z_geo"])],
-        BTreeMap::new(),
-    )
-    .unwrap();
-    let config = dir.path().join("fit.toml");
-    std::fs::write(&config, "iterations = 3\npoints_per_frame = 50\n").unwrap();
+    let (id, config) = identity_and_short_schedule(dir.path(), &io);
     let model = fixture("backward_small.safetensors");
     let fit = |data: &std::path::Path, name: &str, extra: &[&str]| {
         let out = dir.path().join(name);

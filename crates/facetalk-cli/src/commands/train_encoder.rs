@@ -184,7 +184,7 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("resuming from {}", checkpoint.display()))?;
         tracing::info!(step = trainer.step, "resumed from the run's checkpoint");
     } else {
-        std::fs::write(&loss_csv, "step,loss,accuracy\n")
+        std::fs::write(&loss_csv, LOSS_HEADER)
             .with_context(|| format!("writing {}", loss_csv.display()))?;
     }
     let bar = ProgressBar::new(steps as u64).with_style(
@@ -205,11 +205,7 @@ pub fn run(args: Args) -> Result<()> {
         bar.set_message(format!("loss {:.3}, accuracy {:.2}", r.loss, r.accuracy));
         if trainer.step % every == 0 || trainer.step == steps {
             // Rows first: a checkpoint never gets ahead of its log.
-            std::fs::OpenOptions::new()
-                .append(true)
-                .open(&loss_csv)
-                .and_then(|mut f| f.write_all(rows.as_bytes()))
-                .with_context(|| format!("appending to {}", loss_csv.display()))?;
+            append_lines(&loss_csv, LOSS_HEADER, &rows)?;
             rows.clear();
             trainer.save_checkpoint(&checkpoint)?;
             if !held_out.is_empty() {
@@ -220,7 +216,7 @@ pub fn run(args: Args) -> Result<()> {
                     frames = a.frames,
                     "held-out frame accuracy"
                 );
-                append_line(
+                append_lines(
                     &validation_csv,
                     "step,accuracy,frames\n",
                     &format!("{},{:.4},{}\n", trainer.step, a.fraction(), a.frames),
@@ -238,8 +234,10 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Appends `line` to `path`, writing `header` first when the file is new.
-fn append_line(path: &Path, header: &str, line: &str) -> Result<()> {
+const LOSS_HEADER: &str = "step,loss,accuracy\n";
+
+/// Appends `lines` to `path`, writing `header` first when the file is new.
+fn append_lines(path: &Path, header: &str, lines: &str) -> Result<()> {
     let new = !path.exists();
     let mut f = std::fs::OpenOptions::new()
         .create(true)
@@ -247,9 +245,9 @@ fn append_line(path: &Path, header: &str, line: &str) -> Result<()> {
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
     let text = if new {
-        format!("{header}{line}")
+        format!("{header}{lines}")
     } else {
-        line.to_string()
+        lines.to_string()
     };
     f.write_all(text.as_bytes())
         .with_context(|| format!("appending to {}", path.display()))
