@@ -18,39 +18,46 @@ jobs=${JOBS:-2}
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 start=$(date +%s)
 
-# 1. Speech and captures. Twenty subjects speak four sentences each and are scanned at 128^3
-#    (the fitting set, in two halves of two corpora); a hundred more speak eight sentences each,
-#    scanned coarsely, only to give the audio encoder more speech (with an accent more), and two
-#    speak its validation sentences in an accent of their own; the held-out set has other
-#    sentences and the ten voices that none of them uses. The fitting set runs beside the others.
+# 1. Speech and captures. Thirty subjects speak four sentences each and are scanned at 128^3
+#    (the fitting set, in three parts: grammar sentences of two seeds and free text); two hundred
+#    more speak eight sentences each (grammar and free text), scanned coarsely, only to give the
+#    audio encoder more speech (with an accent more), and two speak its validation sentences in
+#    an accent of their own; the held-out set has other sentences and the ten voices that none
+#    of them uses. The fitting set runs beside the others.
 log "synth"
 "$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 10 --sentences 4 --seed 1 &
 fit_set=$!
 "$ft" synth configs/demo-encoder-corpus.toml -o "$work/fit-b" --subjects 10 --sentences 4 \
   --seed 21
+"$ft" synth configs/demo-free-corpus.toml -o "$work/fit-c" --subjects 10 --sentences 4 \
+  --seed 31
 "$ft" synth configs/demo-encoder-corpus.toml -o "$work/encoder-speech" --subjects 100 \
   --sentences 8 --seed 4 --resolution 24 --points 64
+"$ft" synth configs/demo-free-corpus.toml -o "$work/encoder-free" --subjects 100 \
+  --sentences 8 --seed 6 --resolution 24 --points 64
 "$ft" synth configs/demo-validation.toml -o "$work/validation" --subjects 2 --seed 5 \
   --resolution 24 --points 64
 "$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
 wait "$fit_set"
 
-# 2. The audio encoder, its frame accuracy on the validation speech in encoder/validation.csv.
-log "train-encoder"
-"$ft" train-encoder "$work/fit" "$work/encoder-speech" --validate "$work/validation" \
-  --config configs/encoder.toml -o "$work/encoder"
-
-# 3. Expression codes fitted to the scans and their landmarks (configs/demo-fitting.toml), one
-#    shard per core.
-log "fit"
-for half in fit fit-b; do
+# 2. The audio encoder on one core (its frame accuracy on the validation speech in
+#    encoder/validation.csv), beside
+# 3. the expression codes fitted to the scans and their landmarks (configs/demo-fitting.toml),
+#    one shard per remaining core: fitting does not need the encoder.
+log "train-encoder beside fit"
+RAYON_NUM_THREADS=1 "$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
+  --validate "$work/validation" --config configs/encoder.toml -o "$work/encoder" \
+  > "$work/encoder.log" 2>&1 &
+encoder=$!
+shards=$((jobs > 2 ? jobs - 1 : 1))
+for half in fit fit-b fit-c; do
   codes=$work/codes${half#fit}
   for subject in "$work/$half"/subject_*; do
     name=$(basename "$subject")
     pids=()
-    for ((i = 0; i < jobs; i++)); do
+    for ((i = 0; i < shards; i++)); do
       RAYON_NUM_THREADS=1 "$ft" fit "$subject" --nphm "$work/$half/head.safetensors" \
-        --id "$subject/identity.bin" -o "$codes/$name" --shard "$i/$jobs" \
+        --id "$subject/identity.bin" -o "$codes/$name" --shard "$i/$shards" \
         --config configs/demo-fitting.toml \
         > "$work/$half-$name-$i.log" 2>&1 &
       pids+=($!)
@@ -58,13 +65,14 @@ for half in fit fit-b; do
     for pid in "${pids[@]}"; do wait "$pid"; done
   done
 done
+wait "$encoder"
 
 # 4. The diffusion model on the fitted codes with the encoder's features of their audio.
 log "train"
 manifest="$work/manifest.toml"
 {
   echo "# Fitted codes of the demo's fitting set with their speech (scripts/build_demo.sh)."
-  for half in fit fit-b; do
+  for half in fit fit-b fit-c; do
     for codes in "$work/codes${half#fit}"/subject_*/seq_*.safetensors; do
       subject=$(basename "$(dirname "$codes")")
       seq=$(basename "$codes" .safetensors)

@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
 # Lip sync of the bundled demo models on held-out speech (docs/demo.md): for every sequence of a
 # `synth` dataset, five samples of codes (the bundled encoder and diffusion model, default
-# sampler), the first meshed with the bundled head and identity, the truth meshed the same way,
-# then `facetalk evaluate` (correlation, bilabial closure, lip vertex error, jitter, diversity).
+# sampler), each meshed with the bundled head and identity, the truth meshed the same way, then
+# `facetalk evaluate` per sample (correlation, bilabial closure, lip vertex error, jitter; the
+# diversity over the five). The summary averages over samples and clips: one sample of six short
+# clips moves the correlation by +-0.04 from seed to seed.
 #
-# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64] scripts/evaluate_demo.sh
-#        HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
+# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64 MEASURED=5]
+#        scripts/evaluate_demo.sh HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
 #   e.g. scripts/evaluate_demo.sh target/demo-build/heldout target/eval-ddpm --sampler ddpm
+#   MEASURED: how many of the five samples are meshed and measured (1 is the fast check).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=$1
@@ -15,6 +18,7 @@ shift 2
 ft=${CARGO_TARGET_DIR:-target}/release/facetalk
 res=${RESOLUTION:-64}
 model=${MODEL:-assets/demo/diffusion.safetensors}
+measured=${MEASURED:-5}
 encoder=()
 if [[ -n ${WAV2VEC2:-} ]]; then encoder=(--wav2vec2 "$WAV2VEC2"); fi
 mkdir -p "$out"
@@ -25,29 +29,43 @@ for seq in "$data"/subject_*/seq_*; do
   "$ft" sample "$seq/audio.wav" --model "$model" "${encoder[@]}" --samples 5 "$@" \
     -o "$dir/codes.safetensors"
   # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes.
-  "$ft" mesh "$dir/codes.0.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
-    --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/mesh"
   "$ft" mesh "$seq/truth.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
     --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/truth"
-  "$ft" evaluate "$dir/mesh" --phonemes "$seq/phonemes.tsv" --truth "$dir/truth" \
-    --samples "$dir"/codes.?.safetensors -o "$dir/metrics.json"
+  rm -f "$dir"/metrics*.json
+  for ((k = 0; k < measured; k++)); do
+    diversity=()
+    if ((k == 0)); then diversity=(--samples "$dir"/codes.?.safetensors); fi
+    "$ft" mesh "$dir/codes.$k.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
+      --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/mesh.$k"
+    "$ft" evaluate "$dir/mesh.$k" --phonemes "$seq/phonemes.tsv" --truth "$dir/truth" \
+      "${diversity[@]}" -o "$dir/metrics.$k.json"
+  done
 done
-# One line per clip and the mean: correlation, closure (fitted / truth), LVE, diversity.
-python3 - "$out" <<'PY'
+# One line per clip and the mean: correlation, closure, LVE and jitter over the measured samples,
+# diversity (Eq. 20 and relative: 0 = the samples agree, 1.41 = independent) over all five.
+python3 - "$out" "$measured" <<'PY'
 import json, pathlib, sys
+out, measured = pathlib.Path(sys.argv[1]), int(sys.argv[2])
 rows = []
-for m in sorted(pathlib.Path(sys.argv[1]).glob("*/metrics.json")):
-    j = json.loads(m.read_text())
-    c = j["bilabial_closure"]
-    rows.append((m.parent.name, j["truth"]["correlation"], c["closed"], c["bilabials"],
-                 j["truth"]["lip_vertex_error_mm"], j["diversity"].get("mouth", 0.0),
-                 j["diversity"].get("upper_face", 0.0), j["jitter_mm"][0]))
-print("clip | correlation | closure | LVE mm | diversity mouth | diversity upper face | jitter mm")
+for clip in sorted(p for p in out.iterdir() if (p / "metrics.0.json").exists()):
+    ms = [json.loads((clip / f"metrics.{k}.json").read_text()) for k in range(measured)]
+    mean = lambda f: sum(f(m) for m in ms) / len(ms)
+    d = ms[0]["diversity"]
+    rows.append((clip.name, mean(lambda m: m["truth"]["correlation"]),
+                 sum(m["bilabial_closure"]["closed"] for m in ms),
+                 sum(m["bilabial_closure"]["bilabials"] for m in ms),
+                 mean(lambda m: m["truth"]["lip_vertex_error_mm"]), d.get("mouth", 0.0),
+                 d.get("upper_face", 0.0), mean(lambda m: m["jitter_mm"][0]),
+                 d.get("mouth_relative", 0.0), d.get("upper_face_relative", 0.0)))
+print(f"{measured} sample(s) measured per clip")
+print("clip | correlation | closure | LVE mm | diversity mouth | diversity upper face | jitter mm"
+      " | relative diversity mouth / upper face")
 for r in rows:
-    print(f"{r[0]} | {r[1]:.3f} | {r[2]}/{r[3]} | {r[4]:.2f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.2f}")
+    print(f"{r[0]} | {r[1]:.3f} | {r[2]}/{r[3]} | {r[4]:.2f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.2f}"
+          f" | {r[8]:.2f} / {r[9]:.2f}")
 n = len(rows)
 closed, total = sum(r[2] for r in rows), sum(r[3] for r in rows)
 print(f"mean | {sum(r[1] for r in rows)/n:.3f} | {closed}/{total} ({100*closed/max(total,1):.0f} %) | "
       f"{sum(r[4] for r in rows)/n:.2f} | {sum(r[5] for r in rows)/n:.3f} | {sum(r[6] for r in rows)/n:.3f} | "
-      f"{sum(r[7] for r in rows)/n:.2f}")
+      f"{sum(r[7] for r in rows)/n:.2f} | {sum(r[8] for r in rows)/n:.2f} / {sum(r[9] for r in rows)/n:.2f}")
 PY

@@ -202,6 +202,7 @@ fn nphm_mlp(dev: &Device, repeats: usize) {
 }
 
 fn main() {
+    facetalk_core::timing::bench_allocator();
     let o = options();
     let dev = o.device.device();
     println!(

@@ -49,6 +49,7 @@ enum Command {
 }
 
 fn main() {
+    facetalk_core::alloc::reuse_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)

@@ -6,17 +6,20 @@
 
 mod common;
 
-/// Correlation of the mouth opening with the truth on clip1 (measured 0.349 at 64^3).
-const CORRELATION: f64 = 0.30;
-/// Bilabials of clip1 at which the lips close (measured 6 of 11).
-const CLOSURE: f64 = 0.35;
-/// Largest difference of a blink parameter between seeds 1 and 2 on clip2 (measured 0.232).
-const BLINK_DIFFERENCE: f32 = 0.15;
+/// Correlation of the mouth opening with the truth on clip1 (measured 0.584 at 64^3).
+const CORRELATION: f64 = 0.50;
+/// Bilabials of clip1 at which the lips close (measured 8 of 11; 7 passes).
+const CLOSURE: f64 = 0.60;
+/// How much more the blinks than the mouth differ between seeds 1 and 2 on clip2, each relative
+/// to its own motion (`relative_diversity`; measured 1.06 / 0.53 = 2.0).
+const BLINKS_OVER_MOUTH: f32 = 1.4;
 
 use std::path::Path;
 
 use common::{facetalk, ok, root};
 use facetalk_core::TensorFile;
+use facetalk_diffusion::relative_diversity;
+use facetalk_nphm::parametric::{BLINK_LEFT, BROW_RAISE, JAW_OPEN};
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -108,16 +111,14 @@ fn seeds_give_different_samples_and_repeat_exactly() {
     let (a, again, b) = (sample("1", "a"), sample("1", "again"), sample("2", "b"));
     assert_eq!(a, again, "the same seed gives the same codes");
     assert_eq!(a.shape, b.shape);
-    // The blinks (columns 5 and 6 of the parametric head's codes) differ between the seeds.
-    let largest = a
-        .data
-        .chunks_exact(8)
-        .zip(b.data.chunks_exact(8))
-        .flat_map(|(x, y)| [(x[5] - y[5]).abs(), (x[6] - y[6]).abs()])
-        .fold(0.0f32, f32::max);
-    eprintln!("largest blink difference between seeds 1 and 2: {largest:.3}");
+    // The mouth follows the audio, so it agrees between the seeds far more than the blinks
+    // (columns 5 and 6 of the parametric head's codes) do, each measured against its own motion.
+    let pair = [a, b];
+    let blinks = relative_diversity(&pair, BLINK_LEFT..BROW_RAISE).unwrap();
+    let mouth = relative_diversity(&pair, JAW_OPEN..BLINK_LEFT).unwrap();
+    eprintln!("relative diversity of seeds 1 and 2: blinks {blinks:.3}, mouth {mouth:.3}");
     assert!(
-        largest > BLINK_DIFFERENCE,
-        "two seeds' blinks differ by at most {largest}"
+        blinks > BLINKS_OVER_MOUTH * mouth,
+        "blinks {blinks:.3} vs mouth {mouth:.3}: the seeds' blinks barely differ"
     );
 }

@@ -4,6 +4,7 @@
 //! written so that each stage can run alone.
 
 pub mod activation;
+pub mod alloc;
 pub mod codes;
 pub mod config;
 pub mod device;

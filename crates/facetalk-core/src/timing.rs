@@ -19,6 +19,17 @@ pub fn bench_arg<T: FromStr>(name: &str, default: T) -> T {
     }
 }
 
+/// The allocator policy of the `facetalk` binary (`alloc::reuse_freed_memory`), unless
+/// `--default-allocator` is on the command line (to measure what it changes). Prints which.
+pub fn bench_allocator() {
+    if std::env::args().any(|a| a == "--default-allocator") {
+        println!("allocator: glibc defaults (--default-allocator)");
+    } else {
+        crate::alloc::reuse_freed_memory();
+        println!("allocator: freed memory kept for reuse (as the facetalk binary)");
+    }
+}
+
 /// Median wall time in seconds of `repeats` runs of `f`, after one warm-up run.
 pub fn median_seconds(repeats: usize, mut f: impl FnMut()) -> f64 {
     f();

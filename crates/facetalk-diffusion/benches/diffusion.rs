@@ -33,6 +33,7 @@ fn train_flop_per_frame(c: &DenoiserConfig, n: usize) -> f64 {
 }
 
 fn main() {
+    facetalk_core::timing::bench_allocator();
     let seconds = bench_arg("--seconds", 4.0f64);
     let train_steps = bench_arg("--train-steps", 3usize);
     let config = DiffusionConfig::default();

@@ -18,7 +18,7 @@ pub use config::{
     DenoiserConfig, DiffusionConfig, SampleConfig, SamplerKind, ScheduleConfig, TrainConfig,
 };
 pub use data::{Manifest, ManifestEntry, Sequence, TrainData};
-pub use diversity::diversity;
+pub use diversity::{diversity, relative_diversity};
 pub use error::DiffusionError;
 pub use inference::DiffusionModel;
 pub use model::{AudioContext, Denoiser};

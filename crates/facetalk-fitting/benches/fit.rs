@@ -17,6 +17,7 @@ use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, EvalOptions, HeadModel};
 
 fn main() {
+    facetalk_core::timing::bench_allocator();
     let iterations = bench_arg("--iterations", 3);
     let points = bench_arg("--points", 5000);
     let device = Device::flex().autodiff();

@@ -152,6 +152,7 @@ fn surface_corners(grid: &Grid, values: &[f32]) -> usize {
 }
 
 fn main() {
+    facetalk_core::timing::bench_allocator();
     for resolution in [128, 256] {
         let grid = Grid {
             resolution,

@@ -50,6 +50,7 @@ fn model(arch: Architecture, dev: &Device) -> NphmModel {
 }
 
 fn main() {
+    facetalk_core::timing::bench_allocator();
     let points = bench_arg("--points", 25_000);
     let repeats = bench_arg("--repeats", 3);
     let dev = Device::flex();

@@ -12,6 +12,7 @@ use facetalk_nphm::{HeadModel, ParametricHead};
 use facetalk_render::{Camera, View, render, render_all};
 
 fn main() {
+    facetalk_core::timing::bench_allocator();
     let frames: usize = bench_arg("--frames", 48);
     let size: usize = bench_arg("--size", 512);
     println!("CPU: {}", cpu_description());

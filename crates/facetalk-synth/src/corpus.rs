@@ -1,5 +1,6 @@
-//! The speech corpus: sentences (generated from a seeded grammar, plus any given verbatim) and
-//! the voices, rates and pitches they are spoken with (a TOML spec, `configs/corpus.toml`).
+//! The speech corpus: sentences (generated from a seeded grammar, free text from a lexicon, plus
+//! any given verbatim) and the voices, rates and pitches they are spoken with (a TOML spec,
+//! `configs/corpus.toml`).
 
 use std::path::Path;
 
@@ -15,6 +16,9 @@ pub struct CorpusSpec {
     pub seed: u64,
     /// Generated sentences (distinct).
     pub generated: usize,
+    /// Free-text sentences (distinct): 5-10 words drawn from a lexicon of common English
+    /// words (`lexicon`), after the generated ones; the phoneme sequences the grammar lacks.
+    pub free_text: usize,
     /// Sentences used verbatim, before the generated ones.
     pub sentences: Vec<String>,
     /// espeak-ng voices with variants (`en-us+f3`).
@@ -39,6 +43,7 @@ impl Default for CorpusSpec {
         Self {
             seed: 7,
             generated: 500,
+            free_text: 0,
             sentences: Vec::new(),
             voices,
             rates: vec![140, 165, 190],
@@ -79,8 +84,10 @@ impl CorpusSpec {
         if self.per_subject == 0 {
             return Err(bad("`per_subject` must be at least 1"));
         }
-        if self.sentences.is_empty() && self.generated == 0 {
-            return Err(bad("no sentences: set `generated` or `sentences`"));
+        if self.sentences.is_empty() && self.generated == 0 && self.free_text == 0 {
+            return Err(bad(
+                "no sentences: set `generated`, `free_text` or `sentences`",
+            ));
         }
         if let Some(s) = self.sentences.iter().find(|s| s.trim().is_empty()) {
             return Err(bad(&format!("empty sentence {s:?}")));
@@ -88,10 +95,11 @@ impl CorpusSpec {
         Ok(())
     }
 
-    /// Every sentence: the verbatim ones, then the generated ones.
+    /// Every sentence: the verbatim ones, then the generated ones, then the free text.
     pub fn texts(&self) -> Vec<String> {
         let mut out = self.sentences.clone();
         out.extend(generate_sentences(self.generated, self.seed));
+        out.extend(crate::lexicon::free_sentences(self.free_text, self.seed));
         out
     }
 

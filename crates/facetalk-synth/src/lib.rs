@@ -21,6 +21,7 @@ pub mod capture;
 pub mod corpus;
 pub mod error;
 pub mod espeak;
+pub mod lexicon;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

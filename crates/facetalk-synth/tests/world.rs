@@ -3,6 +3,7 @@
 use facetalk_nphm::parametric::{BLINK_LEFT, BROW_RAISE, JAW_OPEN, LIP_PRESS, LIP_ROUND, LIP_TUCK};
 use facetalk_synth::articulation::{Class, articulate, classify, frame_count};
 use facetalk_synth::espeak::{Voice, speak};
+use facetalk_synth::lexicon::{WORDS_PER_SENTENCE, free_sentences, words};
 use facetalk_synth::{CorpusSpec, SynthError, corpus::generate_sentences};
 
 fn voice(name: &str) -> Voice {
@@ -144,6 +145,87 @@ fn the_corpus_has_500_distinct_sentences_and_20_voices() {
     ))
     .unwrap();
     assert_eq!(shipped, spec, "configs/corpus.toml holds the defaults");
+}
+
+/// Distinct phoneme pairs (diphones, pauses dropped) of `texts` spoken by one voice.
+fn diphones(texts: &[String]) -> std::collections::HashSet<(String, String)> {
+    let mut out = std::collections::HashSet::new();
+    for text in texts {
+        let phonemes: Vec<String> = speak(text, &voice("en-us"))
+            .unwrap()
+            .phonemes
+            .into_iter()
+            .map(|(_, p)| p)
+            .filter(|p| !p.starts_with('_'))
+            .collect();
+        for pair in phonemes.windows(2) {
+            out.insert((pair[0].clone(), pair[1].clone()));
+        }
+    }
+    out
+}
+
+#[test]
+fn free_text_is_seeded_distinct_drawn_from_the_lexicon_and_richer_than_the_grammar() {
+    let (function, content) = words();
+    assert!(
+        function.len() >= 90 && content.len() >= 700,
+        "{} + {} words",
+        function.len(),
+        content.len()
+    );
+    let texts = free_sentences(200, 5);
+    assert_eq!(texts, free_sentences(200, 5), "seeded");
+    assert_ne!(texts, free_sentences(200, 6));
+    let distinct: std::collections::HashSet<&String> = texts.iter().collect();
+    assert_eq!(distinct.len(), texts.len());
+    let mut function_words = 0;
+    let mut total = 0;
+    for text in &texts {
+        let body = text.strip_suffix('.').expect("ends in a full stop");
+        assert!(body.starts_with(|c: char| c.is_uppercase()), "{text}");
+        let sentence: Vec<String> = body.split(' ').map(|w| w.to_lowercase()).collect();
+        assert!(WORDS_PER_SENTENCE.contains(&sentence.len()), "{text}");
+        for word in &sentence {
+            let is_function = function.iter().any(|f| f.to_lowercase() == *word);
+            assert!(
+                is_function || content.contains(&word.as_str()),
+                "{word} in {text}"
+            );
+            function_words += is_function as usize;
+            total += 1;
+        }
+    }
+    let share = function_words as f64 / total as f64;
+    assert!((0.28..0.39).contains(&share), "function words {share}");
+    // The point of free text: for the same number of sentences it holds phoneme pairs the
+    // grammar never speaks.
+    let free = diphones(&free_sentences(60, 1));
+    let grammar = diphones(&generate_sentences(60, 1));
+    let new = free.difference(&grammar).count();
+    eprintln!(
+        "diphones: free text {}, grammar {}, new {new}",
+        free.len(),
+        grammar.len()
+    );
+    assert!(
+        free.len() as f64 > 1.3 * grammar.len() as f64 && new * 2 > free.len(),
+        "{} free vs {} grammar diphones, {new} not in the grammar",
+        free.len(),
+        grammar.len()
+    );
+    let spec = CorpusSpec {
+        generated: 3,
+        free_text: 4,
+        ..CorpusSpec::default()
+    };
+    let all = spec.texts();
+    assert_eq!(all.len(), 7);
+    assert_eq!(
+        all[3..],
+        free_sentences(4, spec.seed)[..],
+        "free text after the grammar"
+    );
 }
 
 #[test]

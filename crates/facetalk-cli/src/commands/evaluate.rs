@@ -43,7 +43,7 @@ pub struct Args {
     pub output: PathBuf,
 }
 
-/// Eq. 20 over the codes of `paths`, by parameter group.
+/// Eq. 20 over the codes of `paths`, by parameter group, and each group's relative diversity.
 fn diversity(paths: &[PathBuf]) -> Result<BTreeMap<String, f32>> {
     let codes: Vec<HostTensor> = paths
         .iter()
@@ -56,18 +56,20 @@ fn diversity(paths: &[PathBuf]) -> Result<BTreeMap<String, f32>> {
         groups.push(("mouth".into(), JAW_OPEN..BLINK_LEFT));
         groups.push(("upper_face".into(), BLINK_LEFT..d));
     }
-    groups
-        .into_iter()
-        .map(|(name, dims)| {
-            let score = facetalk_diffusion::diversity(&codes, dims).with_context(|| {
-                format!(
-                    "--samples: need two or more code files of one shape, found {:?}",
-                    codes.iter().map(|c| c.shape.clone()).collect::<Vec<_>>()
-                )
-            })?;
-            Ok((name, score))
-        })
-        .collect()
+    let mut out = BTreeMap::new();
+    for (name, dims) in groups {
+        let score = facetalk_diffusion::diversity(&codes, dims.clone()).with_context(|| {
+            format!(
+                "--samples: need two or more code files of one shape, found {:?}",
+                codes.iter().map(|c| c.shape.clone()).collect::<Vec<_>>()
+            )
+        })?;
+        if let Some(relative) = facetalk_diffusion::relative_diversity(&codes, dims) {
+            out.insert(format!("{name}_relative"), relative);
+        }
+        out.insert(name, score);
+    }
+    Ok(out)
 }
 
 #[derive(Serialize)]

@@ -18,18 +18,22 @@ pub fn run(args: Args) -> Result<()> {
     if args.model.extension().is_some_and(|e| e == "json") {
         return print_report(&args.model);
     }
-    if facetalk_core::torch::is_torch_file(&args.model) {
+    let model = if facetalk_core::torch::is_torch_file(&args.model) {
         println!("{}: PyTorch checkpoint", args.model.display());
         for (key, what) in facetalk_core::torch::top_level_entries(&args.model)? {
             println!("  {key:<30} {what}");
         }
-        // A forward NPHM half, or a checkpoint without its anchors: the listing is the answer.
-        if let Err(e) = facetalk_nphm::load(&args.model, &Device::flex()) {
-            println!("  not readable as a head model here: {e}");
-            return Ok(());
+        match facetalk_nphm::load(&args.model, &Device::flex()) {
+            Ok(model) => model,
+            // A forward NPHM half, or a checkpoint without its anchors: the listing is the answer.
+            Err(e) => {
+                println!("  not readable as a head model here: {e}");
+                return Ok(());
+            }
         }
-    }
-    let model = crate::stages::load_head_model(&args.model, &Device::flex())?;
+    } else {
+        crate::stages::load_head_model(&args.model, &Device::flex())?
+    };
     let i = model.info();
     if i.variant == Variant::Parametric {
         println!(
