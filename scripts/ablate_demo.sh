@@ -22,8 +22,8 @@ sed 's/^\[training\]$/[training]\naugment_min = 1.0\naugment_max = 1.0/' \
 MODEL="$out/no-augmentation/model.safetensors" WAV2VEC2="$work/encoder" \
   scripts/evaluate_demo.sh "$work/heldout" "$out/eval-no-augmentation"
 
-"$ft" train-encoder "$work/fit" "$work/speech" --config configs/encoder.toml \
-  -o "$out/random-encoder-weights" --steps 1
+"$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
+  --config configs/encoder.toml -o "$out/random-encoder-weights" --steps 1
 "$ft" train --data "$work/manifest.toml" --config configs/demo-diffusion.toml \
   --wav2vec2 "$out/random-encoder-weights" -o "$out/random-encoder"
 MODEL="$out/random-encoder/model.safetensors" WAV2VEC2="$out/random-encoder-weights" \

@@ -44,6 +44,11 @@ pub fn sha256(path: &Path) -> Result<String> {
     Ok(format!("{:x}", hasher.finalize()))
 }
 
+/// SHA-256 (hex) of bytes in memory (a bundled model).
+pub fn sha256_bytes(bytes: &[u8]) -> String {
+    format!("{:x}", Sha256::digest(bytes))
+}
+
 impl Fingerprint {
     /// An input file or model folder, by content.
     pub fn input(mut self, name: &str, path: &Path) -> Result<Self> {
@@ -65,8 +70,8 @@ impl Fingerprint {
 
     /// An input given as bytes (a bundled model).
     pub fn bytes(mut self, name: &str, bytes: &[u8]) -> Self {
-        let digest = Sha256::digest(bytes);
-        self.0.insert(name.into(), format!("sha256:{digest:x}"));
+        self.0
+            .insert(name.into(), format!("sha256:{}", sha256_bytes(bytes)));
         self
     }
 

@@ -170,6 +170,35 @@ fn trains_resumes_and_samples() {
     let [b0, _] = sample("3");
     assert_eq!(a0.tensors["expression"], b0.tensors["expression"]);
 
+    // The model records the encoder it was trained on by its weights: the same weights in a
+    // folder are accepted, another encoder is refused before any work.
+    let recorded = TensorFile::open(&model).unwrap().metadata["audio_encoder_sha256"].clone();
+    assert_eq!(recorded.len(), 64, "{recorded}");
+    let with_encoder = |encoder: &Path, out: &Path| {
+        facetalk(&[
+            "sample",
+            &speech(),
+            "--model",
+            s(&model),
+            "--wav2vec2",
+            s(encoder),
+            "-o",
+            s(out),
+        ])
+    };
+    let same = dir.path().join("same.safetensors");
+    ok(&with_encoder(&root().join("assets/demo/wav2vec2"), &same));
+    let other = dir.path().join("other-encoder.safetensors");
+    let o = with_encoder(&root().join("tests/fixtures/wav2vec2/tiny"), &other);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("trained on the features of")
+            && err.contains("--wav2vec2"),
+        "{err}"
+    );
+    assert!(!other.exists());
+
     // Precomputed features of the wrong width: a clear error, nothing written.
     let bad = dir.path().join("bad.features.safetensors");
     write_safetensors(

@@ -8,7 +8,12 @@ use std::path::{Path, PathBuf};
 use facetalk_core::{CoreError, HostTensor, TensorFile, write_safetensors};
 
 use crate::config::DiffusionConfig;
+use crate::data::AudioEncoderId;
 use crate::{DiffusionError, Result};
+
+/// Metadata keys of the audio encoder a model was trained on.
+const AUDIO_ENCODER: &str = "audio_encoder";
+const AUDIO_ENCODER_SHA256: &str = "audio_encoder_sha256";
 
 pub const FORMAT: &str = "facetalk-diffusion";
 pub const FORMAT_VERSION: &str = "1";
@@ -84,7 +89,7 @@ pub struct Checkpoint {
     pub adam_v: BTreeMap<String, HostTensor>,
     pub normalization: Normalization,
     pub head_model: Option<String>,
-    pub audio_encoder: Option<String>,
+    pub audio_encoder: Option<AudioEncoderId>,
     pub fps: f64,
     /// The file it was read from, named in errors; `None` for a run's state in memory.
     pub source: Option<PathBuf>,
@@ -133,8 +138,11 @@ impl Checkpoint {
         if let Some(m) = &self.head_model {
             metadata.insert("head_model".into(), m.clone());
         }
-        if let Some(m) = &self.audio_encoder {
-            metadata.insert("audio_encoder".into(), m.clone());
+        if let Some(e) = &self.audio_encoder {
+            metadata.insert(AUDIO_ENCODER.into(), e.name.clone());
+            if let Some(sha) = &e.sha256 {
+                metadata.insert(AUDIO_ENCODER_SHA256.into(), sha.clone());
+            }
         }
         write_safetensors(path, &refs, metadata)?;
         Ok(())
@@ -221,7 +229,10 @@ impl Checkpoint {
             adam_v,
             normalization: Normalization { mean, std },
             head_model: file.metadata.get("head_model").cloned(),
-            audio_encoder: file.metadata.get("audio_encoder").cloned(),
+            audio_encoder: file.metadata.get(AUDIO_ENCODER).map(|name| AudioEncoderId {
+                name: name.clone(),
+                sha256: file.metadata.get(AUDIO_ENCODER_SHA256).cloned(),
+            }),
             fps,
             source: Some(file.path.clone()),
         })

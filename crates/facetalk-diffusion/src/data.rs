@@ -109,7 +109,16 @@ pub struct TrainData {
     pub head_model: Option<String>,
     pub fps: Option<f64>,
     /// The audio encoder the features came from (so sampling can use the same one).
-    pub audio_encoder: Option<String>,
+    pub audio_encoder: Option<AudioEncoderId>,
+}
+
+/// The audio encoder a model was trained on: its name (a folder, or the bundled demo's) and the
+/// SHA-256 of its weights, so that sampling can refuse another encoder's features (they would
+/// give motion unrelated to the speech, silently). Models written before the hash have none.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AudioEncoderId {
+    pub name: String,
+    pub sha256: Option<String>,
 }
 
 /// Reads the per-frame tensor `key` [N, dim] of a safetensors file, naming the file in errors.

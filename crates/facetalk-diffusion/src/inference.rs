@@ -8,6 +8,7 @@ use facetalk_core::{HostTensor, TensorFile, assign_params};
 
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::{DiffusionConfig, SampleConfig};
+use crate::data::AudioEncoderId;
 use crate::model::Denoiser;
 use crate::sample::{GuidedDenoiser, run_sampler};
 use crate::schedule::CosineSchedule;
@@ -21,7 +22,7 @@ pub struct DiffusionModel {
     pub schedule: CosineSchedule,
     pub normalization: Normalization,
     pub head_model: Option<String>,
-    pub audio_encoder: Option<String>,
+    pub audio_encoder: Option<AudioEncoderId>,
     pub fps: f64,
     pub step: usize,
 }

@@ -17,7 +17,7 @@ pub use checkpoint::{Checkpoint, Normalization};
 pub use config::{
     DenoiserConfig, DiffusionConfig, SampleConfig, SamplerKind, ScheduleConfig, TrainConfig,
 };
-pub use data::{Manifest, ManifestEntry, Sequence, TrainData};
+pub use data::{AudioEncoderId, Manifest, ManifestEntry, Sequence, TrainData};
 pub use diversity::{diversity, relative_diversity};
 pub use error::DiffusionError;
 pub use inference::DiffusionModel;

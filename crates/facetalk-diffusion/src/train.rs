@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::DiffusionConfig;
-use crate::data::{Sequence, TrainData};
+use crate::data::{AudioEncoderId, Sequence, TrainData};
 use crate::model::{Denoiser, Dropout};
 use crate::schedule::CosineSchedule;
 use crate::{DiffusionError, Result};
@@ -59,7 +59,7 @@ pub struct Trainer {
     pub normalization: Normalization,
     schedule: CosineSchedule,
     head_model: Option<String>,
-    audio_encoder: Option<String>,
+    audio_encoder: Option<AudioEncoderId>,
     fps: f64,
 }
 

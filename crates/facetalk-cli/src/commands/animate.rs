@@ -10,7 +10,9 @@ use crate::fingerprint::{self, Claim, Fingerprint};
 use crate::stages::encode::Encoder;
 use crate::stages::mesh::{MeshArgs, MeshRun, mesh_frames};
 use crate::stages::preview::PreviewArgs;
-use crate::stages::sample::{SamplerArgs, audio_features, load_model, sample_codes, write_codes};
+use crate::stages::sample::{
+    SamplerArgs, audio_features, check_encoder, load_model, sample_codes, write_codes,
+};
 use crate::stages::{code_tensor, load_head_model, numbered, read_frames};
 use anyhow::{Context, Result, bail};
 use facetalk_core::{CodeKind, DeviceChoice};
@@ -103,6 +105,9 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let identity = head.identity(code_tensor(&args.id, CodeKind::Identity, &head, &device)?)?;
+    // Before the output folder is claimed: another encoder than the model's is refused.
+    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
+    check_encoder(&encoder, &diffusion)?;
     let format = args.mesh.format()?;
     let print = run_fingerprint(&args, &diffusion, &mesh_config, format)?;
     let claim = print.claim_dir(&args.output, args.overwrite, has_animation, clear_animation)?;
@@ -128,7 +133,6 @@ pub fn run(args: Args) -> Result<()> {
         tracing::info!(output = %args.output.display(), "resuming: codes already sampled");
     } else {
         let t = Instant::now();
-        let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
         let features = audio_features(&encoder, &diffusion, &args.audio)?;
         seconds.insert("features".into(), t.elapsed().as_secs_f64());
         let t = Instant::now();

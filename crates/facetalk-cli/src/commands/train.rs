@@ -94,7 +94,7 @@ pub fn run(args: Args) -> Result<()> {
         &mut features,
     )
     .with_context(|| format!("reading the sequences of {}", args.data.display()))?;
-    data.audio_encoder = encoder.as_ref().map(|e| e.name.clone());
+    data.audio_encoder = encoder.as_ref().map(Encoder::id);
     tracing::info!(
         train = data.train.len(),
         validation = data.validation.len(),

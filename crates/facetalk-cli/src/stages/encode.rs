@@ -6,14 +6,16 @@ use anyhow::{Context, Result};
 use burn::prelude::Device;
 use facetalk_audio::{FrameRate, Wav2Vec2, WindowConfig, load_wav_16k};
 use facetalk_core::HostTensor;
+use facetalk_diffusion::AudioEncoderId;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::demo;
 
-/// An encoder and the name recorded in the files it helps write.
+/// An encoder, the name recorded in the files it helps write and the SHA-256 of its weights.
 pub struct Encoder {
     pub model: Wav2Vec2,
     pub name: String,
+    pub sha256: String,
 }
 
 impl Encoder {
@@ -24,15 +26,25 @@ impl Encoder {
                 model: Wav2Vec2::load(dir, device)
                     .with_context(|| format!("loading wav2vec 2.0 from {}", dir.display()))?,
                 name: dir.display().to_string(),
+                sha256: crate::fingerprint::sha256(&dir.join("model.safetensors"))?,
             },
             None => {
                 tracing::warn!("no --wav2vec2 given: using the {}", demo::WAV2VEC2_NAME);
                 Self {
                     model: demo::wav2vec2(device)?,
                     name: demo::WAV2VEC2_NAME.to_string(),
+                    sha256: crate::fingerprint::sha256_bytes(demo::WAV2VEC2_WEIGHTS),
                 }
             }
         })
+    }
+
+    /// What a diffusion model trained on this encoder's features records of it.
+    pub fn id(&self) -> AudioEncoderId {
+        AudioEncoderId {
+            name: self.name.clone(),
+            sha256: Some(self.sha256.clone()),
+        }
     }
 
     /// Features [N, hidden] of a WAV file at `rate`, with a progress bar for long clips.

@@ -85,16 +85,37 @@ pub fn load_model(path: &Path, device: &Device) -> Result<DiffusionModel> {
     Ok(model)
 }
 
-/// Features of `wav` at the model's frame rate, warning when the encoder is not the one the
-/// model was trained with.
+/// Features of `wav` at the model's frame rate. Refuses an encoder other than the one the model
+/// was trained on (by the hash of its weights; a model written before the hash only warns on a
+/// different name).
 pub fn audio_features(encoder: &Encoder, model: &DiffusionModel, wav: &Path) -> Result<HostTensor> {
-    if let Some(trained) = &model.audio_encoder
-        && trained != &encoder.name
-    {
-        tracing::warn!(trained_with = %trained, using = %encoder.name, "the audio encoder differs from the model's");
-    }
+    check_encoder(encoder, model)?;
     let (features, _) = encoder.encode(wav, FrameRate::Fps(model.fps), &WindowConfig::default())?;
     Ok(features)
+}
+
+/// The encoder against the one `model` records, by weights.
+pub fn check_encoder(encoder: &Encoder, model: &DiffusionModel) -> Result<()> {
+    let Some(trained) = &model.audio_encoder else {
+        return Ok(());
+    };
+    match &trained.sha256 {
+        Some(sha) if *sha != encoder.sha256 => bail!(
+            "the diffusion model was trained on the features of {} (weights sha256 {}), not of {} \
+             (sha256 {}): another encoder's features give motion unrelated to the speech; pass \
+             the encoder it was trained on with --wav2vec2",
+            trained.name,
+            &sha[..12.min(sha.len())],
+            encoder.name,
+            &encoder.sha256[..12]
+        ),
+        None if trained.name != encoder.name => tracing::warn!(
+            trained_with = %trained.name, using = %encoder.name,
+            "the audio encoder differs from the model's"
+        ),
+        _ => {}
+    }
+    Ok(())
 }
 
 /// OUT itself for one sample, OUT.0.safetensors ... for several.
