@@ -2,23 +2,15 @@
 
 mod common;
 
-use std::collections::BTreeMap;
-
 use common::{facetalk, fixture};
-use facetalk_core::{HostTensor, TensorFile, write_npy, write_safetensors};
+use facetalk_core::{HostTensor, TensorFile, write_npy};
 
 /// The fixture's identity code and a three-iteration fitting config, written into `dir`.
 fn identity_and_short_schedule(
     dir: &std::path::Path,
     io: &TensorFile,
 ) -> (std::path::PathBuf, std::path::PathBuf) {
-    let id = dir.join("id.safetensors");
-    write_safetensors(
-        &id,
-        &[("identity", &io.tensors["in.z_geo"])],
-        BTreeMap::new(),
-    )
-    .unwrap();
+    let id = common::identity_file(dir, io);
     let config = dir.join("fit.toml");
     std::fs::write(&config, "iterations = 3\npoints_per_frame = 50\n").unwrap();
     (id, config)

@@ -29,13 +29,7 @@ fn sequence(dir: &Path, scales: &[f32]) -> [PathBuf; 3] {
         BTreeMap::new(),
     )
     .unwrap();
-    let id = dir.join("id.safetensors");
-    write_safetensors(
-        &id,
-        &[("identity", &io.tensors["in.z_geo"])],
-        BTreeMap::new(),
-    )
-    .unwrap();
+    let id = common::identity_file(dir, &io);
     [model, seq, id]
 }
 

@@ -9,7 +9,7 @@ use facetalk_core::DeviceChoice;
 use crate::stages::encode::Encoder;
 use crate::stages::read_frames;
 use crate::stages::sample::{
-    SamplerArgs, audio_features, load_model, output_paths, sample_codes, write_codes,
+    SamplerArgs, audio_features, check_encoder, load_model, output_paths, sample_codes, write_codes,
 };
 
 #[derive(clap::Args, Debug)]
@@ -44,6 +44,7 @@ pub fn run(args: Args) -> Result<()> {
         (Some(path), _) => read_frames(path, "features")?,
         (None, Some(wav)) => {
             let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
+            check_encoder(&encoder, &model)?;
             audio_features(&encoder, &model, wav)?
         }
         (None, None) => bail!("give an audio file or --features"),

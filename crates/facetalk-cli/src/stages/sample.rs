@@ -85,16 +85,15 @@ pub fn load_model(path: &Path, device: &Device) -> Result<DiffusionModel> {
     Ok(model)
 }
 
-/// Features of `wav` at the model's frame rate. Refuses an encoder other than the one the model
-/// was trained on (by the hash of its weights; a model written before the hash only warns on a
-/// different name).
+/// Features of `wav` at the model's frame rate (the encoder checked by [`check_encoder`]).
 pub fn audio_features(encoder: &Encoder, model: &DiffusionModel, wav: &Path) -> Result<HostTensor> {
-    check_encoder(encoder, model)?;
     let (features, _) = encoder.encode(wav, FrameRate::Fps(model.fps), &WindowConfig::default())?;
     Ok(features)
 }
 
-/// The encoder against the one `model` records, by weights.
+/// Refuses an encoder other than the one `model` was trained on, by the hash of its weights (a
+/// model written before the hash only warns on a different name). Callers check right after
+/// loading the encoder, before any work.
 pub fn check_encoder(encoder: &Encoder, model: &DiffusionModel) -> Result<()> {
     let Some(trained) = &model.audio_encoder else {
         return Ok(());

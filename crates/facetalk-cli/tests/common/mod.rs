@@ -1,8 +1,11 @@
 //! What the CLI tests share: the binary and the repository's files.
 #![allow(dead_code)] // each test file uses a subset
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+
+use facetalk_core::{TensorFile, write_safetensors};
 
 /// The repository root (examples/, assets/, tests/fixtures/).
 pub fn root() -> PathBuf {
@@ -12,6 +15,18 @@ pub fn root() -> PathBuf {
 /// A head-model fixture.
 pub fn fixture(name: &str) -> PathBuf {
     root().join("tests/fixtures/nphm").join(name)
+}
+
+/// The identity code of a head-model fixture's reference inputs (`in.z_geo`) as `DIR/id.safetensors`.
+pub fn identity_file(dir: &Path, io: &TensorFile) -> PathBuf {
+    let id = dir.join("id.safetensors");
+    write_safetensors(
+        &id,
+        &[("identity", &io.tensors["in.z_geo"])],
+        BTreeMap::new(),
+    )
+    .unwrap();
+    id
 }
 
 /// Runs the `facetalk` binary with `args`.
