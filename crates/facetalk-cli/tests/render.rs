@@ -139,6 +139,18 @@ fn point_caches_match_per_frame_meshes_and_resume_after_a_torn_frame() {
     assert_eq!(std::fs::read(&cache).unwrap(), bytes);
     assert!(!pc2.join("animation.pc2.partial").exists());
 
+    // Read frame by frame, in any order, as a streamed preview reads it.
+    let reader = facetalk_mesh::sequence_files(&pc2).unwrap().open().unwrap();
+    for (mesh, f) in reader.read(&[3, 0, 2]).unwrap().iter().zip([3, 0, 2]) {
+        assert_eq!(mesh.positions, frames[f], "frame {f}");
+        assert_eq!(mesh.faces, topology.faces);
+    }
+    let err = reader.read(&[4]).unwrap_err().to_string();
+    assert!(
+        err.contains("animation.pc2") && err.contains("frame 4"),
+        "{err}"
+    );
+
     // Previews read point caches too.
     contact_sheet(&pc2, &dir.path().join("sheet.png"));
 }

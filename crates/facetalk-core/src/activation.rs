@@ -5,6 +5,11 @@
 //! as much as their matmuls. When no gradient is being recorded and the tensor lives on the CPU
 //! (flex), [`map_fused`] applies a scalar function in one parallel pass over the host copy;
 //! otherwise it falls back to the composed Burn version, which autodiff understands.
+//!
+//! On an autodiff tape over flex, [`map_fused`] with a derivative computes the value and the
+//! slope in the same host pass and records `f(x0) + f'(x0) (x - x0)` with `x0 = x` detached:
+//! the exact value and the exact first-order gradient from three cheap taped ops, instead of a
+//! composition whose transcendentals run again, one scalar pass each, in the backward pass.
 
 use burn::prelude::*;
 use rayon::prelude::*;
@@ -14,6 +19,19 @@ use rayon::prelude::*;
 /// a device transfer.
 pub fn host_evaluable<const D: usize>(x: &Tensor<D>) -> bool {
     !x.is_tracked() && x.device().inner() == Device::flex()
+}
+
+/// Whether `x` lives on the CPU backend (flex), with or without autodiff.
+fn on_flex<const D: usize>(x: &Tensor<D>) -> bool {
+    x.device().inner() == Device::flex()
+}
+
+/// The host values of `x` (a copy, detached from any tape).
+fn host_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
+    x.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 after convert")
 }
 
 /// `scalar` applied to every element of `x` in one parallel host pass where that is valid
@@ -28,11 +46,7 @@ pub fn map_fused<const D: usize>(
     }
     let device = x.device();
     let shape = x.shape();
-    let mut values = x
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 after convert");
+    let mut values = host_values(x);
     values.par_chunks_mut(1 << 14).for_each(|chunk| {
         for v in chunk {
             *v = scalar(*v);
@@ -41,13 +55,49 @@ pub fn map_fused<const D: usize>(
     Tensor::from_data(TensorData::new(values, shape), &device)
 }
 
-/// Exact (erf) GELU, the activation of wav2vec 2.0: 0.5 x (1 + erf(x / sqrt 2)).
+/// [`map_fused`] that stays on the host when a gradient is recorded too: `value_and_slope(x)`
+/// returns f(x) and f'(x), and on a tape over flex the result is `f(x0) + f'(x0) (x - x0)`
+/// (module docs). `fallback` serves other devices' tapes.
+pub fn map_fused_differentiable<const D: usize>(
+    x: Tensor<D>,
+    value_and_slope: impl Fn(f32) -> (f32, f32) + Sync,
+    fallback: impl FnOnce(Tensor<D>) -> Tensor<D>,
+) -> Tensor<D> {
+    if !x.is_tracked() || !on_flex(&x) {
+        return map_fused(x, |v| value_and_slope(v).0, fallback);
+    }
+    let device = x.device();
+    let shape = x.shape();
+    let mut values = host_values(x.clone().detach());
+    let mut slopes = vec![0.0f32; values.len()];
+    values
+        .par_chunks_mut(1 << 14)
+        .zip(slopes.par_chunks_mut(1 << 14))
+        .for_each(|(values, slopes)| {
+            for (v, s) in values.iter_mut().zip(slopes) {
+                (*v, *s) = value_and_slope(*v);
+            }
+        });
+    let value = Tensor::<D>::from_data(TensorData::new(values, shape.clone()), &device);
+    let slope = Tensor::<D>::from_data(TensorData::new(slopes, shape), &device);
+    // x - x0 is exactly 0, so the value is f(x0) bit for bit; d/dx is f'(x0).
+    value + (x.clone() - x.detach()) * slope
+}
+
+/// Exact (erf) GELU, the activation of wav2vec 2.0: 0.5 x (1 + erf(x / sqrt 2)), with its exact
+/// derivative Phi(x) + x phi(x) on the tape (Burn's own backward uses the tanh approximation's).
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    map_fused(
-        x,
-        |v| 0.5 * v * (1.0 + libm::erff(v * std::f32::consts::FRAC_1_SQRT_2)),
-        burn::tensor::activation::gelu,
-    )
+    map_fused_differentiable(x, gelu_value_and_slope, burn::tensor::activation::gelu)
+}
+
+/// GELU(x) and GELU'(x) = Phi(x) + x phi(x).
+#[inline]
+pub fn gelu_value_and_slope(x: f32) -> (f32, f32) {
+    use std::f32::consts::{FRAC_1_SQRT_2, FRAC_2_SQRT_PI};
+    let erf = libm::erff(x * FRAC_1_SQRT_2);
+    // phi(x) = e^(-x^2 / 2) / sqrt(2 pi)
+    let density = (-0.5 * x * x).exp() * (0.5 * FRAC_2_SQRT_PI * FRAC_1_SQRT_2);
+    (0.5 * x * (1.0 + erf), 0.5 * (1.0 + erf) + x * density)
 }
 
 #[cfg(test)]
@@ -70,10 +120,59 @@ mod tests {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0f32, f32::max);
         assert!(max < 1e-6, "max abs difference {max:e}");
-        // On an autodiff tape the Burn version runs, so gradients exist.
+        // On an autodiff tape: the same values bit for bit, and the exact derivative
+        // Phi(x) + x phi(x) (f64 reference) as the gradient.
         let ad = Device::flex().autodiff();
-        let x = Tensor::<1>::from_data(TensorData::new(xs, [4001]), &ad).require_grad();
-        let grads = gelu(x.clone()).sum().backward();
-        assert!(x.grad(&grads).is_some());
+        let x = Tensor::<1>::from_data(TensorData::new(xs.clone(), [4001]), &ad).require_grad();
+        let taped = gelu(x.clone());
+        assert_eq!(
+            taped.clone().into_data().try_to_vec::<f32>().unwrap(),
+            fused
+        );
+        let grads = taped.sum().backward();
+        let slope: Vec<f32> = x.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        let max = xs
+            .iter()
+            .zip(&slope)
+            .map(|(&v, &s)| {
+                let v = v as f64;
+                let exact = 0.5 * (1.0 + libm::erf(v / 2f64.sqrt()))
+                    + v * (-0.5 * v * v).exp() / (2.0 * std::f64::consts::PI).sqrt();
+                (exact - s as f64).abs()
+            })
+            .fold(0.0f64, f64::max);
+        assert!(max < 1e-6, "gradient: max abs difference {max:e}");
+    }
+
+    #[test]
+    fn taped_fused_maps_chain_like_burn_ops() {
+        // y = sum(w * f(x W)) with f = GELU through the host pass and through Burn's erf GELU
+        // written out in ops (exact derivative): the same gradients for x and W.
+        let ad = Device::flex().autodiff();
+        ad.seed(5);
+        let x = Tensor::<2>::random([6, 5], burn::tensor::Distribution::Normal(0.0, 1.0), &ad);
+        let w = Tensor::<2>::random([5, 4], burn::tensor::Distribution::Normal(0.0, 1.0), &ad);
+        let weights = Tensor::<2>::random([6, 4], burn::tensor::Distribution::Default, &ad);
+        let run = |fused: bool| {
+            let (x, w) = (x.clone().require_grad(), w.clone().require_grad());
+            let h = x.clone().matmul(w.clone());
+            let y = if fused {
+                gelu(h)
+            } else {
+                h.clone() * (h.div_scalar(2f32.sqrt()).erf() + 1.0) * 0.5
+            };
+            let grads = (y * weights.clone()).sum().backward();
+            let grad = |t: Tensor<2>| -> Vec<f32> { t.into_data().try_to_vec().unwrap() };
+            (grad(x.grad(&grads).unwrap()), grad(w.grad(&grads).unwrap()))
+        };
+        let (fused, composed) = (run(true), run(false));
+        for (a, b) in [(&fused.0, &composed.0), (&fused.1, &composed.1)] {
+            let max = a
+                .iter()
+                .zip(b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f32::max);
+            assert!(max < 1e-5, "max abs difference {max:e}");
+        }
     }
 }

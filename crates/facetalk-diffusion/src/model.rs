@@ -32,7 +32,7 @@ use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{mish, silu, softmax};
 use facetalk_core::activation::gelu;
-use facetalk_core::{HostTensor, SeededRng, assign_params, named_params};
+use facetalk_core::{HostTensor, LinearRows, SeededRng, assign_params, named_params};
 
 use crate::DiffusionError;
 use crate::config::DenoiserConfig;
@@ -62,16 +62,10 @@ impl Dropout {
         }
         let shape = x.shape();
         let keep = 1.0 / (1.0 - self.probability);
-        let mut rng = self.rng.borrow_mut();
-        let mask: Vec<f32> = (0..shape.num_elements())
-            .map(|_| {
-                if (rng.uniform() as f32) < self.probability {
-                    0.0
-                } else {
-                    keep
-                }
-            })
-            .collect();
+        let mask = self
+            .rng
+            .borrow_mut()
+            .dropout_mask(shape.num_elements(), self.probability, keep);
         let mask = Tensor::from_data(TensorData::new(mask, shape), &x.device());
         x * mask
     }
@@ -117,12 +111,12 @@ impl SelfAttention {
     fn forward(&self, x: Tensor<3>, bias: Tensor<3>) -> Tensor<3> {
         let heads = |t: Tensor<3>| split_heads(t, self.n_heads);
         let context = attention(
-            heads(self.query.forward(x.clone())),
-            heads(self.key.forward(x.clone())),
-            heads(self.value.forward(x)),
+            heads(self.query.forward_rows(x.clone())),
+            heads(self.key.forward_rows(x.clone())),
+            heads(self.value.forward_rows(x)),
             bias.unsqueeze_dim(0),
         );
-        self.output.forward(merge_heads(context))
+        self.output.forward_rows(merge_heads(context))
     }
 }
 
@@ -135,7 +129,7 @@ pub struct AlignedCrossAttention {
 
 impl AlignedCrossAttention {
     fn forward(&self, audio: Tensor<3>) -> Tensor<3> {
-        self.output.forward(self.value.forward(audio))
+        self.output.forward_rows(self.value.forward_rows(audio))
     }
 }
 
@@ -148,7 +142,7 @@ pub struct FeedForward {
 impl FeedForward {
     fn forward(&self, x: Tensor<3>, dropout: Option<&Dropout>) -> Tensor<3> {
         self.outer
-            .forward(drop(dropout, gelu(self.inner.forward(x))))
+            .forward_rows(drop(dropout, gelu(self.inner.forward_rows(x))))
     }
 }
 
@@ -327,7 +321,7 @@ impl Denoiser {
         let device = audio.device();
         let keep_values: Vec<f32> = keep.iter().map(|&k| f32::from(u8::from(k))).collect();
         let keep = Tensor::<3>::from_data(TensorData::new(keep_values, [batch, 1, 1]), &device);
-        let projected = self.audio_in.forward(audio);
+        let projected = self.audio_in.forward_rows(audio);
         let null = self.null_audio.val();
         let condition = projected * keep.clone() + null * (keep.neg() + 1.0);
         AudioContext {
@@ -378,11 +372,11 @@ impl Denoiser {
                 &device,
             ))));
         let bias = self_attention_bias(frames, self.n_heads, self.alibi_period, &device);
-        let mut h = self.expression_in.forward(x_t);
+        let mut h = self.expression_in.forward_rows(x_t);
         for (block, cross) in self.blocks.iter().zip(&context.per_block) {
             h = block.forward(h, temb.clone(), cross.clone(), bias.clone(), dropout);
         }
-        Ok(self.expression_out.forward(h))
+        Ok(self.expression_out.forward_rows(h))
     }
 }
 

@@ -26,7 +26,8 @@ pub use head::{HeadMeshConfig, HeadMesher};
 pub use mesh::Mesh;
 pub use sampling::{NarrowBand, evaluate_dense, evaluate_narrow_band};
 pub use sequence::{
-    SequenceFiles, SequenceFormat, SequenceWriter, clear_sequence, sequence_files, write_frame_file,
+    SequenceFiles, SequenceFormat, SequenceReader, SequenceWriter, clear_sequence, sequence_files,
+    write_frame_file,
 };
 pub use smoothing::FacialSmoothing;
 pub use tracking::{crossing_cells, evaluate_tracked};

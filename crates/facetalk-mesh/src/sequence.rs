@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
+use crate::gltf::FramePositions;
 use crate::{Mesh, MeshError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -382,48 +383,140 @@ impl SequenceFiles {
 
     /// The meshes of frames `picked` (normals recomputed for point-cache and glTF frames).
     pub fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, MeshError> {
-        match self {
+        self.open()?.read(picked)
+    }
+
+    /// A reader for many reads: the topology parsed once, point-cache frames read on demand.
+    pub fn open(&self) -> Result<SequenceReader, MeshError> {
+        Ok(match self {
+            Self::PerFrame(files) => SequenceReader::PerFrame(files.clone()),
             Self::Gltf(path) => {
                 let (base, frames) = crate::gltf::read_glb(path)?;
-                picked
-                    .iter()
-                    .map(|&k| {
-                        let positions = frame_of(&frames, k, path)?;
-                        Ok(base.with_positions(positions))
-                    })
-                    .collect()
+                SequenceReader::Gltf {
+                    path: path.clone(),
+                    base,
+                    frames,
+                }
             }
-            Self::PerFrame(files) => picked.par_iter().map(|&k| Mesh::read(&files[k])).collect(),
             Self::PointCache { topology, cache } => {
                 let base = Mesh::read_obj(topology)?;
-                let frames = read_point_cache(cache)?;
+                let frames = self.len()?;
+                let bad = |message: String| MeshError::Read {
+                    path: cache.clone(),
+                    message,
+                };
+                let mut head = [0u8; HEADER as usize];
+                let mut file = std::fs::File::open(cache).map_err(|e| io(cache, e))?;
+                file.read_exact(&mut head).map_err(|e| io(cache, e))?;
+                if &head[..12] != MAGIC {
+                    return Err(bad("not a PointCache2 file".into()));
+                }
+                let points = i32::from_le_bytes(head[16..20].try_into().expect("4"));
+                if points as usize != base.positions.len() {
+                    return Err(bad(format!(
+                        "{points} vertices, {} has {}",
+                        topology.display(),
+                        base.positions.len()
+                    )));
+                }
+                let need = HEADER + (frames * base.positions.len() * 12) as u64;
+                let size = file.metadata().map_err(|e| io(cache, e))?.len();
+                if size != need {
+                    return Err(bad(format!(
+                        "{size} bytes, the header says {points} vertices x {frames} frames = {need}"
+                    )));
+                }
+                SequenceReader::PointCache {
+                    path: cache.clone(),
+                    base,
+                    frames,
+                }
+            }
+        })
+    }
+}
+
+/// A sequence open for reading frames in any order and any number of times
+/// ([`SequenceFiles::open`]): what a preview streaming a long clip in chunks needs.
+pub enum SequenceReader {
+    PerFrame(Vec<PathBuf>),
+    /// The topology; frames are read from the cache file when asked for.
+    PointCache {
+        path: PathBuf,
+        base: Mesh,
+        frames: usize,
+    },
+    /// The whole file decoded (it is one buffer).
+    Gltf {
+        path: PathBuf,
+        base: Mesh,
+        frames: FramePositions,
+    },
+}
+
+impl SequenceReader {
+    pub fn len(&self) -> usize {
+        match self {
+            Self::PerFrame(files) => files.len(),
+            Self::PointCache { frames, .. } => *frames,
+            Self::Gltf { frames, .. } => frames.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The meshes of frames `picked` (normals recomputed for point-cache and glTF frames).
+    pub fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, MeshError> {
+        let frames = self.len();
+        let missing = |path: &Path, k: usize| MeshError::Read {
+            path: path.into(),
+            message: format!("frame {k}: the sequence has {frames} frames"),
+        };
+        match self {
+            Self::PerFrame(files) => {
+                let folder = files
+                    .first()
+                    .and_then(|f| f.parent())
+                    .unwrap_or(Path::new("."));
+                picked
+                    .par_iter()
+                    .map(|&k| Mesh::read(files.get(k).ok_or_else(|| missing(folder, k))?))
+                    .collect()
+            }
+            Self::Gltf { path, base, frames } => picked
+                .iter()
+                .map(|&k| {
+                    let positions = frames.get(k).ok_or_else(|| missing(path, k))?;
+                    Ok(base.with_positions(positions.clone()))
+                })
+                .collect(),
+            Self::PointCache { path, base, .. } => {
+                let mut file = std::fs::File::open(path).map_err(|e| io(path, e))?;
+                let points = base.positions.len();
+                let mut bytes = vec![0u8; points * 12];
                 picked
                     .iter()
                     .map(|&k| {
-                        let positions = frame_of(&frames, k, cache)?;
-                        if positions.len() != base.positions.len() {
-                            return Err(MeshError::Read {
-                                path: cache.clone(),
-                                message: format!(
-                                    "{} vertices, {} has {}",
-                                    positions.len(),
-                                    topology.display(),
-                                    base.positions.len()
-                                ),
-                            });
+                        if k >= frames {
+                            return Err(missing(path, k));
                         }
+                        file.seek(SeekFrom::Start(HEADER + (k * points * 12) as u64))
+                            .and_then(|_| file.read_exact(&mut bytes))
+                            .map_err(|e| io(path, e))?;
+                        let positions = bytes
+                            .chunks_exact(12)
+                            .map(|p| {
+                                std::array::from_fn(|a| {
+                                    f32::from_le_bytes(p[4 * a..4 * a + 4].try_into().expect("4"))
+                                })
+                            })
+                            .collect();
                         Ok(base.with_positions(positions))
                     })
                     .collect()
             }
         }
     }
-}
-
-/// Frame `k` of a single-file sequence, or an error naming the file.
-fn frame_of(frames: &[Vec<[f32; 3]>], k: usize, path: &Path) -> Result<Vec<[f32; 3]>, MeshError> {
-    frames.get(k).cloned().ok_or_else(|| MeshError::Read {
-        path: path.into(),
-        message: format!("frame {k}: the file has {} frames", frames.len()),
-    })
 }

@@ -192,7 +192,7 @@ fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
     // A few f32 ulps of the output (|x| <= 0.4 has an ulp of 3e-8).
     assert!(max < 1e-7, "max abs error {max:e}");
 
-    // Recorded for autodiff, the composed Burn version runs; its derivative is sigmoid(100 x).
+    // Recorded for autodiff, the same host pass gives the value; the gradient is sigmoid(100 x).
     let dev = Device::flex().autodiff();
     let x32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
     let x = Tensor::<1>::from_data(TensorData::new(x32, [xs.len()]), &dev).require_grad();
@@ -204,6 +204,11 @@ fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
         .try_to_vec()
         .unwrap();
     let y: Vec<f32> = y.into_data().try_to_vec().unwrap();
+    assert!(
+        y.iter()
+            .zip(&xs)
+            .all(|(&y, &x)| y == softplus100_scalar(x as f32))
+    );
     let (mut value, mut slope) = (0.0f64, 0.0f64);
     for ((&x, &y), &g) in xs.iter().zip(&y).zip(&grad) {
         value = value.max((y as f64 - reference(x)).abs());

@@ -11,9 +11,10 @@ use rayon::prelude::*;
 pub mod encode;
 pub mod preview;
 
-pub use encode::{ffmpeg_available, write_gif, write_mp4};
+pub use encode::{GifWriter, Mp4Writer, ffmpeg_available, write_gif, write_mp4};
 pub use preview::{
     KeptMeshes, MeshSource, PreviewOptions, check_preview_path, png_frames, preview,
+    preview_with_progress,
 };
 
 #[derive(Debug, thiserror::Error)]

@@ -5,12 +5,21 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use facetalk_mesh::{Mesh, SequenceFiles};
+use facetalk_mesh::{Mesh, SequenceReader};
 use rayon::prelude::*;
 
-use crate::{
-    Camera, RenderError, View, contact_sheet, evenly_spaced, render, write_gif, write_mp4,
-};
+use crate::encode::{GifWriter, Mp4Writer};
+use crate::{Camera, RenderError, View, contact_sheet, evenly_spaced, render};
+
+/// Frames a video preview is framed on (evenly spaced, the first and the last among them).
+const FRAMING_FRAMES: usize = 16;
+/// Frames a video preview holds at a time.
+const STREAMED_FRAMES: usize = 32;
+
+enum VideoSink {
+    Gif(GifWriter),
+    Mp4(Mp4Writer),
+}
 
 #[derive(Debug, Clone)]
 pub struct PreviewOptions {
@@ -50,13 +59,13 @@ pub trait MeshSource: Sync {
     fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, RenderError>;
 }
 
-impl MeshSource for SequenceFiles {
+impl MeshSource for SequenceReader {
     fn frames(&self) -> Result<usize, RenderError> {
-        Ok(self.len()?)
+        Ok(self.len())
     }
 
     fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, RenderError> {
-        Ok(SequenceFiles::read(self, picked)?)
+        Ok(SequenceReader::read(self, picked)?)
     }
 }
 
@@ -64,12 +73,12 @@ impl MeshSource for SequenceFiles {
 /// run meshes only some frames).
 pub struct KeptMeshes<'a> {
     pub kept: BTreeMap<usize, Mesh>,
-    pub files: &'a SequenceFiles,
+    pub files: &'a SequenceReader,
 }
 
 impl MeshSource for KeptMeshes<'_> {
     fn frames(&self) -> Result<usize, RenderError> {
-        Ok(self.files.len()?)
+        Ok(self.files.len())
     }
 
     fn read(&self, picked: &[usize]) -> Result<Vec<Mesh>, RenderError> {
@@ -168,6 +177,16 @@ pub fn preview(
     output: &Path,
     o: &PreviewOptions,
 ) -> Result<usize, RenderError> {
+    preview_with_progress(files, output, o, &mut |_, _| {})
+}
+
+/// [`preview`], calling `progress(frames drawn, frames in all)` as video frames are encoded.
+pub fn preview_with_progress(
+    files: &impl MeshSource,
+    output: &Path,
+    o: &PreviewOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<usize, RenderError> {
     check_preview_path(output)?;
     let ext = extension(output);
     let frames = files.frames()?;
@@ -181,15 +200,40 @@ pub fn preview(
         )));
     }
     if ext != "png" {
+        // Framed on evenly spaced frames (reading every frame twice would double the cost of
+        // reading), then streamed: a chunk of frames read, drawn in parallel, and encoded.
+        let framing = files.read(&evenly_spaced(frames, FRAMING_FRAMES.min(frames)))?;
+        let camera = Camera::framing(o.view, o.width, o.height, &framed_part(&framing, o.face))?;
+        drop(framing);
+        let mut sink = match ext.as_str() {
+            "gif" => VideoSink::Gif(GifWriter::create(output, o.width, o.height, o.fps)?),
+            _ => VideoSink::Mp4(Mp4Writer::create(
+                output,
+                o.width,
+                o.height,
+                o.fps,
+                o.audio.as_deref(),
+                frames,
+            )?),
+        };
         let all: Vec<usize> = (0..frames).collect();
-        let meshes = files.read(&all)?;
-        let camera = Camera::framing(o.view, o.width, o.height, &framed_part(&meshes, o.face))?;
-        let images: Vec<_> = meshes.par_iter().map(|m| render(m, &camera)).collect();
-        match ext.as_str() {
-            "gif" => write_gif(&images, o.fps, output)?,
-            _ => write_mp4(&images, o.fps, o.audio.as_deref(), output)?,
+        for chunk in all.chunks(STREAMED_FRAMES) {
+            let images: Vec<_> = files
+                .read(chunk)?
+                .par_iter()
+                .map(|m| render(m, &camera))
+                .collect();
+            match &mut sink {
+                VideoSink::Gif(gif) => gif.push(&images)?,
+                VideoSink::Mp4(mp4) => mp4.push(&images)?,
+            }
+            progress(chunk[chunk.len() - 1] + 1, frames);
         }
-        return Ok(images.len());
+        match sink {
+            VideoSink::Gif(gif) => gif.finish()?,
+            VideoSink::Mp4(mp4) => mp4.finish()?,
+        }
+        return Ok(frames);
     }
     if let Some(k) = o.at.iter().find(|&&k| k >= frames) {
         return Err(RenderError::Empty(format!(

@@ -160,3 +160,77 @@ fn mp4s_have_every_frame_and_the_speech() {
     let leftovers = std::fs::read_dir(dir.path()).unwrap().count();
     assert_eq!(leftovers, 2, "only the WAV and the MP4, no temporary file");
 }
+
+/// A point-cache sequence of `frames` frames of a small sphere moving to the right.
+fn moving_sphere_sequence(dir: &std::path::Path, frames: usize) {
+    use facetalk_mesh::{SequenceFormat, SequenceWriter};
+    let base = sphere(0.2);
+    let mut writer = SequenceWriter::open(dir, SequenceFormat::Pc2, frames).unwrap();
+    for k in 0..frames {
+        let moved = Mesh {
+            positions: base
+                .positions
+                .iter()
+                .map(|p| [p[0] + 0.01 * k as f32, p[1], p[2]])
+                .collect(),
+            ..base.clone()
+        };
+        writer.write(k, &moved).unwrap();
+    }
+    writer.finish().unwrap();
+}
+
+#[test]
+fn video_previews_stream_every_frame_of_a_long_sequence() {
+    use facetalk_render::{PreviewOptions, preview};
+    // 70 frames: more than two of the chunks a video preview holds at a time.
+    let dir = tempfile::tempdir().unwrap();
+    let sequence = dir.path().join("anim");
+    moving_sphere_sequence(&sequence, 70);
+    let files = facetalk_mesh::sequence_files(&sequence)
+        .unwrap()
+        .open()
+        .unwrap();
+    let options = PreviewOptions {
+        width: 48,
+        height: 32,
+        ..PreviewOptions::default()
+    };
+    let gif_path = dir.path().join("a.gif");
+    assert_eq!(preview(&files, &gif_path, &options).unwrap(), 70);
+    let mut decoder = gif::DecodeOptions::new()
+        .read_info(std::fs::File::open(&gif_path).unwrap())
+        .unwrap();
+    let (mut n, mut first_and_last) = (0, Vec::new());
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        if n == 0 || n == 69 {
+            first_and_last.push(frame.buffer.to_vec());
+        }
+        n += 1;
+    }
+    assert_eq!(n, 70);
+    assert_ne!(first_and_last[0], first_and_last[1], "the sphere moves");
+    if facetalk_render::ffmpeg_available() {
+        let mp4 = dir.path().join("a.mp4");
+        assert_eq!(preview(&files, &mp4, &options).unwrap(), 70);
+        assert_eq!(ffprobe(&mp4, "v:0", "nb_read_frames"), "70");
+    }
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("partial"))
+        .collect();
+    assert!(names.is_empty(), "temporary files left: {names:?}");
+}
+
+#[test]
+fn an_unfinished_video_leaves_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.gif");
+    {
+        let mut gif = facetalk_render::GifWriter::create(&path, 96, 64, 24.0).unwrap();
+        gif.push(&moving_sphere_frames()).unwrap();
+        // Dropped without finish(), as when reading a later frame fails.
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}

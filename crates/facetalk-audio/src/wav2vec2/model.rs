@@ -12,6 +12,7 @@ use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
 use burn::tensor::module::attention;
 use burn::tensor::ops::AttentionModuleOptions;
+use facetalk_core::LinearRows;
 use facetalk_core::activation::gelu;
 
 use super::config::Wav2Vec2Config;
@@ -191,7 +192,7 @@ impl FeatureProjection {
     /// (HF v5's `extract_features`).
     pub fn forward(&self, features: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
         let normed = self.layer_norm.forward(features);
-        (self.projection.forward(normed.clone()), normed)
+        (self.projection.forward_rows(normed.clone()), normed)
     }
 }
 
@@ -230,13 +231,13 @@ impl SelfAttention {
             x.reshape([b, t, self.num_heads, d / self.num_heads])
                 .swap_dims(1, 2)
         };
-        let q = heads(self.q_proj.forward(h.clone()));
-        let k = heads(self.k_proj.forward(h.clone()));
-        let v = heads(self.v_proj.forward(h));
+        let q = heads(self.q_proj.forward_rows(h.clone()));
+        let k = heads(self.k_proj.forward_rows(h.clone()));
+        let v = heads(self.v_proj.forward_rows(h));
         // softmax(q k^T / sqrt(head_dim)) v, no mask (base is used without attention masks).
         let context = attention(q, k, v, None, None, AttentionModuleOptions::default());
         self.out_proj
-            .forward(context.swap_dims(1, 2).reshape([b, t, d]))
+            .forward_rows(context.swap_dims(1, 2).reshape([b, t, d]))
     }
 }
 
@@ -249,7 +250,7 @@ pub struct FeedForward {
 impl FeedForward {
     pub fn forward(&self, h: Tensor<3>) -> Tensor<3> {
         self.output_dense
-            .forward(gelu(self.intermediate_dense.forward(h)))
+            .forward_rows(gelu(self.intermediate_dense.forward_rows(h)))
     }
 }
 

@@ -21,8 +21,8 @@ use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 use facetalk_core::optim::zeros_like;
 use facetalk_core::{
-    Adam, CoreError, HostTensor, ParamSource, SeededRng, TensorFile, assign_params, named_grads,
-    named_params, write_safetensors,
+    Adam, CoreError, HostTensor, LinearRows, ParamSource, SeededRng, TensorFile, assign_params,
+    named_grads, named_params, write_safetensors,
 };
 use serde::{Deserialize, Serialize};
 
@@ -237,7 +237,7 @@ impl PhonemeClassifier {
     pub fn forward(&self, input_values: Tensor<2>) -> Tensor<3> {
         log_softmax(
             self.lm_head
-                .forward(self.wav2vec2.forward_batch(input_values)),
+                .forward_rows(self.wav2vec2.forward_batch(input_values)),
             2,
         )
     }

@@ -9,7 +9,7 @@ use crate::demo;
 use crate::fingerprint::{self, Claim, Fingerprint};
 use crate::stages::encode::Encoder;
 use crate::stages::mesh::{MeshArgs, MeshRun, mesh_frames};
-use crate::stages::preview::PreviewArgs;
+use crate::stages::preview::{PreviewArgs, write_preview};
 use crate::stages::sample::{
     SamplerArgs, audio_features, check_encoder, load_model, sample_codes, write_codes,
 };
@@ -192,14 +192,12 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(options) = &preview_options {
         for (k, (folder, meshes)) in folders.iter().zip(kept).enumerate() {
             let path = preview_path(k).expect("a preview was asked for");
-            let files = facetalk_mesh::sequence_files(folder)?;
+            let files = facetalk_mesh::sequence_files(folder)?.open()?;
             let source = facetalk_render::KeptMeshes {
                 kept: meshes,
                 files: &files,
             };
-            facetalk_render::preview(&source, &path, options)
-                .with_context(|| format!("writing the preview {}", path.display()))?;
-            tracing::info!("preview written to {}", path.display());
+            write_preview(&source, &path, options)?;
         }
         seconds.insert("preview".into(), t.elapsed().as_secs_f64());
     }

@@ -3,11 +3,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use facetalk_mesh::{SequenceFiles, sequence_files};
-use facetalk_render::{PreviewOptions, preview};
+use facetalk_render::PreviewOptions;
 
-use crate::stages::preview::PreviewArgs;
+use crate::stages::preview::{PreviewArgs, write_preview};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -58,8 +58,6 @@ pub fn run(args: Args) -> Result<()> {
         audio: args.audio.clone(),
         ..args.preview.options()?
     };
-    let n = preview(&files, &args.output, &options)
-        .with_context(|| format!("writing {}", args.output.display()))?;
-    tracing::info!(frames = n, "preview written to {}", args.output.display());
+    write_preview(&files.open()?, &args.output, &options)?;
     Ok(())
 }

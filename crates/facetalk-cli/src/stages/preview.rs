@@ -1,7 +1,33 @@
-//! The look of a preview (view, size, framing): `render` and `animate --preview`.
+//! Previews for `render` and `animate --preview`: their look (view, size, framing) and the
+//! writing, with a progress bar over the frames of a video.
+
+use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use facetalk_render::{PreviewOptions, View};
+use facetalk_render::{MeshSource, PreviewOptions, View};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Writes the preview of `source` to `path`; returns the frames drawn.
+pub fn write_preview(
+    source: &impl MeshSource,
+    path: &Path,
+    options: &PreviewOptions,
+) -> Result<usize> {
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template(
+            "preview [{bar:40}] {pos}/{len} frames, {elapsed} (eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    let drawn = facetalk_render::preview_with_progress(source, path, options, &mut |done, all| {
+        bar.set_length(all as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("writing the preview {}", path.display()))?;
+    bar.finish_and_clear();
+    tracing::info!(frames = drawn, "preview written to {}", path.display());
+    Ok(drawn)
+}
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct PreviewArgs {
