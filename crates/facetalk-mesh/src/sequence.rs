@@ -269,37 +269,55 @@ impl SequenceWriter {
     }
 }
 
-/// Reads a point cache: (vertex count, frames of positions).
-pub fn read_point_cache(path: &Path) -> Result<Vec<Vec<[f32; 3]>>, MeshError> {
-    let bytes = std::fs::read(path).map_err(|e| io(path, e))?;
+/// Opens a point cache and checks its header against the file: (the file, positioned after the
+/// header, vertex count, frame count).
+fn point_cache_header(path: &Path) -> Result<(std::fs::File, usize, usize), MeshError> {
     let bad = |m: &str| MeshError::Read {
         path: path.into(),
         message: m.into(),
     };
-    if bytes.len() < HEADER as usize || &bytes[..12] != MAGIC {
+    let mut file = std::fs::File::open(path).map_err(|e| io(path, e))?;
+    let mut head = [0u8; HEADER as usize];
+    match file.read_exact(&mut head) {
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+            return Err(bad("not a PointCache2 file"));
+        }
+        other => other.map_err(|e| io(path, e))?,
+    }
+    if &head[..12] != MAGIC {
         return Err(bad("not a PointCache2 file"));
     }
-    let int = |at: usize| i32::from_le_bytes(bytes[at..at + 4].try_into().expect("4"));
+    let int = |at: usize| i32::from_le_bytes(head[at..at + 4].try_into().expect("4"));
     let (points, frames) = (int(16), int(28));
     if points < 0 || frames < 0 {
         return Err(bad("negative counts in the header"));
     }
     let (points, frames) = (points as usize, frames as usize);
-    let need = HEADER as usize + frames * points * 12;
-    if bytes.len() != need {
+    let need = (frames as u64)
+        .checked_mul(12 * points as u64)
+        .and_then(|body| body.checked_add(HEADER));
+    let size = file.metadata().map_err(|e| io(path, e))?.len();
+    if need != Some(size) {
+        let need = need.map_or("more than 2^64".into(), |n| n.to_string());
         return Err(bad(&format!(
-            "{} bytes, the header says {points} vertices x {frames} frames = {need}",
-            bytes.len()
+            "{size} bytes, the header says {points} vertices x {frames} frames = {need}"
         )));
     }
-    let body = &bytes[HEADER as usize..];
+    Ok((file, points, frames))
+}
+
+/// Reads a point cache: every frame's positions.
+pub fn read_point_cache(path: &Path) -> Result<Vec<Vec<[f32; 3]>>, MeshError> {
+    let (mut file, points, frames) = point_cache_header(path)?;
+    let mut bytes = Vec::with_capacity(frames * points * 12);
+    file.read_to_end(&mut bytes).map_err(|e| io(path, e))?;
     Ok((0..frames)
         .map(|f| {
             (0..points)
                 .map(|v| {
                     let at = 12 * (f * points + v);
                     std::array::from_fn(|a| {
-                        f32::from_le_bytes(body[at + 4 * a..at + 4 * a + 4].try_into().expect("4"))
+                        f32::from_le_bytes(bytes[at + 4 * a..at + 4 * a + 4].try_into().expect("4"))
                     })
                 })
                 .collect()
@@ -400,31 +418,16 @@ impl SequenceFiles {
             }
             Self::PointCache { topology, cache } => {
                 let base = Mesh::read_obj(topology)?;
-                let frames = self.len()?;
-                let bad = |message: String| MeshError::Read {
-                    path: cache.clone(),
-                    message,
-                };
-                let mut head = [0u8; HEADER as usize];
-                let mut file = std::fs::File::open(cache).map_err(|e| io(cache, e))?;
-                file.read_exact(&mut head).map_err(|e| io(cache, e))?;
-                if &head[..12] != MAGIC {
-                    return Err(bad("not a PointCache2 file".into()));
-                }
-                let points = i32::from_le_bytes(head[16..20].try_into().expect("4"));
-                if points as usize != base.positions.len() {
-                    return Err(bad(format!(
-                        "{points} vertices, {} has {}",
-                        topology.display(),
-                        base.positions.len()
-                    )));
-                }
-                let need = HEADER + (frames * base.positions.len() * 12) as u64;
-                let size = file.metadata().map_err(|e| io(cache, e))?.len();
-                if size != need {
-                    return Err(bad(format!(
-                        "{size} bytes, the header says {points} vertices x {frames} frames = {need}"
-                    )));
+                let (_, points, frames) = point_cache_header(cache)?;
+                if points != base.positions.len() {
+                    return Err(MeshError::Read {
+                        path: cache.clone(),
+                        message: format!(
+                            "{points} vertices, {} has {}",
+                            topology.display(),
+                            base.positions.len()
+                        ),
+                    });
                 }
                 SequenceReader::PointCache {
                     path: cache.clone(),

@@ -21,6 +21,22 @@ enum VideoSink {
     Mp4(Mp4Writer),
 }
 
+impl VideoSink {
+    fn push(&mut self, images: &[crate::Image]) -> Result<(), RenderError> {
+        match self {
+            Self::Gif(gif) => gif.push(images),
+            Self::Mp4(mp4) => mp4.push(images),
+        }
+    }
+
+    fn finish(self) -> Result<(), RenderError> {
+        match self {
+            Self::Gif(gif) => gif.finish(),
+            Self::Mp4(mp4) => mp4.finish(),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct PreviewOptions {
     pub view: View,
@@ -223,16 +239,10 @@ pub fn preview_with_progress(
                 .par_iter()
                 .map(|m| render(m, &camera))
                 .collect();
-            match &mut sink {
-                VideoSink::Gif(gif) => gif.push(&images)?,
-                VideoSink::Mp4(mp4) => mp4.push(&images)?,
-            }
+            sink.push(&images)?;
             progress(chunk[chunk.len() - 1] + 1, frames);
         }
-        match sink {
-            VideoSink::Gif(gif) => gif.finish()?,
-            VideoSink::Mp4(mp4) => mp4.finish()?,
-        }
+        sink.finish()?;
         return Ok(frames);
     }
     if let Some(k) = o.at.iter().find(|&&k| k >= frames) {
