@@ -3,16 +3,18 @@
 //! flex evaluates element-wise ops one scalar pass at a time on one thread, and Burn composes
 //! activations such as Softplus from several passes; for the MLPs and transformers here that cost
 //! as much as their matmuls. When no gradient is being recorded and the tensor lives on the CPU
-//! (flex), [`map_fused`] applies a scalar function in one parallel pass over the host copy;
+//! (flex), [`map_fused`] applies a kernel in one parallel pass over the host copy;
 //! otherwise it falls back to the composed Burn version, which autodiff understands.
 //!
-//! On an autodiff tape over flex, [`map_fused`] with a derivative computes the value and the
+//! On an autodiff tape over flex, [`map_fused_differentiable`] computes the value and the
 //! slope in the same host pass and records `f(x0) + f'(x0) (x - x0)` with `x0 = x` detached:
 //! the exact value and the exact first-order gradient from three cheap taped ops, instead of a
 //! composition whose transcendentals run again, one scalar pass each, in the backward pass.
 
 use burn::prelude::*;
 use rayon::prelude::*;
+
+use crate::simd_math;
 
 /// Whether `x` may be computed on the host instead of through Burn ops: no gradient is being
 /// recorded for it and it lives on the CPU (flex), so a host pass is as good and does not cost
@@ -27,18 +29,19 @@ fn on_flex<const D: usize>(x: &Tensor<D>) -> bool {
 }
 
 /// The host values of `x` (a copy, detached from any tape).
-fn host_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
+pub(crate) fn host_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
     x.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()
         .expect("f32 after convert")
 }
 
-/// `scalar` applied to every element of `x` in one parallel host pass where that is valid
-/// ([`host_evaluable`]), `fallback(x)` elsewhere. Both must compute the same function.
+/// `kernel` applied to the values of `x` in one parallel host pass where that is valid
+/// ([`host_evaluable`]): `kernel(values)` replaces each value of a slice by f(value) (a
+/// vectorised kernel, [`crate::simd_math`]). `fallback(x)` elsewhere; both compute the same f.
 pub fn map_fused<const D: usize>(
     x: Tensor<D>,
-    scalar: impl Fn(f32) -> f32 + Sync,
+    kernel: impl Fn(&mut [f32]) + Sync,
     fallback: impl FnOnce(Tensor<D>) -> Tensor<D>,
 ) -> Tensor<D> {
     if !host_evaluable(&x) {
@@ -47,37 +50,34 @@ pub fn map_fused<const D: usize>(
     let device = x.device();
     let shape = x.shape();
     let mut values = host_values(x);
-    values.par_chunks_mut(1 << 14).for_each(|chunk| {
-        for v in chunk {
-            *v = scalar(*v);
-        }
-    });
+    values.par_chunks_mut(CHUNK).for_each(&kernel);
     Tensor::from_data(TensorData::new(values, shape), &device)
 }
 
-/// [`map_fused`] that stays on the host when a gradient is recorded too: `value_and_slope(x)`
-/// returns f(x) and f'(x), and on a tape over flex the result is `f(x0) + f'(x0) (x - x0)`
-/// (module docs). `fallback` serves other devices' tapes.
+/// Elements per parallel task of a host pass.
+const CHUNK: usize = 1 << 14;
+
+/// [`map_fused`] that stays on the host when a gradient is recorded too: `value(values)` as
+/// there (off the tape), and on a tape over flex `value_and_slope(values, slopes)` also writes
+/// f'(value) beside each value and the result is `f(x0) + f'(x0) (x - x0)` (module docs).
+/// `fallback` serves other devices' tapes.
 pub fn map_fused_differentiable<const D: usize>(
     x: Tensor<D>,
-    value_and_slope: impl Fn(f32) -> (f32, f32) + Sync,
+    value: impl Fn(&mut [f32]) + Sync,
+    value_and_slope: impl Fn(&mut [f32], &mut [f32]) + Sync,
     fallback: impl FnOnce(Tensor<D>) -> Tensor<D>,
 ) -> Tensor<D> {
     if !x.is_tracked() || !on_flex(&x) {
-        return map_fused(x, |v| value_and_slope(v).0, fallback);
+        return map_fused(x, value, fallback);
     }
     let device = x.device();
     let shape = x.shape();
     let mut values = host_values(x.clone().detach());
     let mut slopes = vec![0.0f32; values.len()];
     values
-        .par_chunks_mut(1 << 14)
-        .zip(slopes.par_chunks_mut(1 << 14))
-        .for_each(|(values, slopes)| {
-            for (v, s) in values.iter_mut().zip(slopes) {
-                (*v, *s) = value_and_slope(*v);
-            }
-        });
+        .par_chunks_mut(CHUNK)
+        .zip(slopes.par_chunks_mut(CHUNK))
+        .for_each(|(values, slopes)| value_and_slope(values, slopes));
     let value = Tensor::<D>::from_data(TensorData::new(values, shape.clone()), &device);
     let slope = Tensor::<D>::from_data(TensorData::new(slopes, shape), &device);
     // x - x0 is exactly 0, so the value is f(x0) bit for bit; d/dx is f'(x0).
@@ -86,18 +86,14 @@ pub fn map_fused_differentiable<const D: usize>(
 
 /// Exact (erf) GELU, the activation of wav2vec 2.0: 0.5 x (1 + erf(x / sqrt 2)), with its exact
 /// derivative Phi(x) + x phi(x) on the tape (Burn's own backward uses the tanh approximation's).
+/// On the CPU: one vectorised pass ([`simd_math::gelu`]).
 pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    map_fused_differentiable(x, gelu_value_and_slope, burn::tensor::activation::gelu)
-}
-
-/// GELU(x) and GELU'(x) = Phi(x) + x phi(x).
-#[inline]
-pub fn gelu_value_and_slope(x: f32) -> (f32, f32) {
-    use std::f32::consts::{FRAC_1_SQRT_2, FRAC_2_SQRT_PI};
-    let erf = libm::erff(x * FRAC_1_SQRT_2);
-    // phi(x) = e^(-x^2 / 2) / sqrt(2 pi)
-    let density = (-0.5 * x * x).exp() * (0.5 * FRAC_2_SQRT_PI * FRAC_1_SQRT_2);
-    (0.5 * x * (1.0 + erf), 0.5 * (1.0 + erf) + x * density)
+    map_fused_differentiable(
+        x,
+        simd_math::gelu,
+        simd_math::gelu_with_slope,
+        burn::tensor::activation::gelu,
+    )
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 
 pub mod activation;
 pub mod alloc;
+pub mod attention;
 pub mod codes;
 pub mod config;
 pub mod device;
@@ -16,6 +17,7 @@ pub mod npy;
 pub mod optim;
 pub mod params;
 pub mod rng;
+pub mod simd_math;
 pub mod timing;
 pub mod torch;
 pub mod windows;
@@ -26,7 +28,7 @@ pub use device::DeviceChoice;
 pub use error::CoreError;
 pub use io::{HostTensor, TensorFile, atomic_write, write_safetensors};
 pub use named::{assign_params, named_grads, named_params};
-pub use nn::LinearRows;
+pub use nn::{Conv1dTaps, LinearRows};
 pub use npy::{read_npy, write_npy};
 pub use optim::Adam;
 pub use params::{Init, ParamSource};

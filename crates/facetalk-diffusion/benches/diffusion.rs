@@ -1,6 +1,7 @@
 //! Cost of the paper-size diffusion model on this CPU (random weights).
 //!
-//!   cargo bench -p facetalk-diffusion --bench diffusion [-- --seconds 4 --train-steps 3]
+//!   cargo bench -p facetalk-diffusion --bench diffusion [-- --seconds 4 --train-steps 3
+//!                                                        --samplers ddim-50,dpm-10]
 //!
 //! Training steps per second (batch 32 x 48 frames, forward + backward + Adam + EMA) and
 //! sampling seconds per second of audio for DDPM-1000, DDIM-50 / 20 and DPM-Solver++-20 / 10,
@@ -36,6 +37,9 @@ fn main() {
     facetalk_core::timing::bench_allocator();
     let seconds = bench_arg("--seconds", 4.0f64);
     let train_steps = bench_arg("--train-steps", 3usize);
+    // Which samplers to time (default: all); `--train-steps 0` times sampling alone.
+    let samplers = bench_arg("--samplers", String::new());
+    let wanted = |name: &str| samplers.is_empty() || samplers.split(',').any(|s| s == name);
     let config = DiffusionConfig::default();
     let m = &config.model;
     let mut rng = SeededRng::new(1);
@@ -62,22 +66,24 @@ fn main() {
             .map(|t| t.data.len())
             .sum::<usize>()
     );
-    trainer.train_step(&data).unwrap(); // warm-up
-    let t = Instant::now();
-    for _ in 0..train_steps {
-        trainer.train_step(&data).unwrap();
+    if train_steps > 0 {
+        trainer.train_step(&data).unwrap(); // warm-up
+        let t = Instant::now();
+        for _ in 0..train_steps {
+            trainer.train_step(&data).unwrap();
+        }
+        let per_step = t.elapsed().as_secs_f64() / train_steps as f64;
+        let tc = &config.training;
+        let frames = (tc.batch_size * tc.clip_frames) as f64;
+        println!(
+            "training: {:.2} s/step ({:.2} steps/s), batch {} x {} frames, {:.1} GFLOP/s",
+            per_step,
+            1.0 / per_step,
+            tc.batch_size,
+            tc.clip_frames,
+            train_flop_per_frame(m, tc.clip_frames) * frames / per_step / 1e9
+        );
     }
-    let per_step = t.elapsed().as_secs_f64() / train_steps as f64;
-    let tc = &config.training;
-    let frames = (tc.batch_size * tc.clip_frames) as f64;
-    println!(
-        "training: {:.2} s/step ({:.2} steps/s), batch {} x {} frames, {:.1} GFLOP/s",
-        per_step,
-        1.0 / per_step,
-        tc.batch_size,
-        tc.clip_frames,
-        train_flop_per_frame(m, tc.clip_frames) * frames / per_step / 1e9
-    );
 
     let model = DiffusionModel::from_checkpoint(&trainer.checkpoint(), &Device::flex()).unwrap();
     let n = (seconds * 24.0).round() as usize;
@@ -89,6 +95,15 @@ fn main() {
         (SamplerKind::Dpm, 10),
         (SamplerKind::Ddpm, 1000),
     ] {
+        let calls = if sampler == SamplerKind::Ddpm {
+            1000
+        } else {
+            steps
+        };
+        let name = format!("{sampler:?}-{calls}");
+        if !wanted(&name.to_lowercase()) {
+            continue;
+        }
         let sampling = SampleConfig {
             sampler,
             steps,
@@ -100,15 +115,10 @@ fn main() {
             .sample(&audio, 1, &sampling, &Device::flex(), &mut |_, _| {})
             .unwrap();
         let elapsed = t.elapsed().as_secs_f64();
-        let calls = if sampler == SamplerKind::Ddpm {
-            1000
-        } else {
-            steps
-        };
         let flop = calls as f64 * 2.0 * n as f64 * denoise_flop_per_frame(m, n);
         println!(
             "{:<22} {:7.3} s per second of audio ({n} frames in {elapsed:.2} s), {:.1} GFLOP/s",
-            format!("{sampler:?}-{calls}"),
+            name,
             elapsed / seconds,
             flop / elapsed / 1e9
         );

@@ -110,12 +110,19 @@ impl SelfAttention {
     /// x [B, N, d]; `bias` [H, N, N] holds the look-ahead mask and the ALiBi distances.
     fn forward(&self, x: Tensor<3>, bias: Tensor<3>) -> Tensor<3> {
         let heads = |t: Tensor<3>| split_heads(t, self.n_heads);
-        let context = attention(
+        let on_tape = x.is_tracked();
+        let (q, k, v) = (
             heads(self.query.forward_rows(x.clone())),
             heads(self.key.forward_rows(x.clone())),
             heads(self.value.forward_rows(x)),
-            bias.unsqueeze_dim(0),
         );
+        let bias = bias.unsqueeze_dim(0);
+        // Off the tape: the host kernel, which never reads the blocked pairs.
+        let context = if on_tape {
+            attention(q, k, v, bias)
+        } else {
+            facetalk_core::attention::attention(q, k, v, Some(bias), true)
+        };
         self.output.forward_rows(merge_heads(context))
     }
 }
@@ -195,10 +202,12 @@ pub struct Denoiser {
 }
 
 /// The audio side of the network for one batch of sequences: each block's cross-attention
-/// output. It does not depend on x_t or t, so sampling computes it once.
+/// output, and the self-attention bias of its length. Neither depends on x_t or t, so sampling
+/// computes them once.
 #[derive(Debug, Clone)]
 pub struct AudioContext {
     per_block: Vec<Tensor<3>>,
+    self_attention_bias: Tensor<3>,
     pub batch: usize,
     pub frames: usize,
 }
@@ -330,6 +339,12 @@ impl Denoiser {
                 .iter()
                 .map(|b| b.cross_attention.forward(condition.clone()))
                 .collect(),
+            self_attention_bias: self_attention_bias(
+                frames,
+                self.n_heads,
+                self.alibi_period,
+                &device,
+            ),
             batch,
             frames,
         }
@@ -371,7 +386,7 @@ impl Denoiser {
                 self.d_model,
                 &device,
             ))));
-        let bias = self_attention_bias(frames, self.n_heads, self.alibi_period, &device);
+        let bias = &context.self_attention_bias;
         let mut h = self.expression_in.forward_rows(x_t);
         for (block, cross) in self.blocks.iter().zip(&context.per_block) {
             h = block.forward(h, temb.clone(), cross.clone(), bias.clone(), dropout);
@@ -529,6 +544,31 @@ mod tests {
         let periodic = values(self_attention_bias(n, 1, 2, &device));
         assert_eq!(periodic[4 * n], -alibi_slopes(1)[0] * 2.0); // floor(4 / 2)
         assert_eq!(periodic[3 * n], -alibi_slopes(1)[0]); // floor(3 / 2)
+    }
+
+    #[test]
+    fn inference_attention_equals_the_taped_composition() {
+        let device = Device::flex();
+        device.seed(5);
+        let (b, h, n, dh) = (3, 4, 37, 8);
+        let random =
+            || Tensor::<4>::random([b, h, n, dh], burn::tensor::Distribution::Default, &device);
+        let (q, k, v) = (random(), random(), random());
+        let bias = self_attention_bias(n, h, 2, &device).unsqueeze_dim::<4>(0);
+        let composed = values(attention(q.clone(), k.clone(), v.clone(), bias.clone()));
+        let fused = values(facetalk_core::attention::attention(
+            q,
+            k,
+            v,
+            Some(bias),
+            true,
+        ));
+        let max = composed
+            .iter()
+            .zip(&fused)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        assert!(max < 1e-6, "max difference {max}");
     }
 
     #[test]

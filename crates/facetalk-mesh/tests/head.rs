@@ -93,10 +93,12 @@ fn tracked_frames_equal_coarse_to_fine_frames_on_the_backward_fixture() {
         eprintln!("frame {t}: coarse to fine {full:?}, tracking {stats:?}");
         assert!(!full.tracked);
         assert_eq!(stats.tracked, t % 3 != 0, "keyframes at frames 0 and 3");
-        // Same triangles; positions up to the last bits of batch-size dependent matmuls.
+        // Same triangles; positions up to the last bits of batch-size dependent matmuls, which
+        // an edge the surface crosses at a shallow angle amplifies (7.8e-7 with libm's
+        // Softplus, 1.6e-6 with the vectorised one, on one vertex of frame 1).
         assert!(got.faces == want.faces, "frame {t}: same triangles");
         let max = max_difference(&got.positions, &want.positions);
-        assert!(max <= 1e-6, "frame {t}: vertices differ by {max:.1e}");
+        assert!(max <= 2e-6, "frame {t}: vertices differ by {max:.1e}");
         if stats.tracked {
             tracked_frames += 1;
             assert!(stats.deformed_queries < full.deformed_queries);

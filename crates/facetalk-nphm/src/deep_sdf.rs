@@ -6,16 +6,22 @@
 use burn::nn::Linear;
 use burn::prelude::*;
 use facetalk_core::activation::map_fused_differentiable;
+use facetalk_core::simd_math;
 
 /// Softplus with beta = 100 and torch's threshold 20 (x where 100x > 20), the activation of
 /// every NPHM MLP.
 ///
-/// On the CPU it runs as one fused parallel pass, on an autodiff tape too
-/// ([`map_fused_differentiable`]): Burn's composition (7 element-wise passes, single-threaded
-/// transcendentals, run again in the backward pass) cost three times the matmuls of the same
-/// MLP. Other devices use the composed version below.
+/// On the CPU it runs as one fused, vectorised parallel pass ([`simd_math::softplus100`]), on
+/// an autodiff tape too ([`map_fused_differentiable`]): Burn's composition (7
+/// element-wise passes, single-threaded transcendentals, run again in the backward pass) cost
+/// three times the matmuls of the same MLP. Other devices use the composed version below.
 pub fn softplus100<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    map_fused_differentiable(x, softplus100_value_and_slope, softplus100_composed)
+    map_fused_differentiable(
+        x,
+        simd_math::softplus100,
+        simd_math::softplus100_with_slope,
+        softplus100_composed,
+    )
 }
 
 /// Softplus(100) from Burn ops for the autodiff tape: Burn's composition (x where 100x > 20,
@@ -32,30 +38,6 @@ fn softplus100_composed<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         .log()
         .div_scalar(100.0);
     curved.mask_where(linear, x)
-}
-
-/// Scalar Softplus(100). glibc's `log1pf` is slow (it was over half the run time of the
-/// identity networks), so log1p(e^z) is taken as e^z where e^z < 3e-7 (error below e^2z) and
-/// as ln(1 + e^z) elsewhere (absolute error ~6e-8 / 100).
-#[inline]
-pub fn softplus100_scalar(x: f32) -> f32 {
-    softplus100_value_and_slope(x).0
-}
-
-/// Softplus(100) and its derivative: sigmoid(100 x), 1 where torch's threshold returns x.
-#[inline]
-pub fn softplus100_value_and_slope(x: f32) -> (f32, f32) {
-    let z = 100.0 * x;
-    if z > 20.0 {
-        return (x, 1.0);
-    }
-    let e = z.exp();
-    let value = if z < -15.0 {
-        e / 100.0
-    } else {
-        (1.0 + e).ln() / 100.0
-    };
-    (value, e / (1.0 + e))
 }
 
 /// What [`DeepSdf::forward_factored`] needs of the latent part of the input.

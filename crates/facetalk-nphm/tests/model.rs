@@ -175,7 +175,7 @@ fn bad_files_name_the_key_with_expected_and_found_shapes() {
 
 #[test]
 fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
-    use facetalk_nphm::deep_sdf::{softplus100, softplus100_scalar};
+    use facetalk_nphm::deep_sdf::softplus100;
     // [-0.4, 0.4]: both thresholds and the smooth part.
     let xs: Vec<f64> = (-40_000..=40_000).map(|i| i as f64 * 1e-5).collect();
     let reference = |x: f64| {
@@ -185,17 +185,22 @@ fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
             (100.0 * x).exp().ln_1p() / 100.0
         }
     };
+    let x32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
+    let data = || TensorData::new(x32.clone(), [xs.len()]);
+    let plain: Vec<f32> = softplus100(Tensor::<1>::from_data(data(), &Device::flex()))
+        .into_data()
+        .try_to_vec()
+        .unwrap();
     let max = xs
         .iter()
-        .map(|&x| (softplus100_scalar(x as f32) as f64 - reference(x)).abs())
+        .zip(&plain)
+        .map(|(&x, &y)| (y as f64 - reference(x)).abs())
         .fold(0.0f64, f64::max);
     // A few f32 ulps of the output (|x| <= 0.4 has an ulp of 3e-8).
     assert!(max < 1e-7, "max abs error {max:e}");
 
-    // Recorded for autodiff, the same host pass gives the value; the gradient is sigmoid(100 x).
-    let dev = Device::flex().autodiff();
-    let x32: Vec<f32> = xs.iter().map(|&x| x as f32).collect();
-    let x = Tensor::<1>::from_data(TensorData::new(x32, [xs.len()]), &dev).require_grad();
+    // Recorded for autodiff, the same values bit for bit; the gradient is sigmoid(100 x).
+    let x = Tensor::<1>::from_data(data(), &Device::flex().autodiff()).require_grad();
     let y = softplus100(x.clone());
     let grad: Vec<f32> = x
         .grad(&y.clone().sum().backward())
@@ -204,17 +209,12 @@ fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
         .try_to_vec()
         .unwrap();
     let y: Vec<f32> = y.into_data().try_to_vec().unwrap();
-    assert!(
-        y.iter()
-            .zip(&xs)
-            .all(|(&y, &x)| y == softplus100_scalar(x as f32))
-    );
-    let (mut value, mut slope) = (0.0f64, 0.0f64);
-    for ((&x, &y), &g) in xs.iter().zip(&y).zip(&grad) {
-        value = value.max((y as f64 - reference(x)).abs());
-        slope = slope.max((g as f64 - 1.0 / (1.0 + (-100.0 * x).exp())).abs());
-    }
-    assert!(value < 1e-7, "taped value: max abs error {value:e}");
+    assert_eq!(y, plain);
+    let slope = xs
+        .iter()
+        .zip(&grad)
+        .map(|(&x, &g)| (g as f64 - 1.0 / (1.0 + (-100.0 * x).exp())).abs())
+        .fold(0.0f64, f64::max);
     assert!(slope < 1e-6, "taped gradient: max abs error {slope:e}");
 }
 

@@ -10,10 +10,9 @@ use burn::module::Param;
 use burn::nn::conv::Conv1d;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
-use burn::tensor::module::attention;
-use burn::tensor::ops::AttentionModuleOptions;
-use facetalk_core::LinearRows;
 use facetalk_core::activation::gelu;
+use facetalk_core::attention::attention;
+use facetalk_core::{Conv1dTaps, LinearRows};
 
 use super::config::Wav2Vec2Config;
 
@@ -135,7 +134,7 @@ pub struct FeatureEncoder {
 impl FeatureEncoder {
     /// The first convolution before its norm: [1, 1, S] -> [1, C, L0].
     pub fn first_conv(&self, wave: Tensor<3>) -> Tensor<3> {
-        self.conv_layers[0].forward(wave)
+        self.conv_layers[0].forward_taps(wave)
     }
 
     /// The whole encoder on one chunk of waveform [1, 1, S] -> [1, C, T].
@@ -158,7 +157,7 @@ impl FeatureEncoder {
         let mut h = self.first_conv(wave);
         for (i, conv) in self.conv_layers.iter().enumerate() {
             if i > 0 {
-                h = conv.forward(h);
+                h = conv.forward_taps(h);
             }
             if let Some(ln) = self.layer_norms.get(i) {
                 h = ln.forward(h.swap_dims(1, 2)).swap_dims(1, 2);
@@ -235,7 +234,7 @@ impl SelfAttention {
         let k = heads(self.k_proj.forward_rows(h.clone()));
         let v = heads(self.v_proj.forward_rows(h));
         // softmax(q k^T / sqrt(head_dim)) v, no mask (base is used without attention masks).
-        let context = attention(q, k, v, None, None, AttentionModuleOptions::default());
+        let context = attention(q, k, v, None, false);
         self.out_proj
             .forward_rows(context.swap_dims(1, 2).reshape([b, t, d]))
     }
