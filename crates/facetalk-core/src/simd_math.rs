@@ -222,57 +222,44 @@ pub mod portable {
     }
 }
 
-kernel! {
-    /// GELU in place.
-    gelu(values: &mut [f32])
-    portable {
-        values.iter_mut().for_each(|v| *v = portable::gelu_value_and_slope(*v).0);
-    }
-    simd {
-        values.iter_mut().for_each(|v| *v = gelu_value_and_slope(*v).0);
-    }
+/// Defines `$value(values)` (f in place) and `$with_slope(values, slopes)` (f in place, f'
+/// beside it) from the element function of the SIMD path and of the portable one.
+macro_rules! activation {
+    ($name:literal: $value:ident, $with_slope:ident, $simd:path, $portable:path) => {
+        kernel! {
+            #[doc = concat!($name, " in place.")]
+            $value(values: &mut [f32])
+            portable {
+                values.iter_mut().for_each(|v| *v = $portable(*v).0);
+            }
+            simd {
+                values.iter_mut().for_each(|v| *v = $simd(*v).0);
+            }
+        }
+        kernel! {
+            #[doc = concat!($name, " in place, its slope at each input into `slopes` (same length).")]
+            $with_slope(values: &mut [f32], slopes: &mut [f32])
+            portable {
+                for (v, s) in values.iter_mut().zip(slopes) {
+                    (*v, *s) = $portable(*v);
+                }
+            }
+            simd {
+                for (v, s) in values.iter_mut().zip(slopes) {
+                    (*v, *s) = $simd(*v);
+                }
+            }
+        }
+    };
 }
 
-kernel! {
-    /// GELU in place, its slope at each input into `slopes` (same length).
-    gelu_with_slope(values: &mut [f32], slopes: &mut [f32])
-    portable {
-        for (v, s) in values.iter_mut().zip(slopes) {
-            (*v, *s) = portable::gelu_value_and_slope(*v);
-        }
-    }
-    simd {
-        for (v, s) in values.iter_mut().zip(slopes) {
-            (*v, *s) = gelu_value_and_slope(*v);
-        }
-    }
-}
-
-kernel! {
-    /// Softplus(100) in place.
-    softplus100(values: &mut [f32])
-    portable {
-        values.iter_mut().for_each(|v| *v = portable::softplus100_value_and_slope(*v).0);
-    }
-    simd {
-        values.iter_mut().for_each(|v| *v = softplus100_value_and_slope(*v).0);
-    }
-}
-
-kernel! {
-    /// Softplus(100) in place, its slope into `slopes` (same length).
-    softplus100_with_slope(values: &mut [f32], slopes: &mut [f32])
-    portable {
-        for (v, s) in values.iter_mut().zip(slopes) {
-            (*v, *s) = portable::softplus100_value_and_slope(*v);
-        }
-    }
-    simd {
-        for (v, s) in values.iter_mut().zip(slopes) {
-            (*v, *s) = softplus100_value_and_slope(*v);
-        }
-    }
-}
+activation!("GELU": gelu, gelu_with_slope, gelu_value_and_slope, portable::gelu_value_and_slope);
+activation!(
+    "Softplus(100)": softplus100,
+    softplus100_with_slope,
+    softplus100_value_and_slope,
+    portable::softplus100_value_and_slope
+);
 
 kernel! {
     /// softmax(row + bias) in place (`bias` empty: no bias); an empty row stays empty.
