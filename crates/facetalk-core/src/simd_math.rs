@@ -1,10 +1,11 @@
 //! Vectorised exp, ln and erf, and the activations built on them (GELU, Softplus(100)), over
 //! whole slices with the widest SIMD the CPU has, chosen at run time.
 //!
-//! libm's `erff` / `expf` / `logf` run one element per call (a third of a DDIM step, a fifth of a
-//! fitting iteration). Here each function is written branch-free on one `f32` (range reduction,
-//! then a polynomial; selects instead of branches), so that a loop over a slice compiled with
-//! AVX-512 or AVX2 + FMA enabled becomes 16- or 8-lane code; [`level`] picks the variant once.
+//! libm's `erff` / `expf` / `logf` run one element per call (GELU 70 ns, Softplus 17 ns an
+//! element on a 2 GHz Xeon, `benches/activations.rs`). Here each function is written branch-free
+//! on one `f32` (range reduction, then a polynomial; selects instead of branches), so that a
+//! loop over a slice compiled with AVX-512 or AVX2 + FMA enabled becomes 16- or 8-lane code;
+//! [`level`] picks the variant once.
 //! Without FMA (or off x86-64) the kernels fall back to the scalar libm formulas.
 //!
 //! Accuracy against f64 (tests below): exp within 2 ulp, ln within 3, erf within 2.5e-7 absolute
