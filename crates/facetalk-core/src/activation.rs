@@ -20,7 +20,7 @@ use crate::simd_math;
 /// recorded for it and it lives on the CPU (flex), so a host pass is as good and does not cost
 /// a device transfer.
 pub fn host_evaluable<const D: usize>(x: &Tensor<D>) -> bool {
-    !x.is_tracked() && x.device().inner() == Device::flex()
+    !x.is_tracked() && on_flex(x)
 }
 
 /// Whether `x` lives on the CPU backend (flex), with or without autodiff.

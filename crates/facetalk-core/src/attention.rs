@@ -41,7 +41,7 @@ pub fn attention(
     let bias = bias.map(host_values);
     let (q, k, v) = (host_values(q), host_values(k), host_values(v));
     let mut out = vec![0.0f32; b * h * nq * dv];
-    let shape = Shape {
+    let dims = HeadDims {
         queries: nq,
         keys: nk,
         head_dim: dh,
@@ -61,7 +61,7 @@ pub fn attention(
                 &k[pair * nk * dh..(pair + 1) * nk * dh],
                 &v[pair * nk * dv..(pair + 1) * nk * dv],
                 bias,
-                &shape,
+                &dims,
                 scores,
                 out,
             );
@@ -70,7 +70,8 @@ pub fn attention(
     Tensor::from_data(TensorData::new(out, [b, h, nq, dv]), &device)
 }
 
-struct Shape {
+/// The sizes of one (sequence, head) problem.
+struct HeadDims {
     queries: usize,
     keys: usize,
     head_dim: usize,
@@ -84,7 +85,7 @@ fn head_attention(
     k: &[f32],
     v: &[f32],
     bias: Option<&[f32]>,
-    s: &Shape,
+    s: &HeadDims,
     scores: &mut [f32],
     out: &mut [f32],
 ) {
