@@ -1,7 +1,7 @@
 //! CPU cost of the audio encoder and of the dense layers the other stages are made of.
 //!
 //!   cargo bench -p facetalk-audio --bench wav2vec2 [-- --seconds 10 --repeats 3 --device flex
-//!                                                     --window-check 60]
+//!                                                     --window-check 60 --ops host,burn]
 //!
 //! Reports seconds and achieved GFLOP/s for: a 1024^2 matmul (the machine's practical ceiling
 //! through Burn), a wav2vec2-base forward pass (random weights, base config) over a test signal,
@@ -26,6 +26,8 @@ struct Options {
     window_check_s: f64,
     repeats: usize,
     device: DeviceChoice,
+    /// The CPU's feature encoder: `host` (what encoding runs), `burn` (Burn ops), or both.
+    ops: String,
 }
 
 fn options() -> Options {
@@ -34,6 +36,7 @@ fn options() -> Options {
         window_check_s: bench_arg("--window-check", 0.0),
         repeats: bench_arg("--repeats", 3),
         device: bench_arg("--device", DeviceChoice::Flex),
+        ops: bench_arg("--ops", "host".to_string()),
     }
 }
 
@@ -54,10 +57,15 @@ fn matmul(dev: &Device, repeats: usize) {
     );
 }
 
-fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
+fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize, ops: &str) {
     let config = Wav2Vec2Config::base();
     let (model, _) = loader::random(&config, 0, dev);
     let enc = Wav2Vec2::new(config.clone(), model, dev);
+    let enc = match ops {
+        "host" => enc,
+        "burn" => enc.with_burn_ops(),
+        other => panic!("--ops takes host and / or burn, not {other:?}"),
+    };
     let n = (seconds * 16_000.0) as usize;
     let wav = Waveform {
         samples: (0..n)
@@ -85,7 +93,7 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
         enc.encode_features(&features);
     });
     println!(
-        "wav2vec2-base {seconds} s ({frames} frames, {:.0} GFLOP): {total:8.3} s  {:6.1} GFLOP/s  \
+        "wav2vec2-base {seconds} s ({frames} frames, {:.0} GFLOP, {ops} ops): {total:8.3} s  {:6.1} GFLOP/s  \
          [conv features {conv:.3} s, projection + encoder {encoder:.3} s]",
         flop / 1e9,
         flop / total / 1e9
@@ -94,7 +102,7 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize) {
         enc.encode(&wav, FrameRate::Fps(24.0), &single)
             .expect("encode");
     });
-    println!("wav2vec2-base {seconds} s at 24 fps (interpolated path): {fps24:8.3} s");
+    println!("wav2vec2-base {seconds} s at 24 fps (interpolated path, {ops} ops): {fps24:8.3} s");
 }
 
 /// Windowed against single-pass encoding of a long clip: relative RMS difference on the frames
@@ -212,7 +220,9 @@ fn main() {
     );
     matmul(&dev, o.repeats);
     nphm_mlp(&dev, o.repeats);
-    wav2vec2_base(&dev, o.seconds, o.repeats);
+    for ops in o.ops.split(',') {
+        wav2vec2_base(&dev, o.seconds, o.repeats, ops);
+    }
     if o.window_check_s > 0.0 {
         window_difference(&dev, o.window_check_s);
     }

@@ -69,7 +69,7 @@ fn check_model(model_dir: &str, io_file: &str, keys: &Keys) {
     let conv = enc.conv_features(&input_values.data, usize::MAX).unwrap();
     assert_close("conv features", &conv, &reference(&io, keys.conv), TOL);
     let (_, extract) = enc
-        .model
+        .model()
         .feature_projection
         .forward(conv.to_tensor::<2>(&dev).unwrap().unsqueeze_dim(0));
     let extract = HostTensor::from_tensor(extract.squeeze_dim::<2>(0));
@@ -103,7 +103,7 @@ fn check_model(model_dir: &str, io_file: &str, keys: &Keys) {
     let interp = interpolate_frames(&conv, n);
     assert_close("interpolated conv features", &interp, &want_interp, TOL);
     let (proj, _) = enc
-        .model
+        .model()
         .feature_projection
         .forward(interp.to_tensor::<2>(&dev).unwrap().unsqueeze_dim(0));
     let proj = HostTensor::from_tensor(proj.squeeze_dim::<2>(0));

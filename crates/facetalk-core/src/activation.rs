@@ -25,7 +25,13 @@ pub fn host_evaluable<const D: usize>(x: &Tensor<D>) -> bool {
 
 /// Whether `x` lives on the CPU backend (flex), with or without autodiff.
 fn on_flex<const D: usize>(x: &Tensor<D>) -> bool {
-    x.device().inner() == Device::flex()
+    is_flex(&x.device())
+}
+
+/// Whether `device` is the CPU backend (flex), with or without autodiff: host code computes
+/// what its tensors would hold.
+pub fn is_flex(device: &Device) -> bool {
+    device.clone().inner() == Device::flex()
 }
 
 /// The host values of `x` (a copy, detached from any tape).

@@ -41,13 +41,6 @@ pub fn attention(
     let bias = bias.map(host_values);
     let (q, k, v) = (host_values(q), host_values(k), host_values(v));
     let mut out = vec![0.0f32; b * h * nq * dv];
-    let dims = HeadDims {
-        queries: nq,
-        keys: nk,
-        head_dim: dh,
-        value_dim: dv,
-        causal,
-    };
     out.par_chunks_mut(nq * dv).enumerate().for_each_init(
         || vec![0.0f32; nq * nk],
         |scores, (pair, out)| {
@@ -56,42 +49,98 @@ pub fn attention(
                 let index = if bias_batches == 1 { pair % h } else { pair };
                 &all[index * nq * nk..(index + 1) * nq * nk]
             });
+            fn view(data: &[f32], pair: usize, rows: usize, cols: usize) -> Rows<'_> {
+                Rows::packed(&data[pair * rows * cols..(pair + 1) * rows * cols], cols)
+            }
             head_attention(
-                &q[pair * nq * dh..(pair + 1) * nq * dh],
-                &k[pair * nk * dh..(pair + 1) * nk * dh],
-                &v[pair * nk * dv..(pair + 1) * nk * dv],
+                view(&q, pair, nq, dh),
+                view(&k, pair, nk, dh),
+                view(&v, pair, nk, dv),
                 bias,
-                &dims,
+                causal,
                 scores,
-                out,
+                RowsMut::packed(out, dv),
             );
         },
     );
     Tensor::from_data(TensorData::new(out, [b, h, nq, dv]), &device)
 }
 
-/// The sizes of one (sequence, head) problem.
-struct HeadDims {
-    queries: usize,
-    keys: usize,
-    head_dim: usize,
-    value_dim: usize,
-    causal: bool,
+/// A row-major matrix on the host whose rows lie `stride` values apart: one head's columns of
+/// a fused projection are read in place.
+#[derive(Debug, Clone, Copy)]
+pub struct Rows<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    stride: usize,
 }
 
-/// One (batch, head): row-major q [Nq, dh], k [Nk, dh], v [Nk, dv], bias [Nq, Nk] -> out [Nq, dv].
-fn head_attention(
-    q: &[f32],
-    k: &[f32],
-    v: &[f32],
+impl<'a> Rows<'a> {
+    /// Rows of `cols` values starting at `data[r * stride]`; `data` must hold the last row.
+    pub fn new(data: &'a [f32], rows: usize, cols: usize, stride: usize) -> Self {
+        assert!(cols <= stride && (rows == 0 || (rows - 1) * stride + cols <= data.len()));
+        Self {
+            data,
+            rows,
+            cols,
+            stride,
+        }
+    }
+
+    /// Rows stored back to back.
+    pub fn packed(data: &'a [f32], cols: usize) -> Self {
+        Self::new(data, data.len() / cols.max(1), cols, cols)
+    }
+}
+
+/// The writable form of [`Rows`].
+#[derive(Debug)]
+pub struct RowsMut<'a> {
+    data: &'a mut [f32],
+    rows: usize,
+    cols: usize,
+    stride: usize,
+}
+
+impl<'a> RowsMut<'a> {
+    /// Rows of `cols` values starting at `data[r * stride]`; `data` must hold the last row.
+    pub fn new(data: &'a mut [f32], rows: usize, cols: usize, stride: usize) -> Self {
+        assert!(cols <= stride && (rows == 0 || (rows - 1) * stride + cols <= data.len()));
+        Self {
+            data,
+            rows,
+            cols,
+            stride,
+        }
+    }
+
+    /// Rows stored back to back.
+    pub fn packed(data: &'a mut [f32], cols: usize) -> Self {
+        let rows = data.len() / cols.max(1);
+        Self::new(data, rows, cols, cols)
+    }
+}
+
+/// One (sequence, head): q [Nq, dh], k [Nk, dh], v [Nk, dv], `bias` [Nq, Nk] row-major, and
+/// `causal` blocking key j for query i where j > i + Nk - Nq -> `out` [Nq, dv]. `scores` is
+/// scratch, resized as needed.
+pub fn head_attention(
+    q: Rows,
+    k: Rows,
+    v: Rows,
     bias: Option<&[f32]>,
-    s: &HeadDims,
-    scores: &mut [f32],
-    out: &mut [f32],
+    causal: bool,
+    scores: &mut Vec<f32>,
+    out: RowsMut,
 ) {
-    let (nq, nk, dh, dv) = (s.queries, s.keys, s.head_dim, s.value_dim);
+    let (nq, nk, dh, dv) = (q.rows, k.rows, q.cols, v.cols);
+    assert!(k.cols == dh && v.rows == nk && out.rows == nq && out.cols == dv);
+    assert!(bias.is_none_or(|b| b.len() >= nq * nk));
+    scores.resize(nq * nk, 0.0);
     let scale = 1.0 / (dh as f32).sqrt();
-    // SAFETY: every pointer covers the rows and strides given (slices of these exact sizes).
+    // SAFETY: `Rows::new` checked that every row of each view lies inside its slice, and
+    // `scores` holds nq x nk values.
     unsafe {
         // scores = scale * q k^T
         gemm::gemm(
@@ -102,11 +151,11 @@ fn head_attention(
             1,
             nk as isize,
             false,
-            q.as_ptr(),
+            q.data.as_ptr(),
             1,
-            dh as isize,
-            k.as_ptr(),
-            dh as isize,
+            q.stride as isize,
+            k.data.as_ptr(),
+            k.stride as isize,
             1,
             0.0,
             scale,
@@ -117,7 +166,7 @@ fn head_attention(
         );
     }
     for (i, row) in scores.chunks_exact_mut(nk).enumerate() {
-        let seen = if s.causal {
+        let seen = if causal {
             (i + 1 + nk).saturating_sub(nq).min(nk)
         } else {
             nk
@@ -133,16 +182,16 @@ fn head_attention(
             nq,
             dv,
             nk,
-            out.as_mut_ptr(),
+            out.data.as_mut_ptr(),
             1,
-            dv as isize,
+            out.stride as isize,
             false,
             scores.as_ptr(),
             1,
             nk as isize,
-            v.as_ptr(),
+            v.data.as_ptr(),
             1,
-            dv as isize,
+            v.stride as isize,
             0.0,
             1.0,
             false,

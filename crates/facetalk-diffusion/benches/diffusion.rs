@@ -1,18 +1,22 @@
 //! Cost of the paper-size diffusion model on this CPU (random weights).
 //!
 //!   cargo bench -p facetalk-diffusion --bench diffusion [-- --seconds 4 --train-steps 3
-//!                                                        --samplers ddim-50,dpm-10]
+//!                                                        --samplers ddim-50,dpm-10
+//!                                                        --forward host,burn]
 //!
 //! Training steps per second (batch 32 x 48 frames, forward + backward + Adam + EMA) and
 //! sampling seconds per second of audio for DDPM-1000, DDIM-50 / 20 and DPM-Solver++-20 / 10,
 //! with guidance w = 2 (conditional and null passes batched), plus the achieved GFLOP/s from an
-//! analytic FLOP count of the network.
+//! analytic FLOP count of the network. `--forward` picks the network's forward pass while
+//! sampling: `host` (what sampling on the CPU runs, the default) and / or `burn` (Burn ops),
+//! alternating per sampler.
 
 use std::time::Instant;
 
 use burn::prelude::*;
 use facetalk_core::timing::bench_arg;
 use facetalk_core::{HostTensor, SeededRng};
+use facetalk_diffusion::sample::{GuidedDenoiser, run_sampler};
 use facetalk_diffusion::{
     DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig, SamplerKind, Sequence,
     TrainData, Trainer,
@@ -40,6 +44,7 @@ fn main() {
     // Which samplers to time (default: all); `--train-steps 0` times sampling alone.
     let samplers = bench_arg("--samplers", String::new());
     let wanted = |name: &str| samplers.is_empty() || samplers.split(',').any(|s| s == name);
+    let forwards = bench_arg("--forward", "host".to_string());
     let config = DiffusionConfig::default();
     let m = &config.model;
     let mut rng = SeededRng::new(1);
@@ -110,17 +115,31 @@ fn main() {
             guidance: 2.0,
             ..SampleConfig::default()
         };
-        let t = Instant::now();
-        model
-            .sample(&audio, 1, &sampling, &Device::flex(), &mut |_, _| {})
+        for forward in forwards.split(',') {
+            let t = Instant::now();
+            let guided = GuidedDenoiser::new(
+                &model.denoiser,
+                &audio,
+                m.expression_dim,
+                1,
+                &sampling,
+                &Device::flex(),
+            )
             .unwrap();
-        let elapsed = t.elapsed().as_secs_f64();
-        let flop = calls as f64 * 2.0 * n as f64 * denoise_flop_per_frame(m, n);
-        println!(
-            "{:<22} {:7.3} s per second of audio ({n} frames in {elapsed:.2} s), {:.1} GFLOP/s",
-            name,
-            elapsed / seconds,
-            flop / elapsed / 1e9
-        );
+            let guided = match forward {
+                "host" => guided,
+                "burn" => guided.with_burn_ops(),
+                other => panic!("--forward takes host and / or burn, not {other:?}"),
+            };
+            run_sampler(&guided, &model.schedule, &sampling, &mut |_, _| {}).unwrap();
+            let elapsed = t.elapsed().as_secs_f64();
+            let flop = calls as f64 * 2.0 * n as f64 * denoise_flop_per_frame(m, n);
+            println!(
+                "{:<22} {:7.3} s per second of audio ({n} frames in {elapsed:.2} s), {:.1} GFLOP/s",
+                format!("{name} ({forward})"),
+                elapsed / seconds,
+                flop / elapsed / 1e9
+            );
+        }
     }
 }

@@ -7,6 +7,7 @@ pub mod config;
 pub mod data;
 pub mod diversity;
 pub mod error;
+pub mod host;
 pub mod inference;
 pub mod model;
 pub mod sample;

@@ -40,6 +40,9 @@ use crate::config::DenoiserConfig;
 /// Scores of blocked attention pairs; exp() of it is exactly 0 in f32.
 const BLOCKED: f32 = -1e9;
 
+/// The epsilon of every LayerNorm (PyTorch's default).
+pub(crate) const LAYER_NORM_EPSILON: f64 = 1e-5;
+
 /// Training-time dropout with masks from a host generator, so a training step is reproducible
 /// from its seed whatever else draws from the device's generator (other threads included).
 pub struct Dropout {
@@ -81,7 +84,7 @@ fn drop<const D: usize>(dropout: Option<&Dropout>, x: Tensor<D>) -> Tensor<D> {
 
 #[derive(Module, Debug)]
 pub struct Film {
-    linear: Linear,
+    pub(crate) linear: Linear,
 }
 
 impl Film {
@@ -99,11 +102,11 @@ impl Film {
 
 #[derive(Module, Debug)]
 pub struct SelfAttention {
-    query: Linear,
-    key: Linear,
-    value: Linear,
-    output: Linear,
-    n_heads: usize,
+    pub(crate) query: Linear,
+    pub(crate) key: Linear,
+    pub(crate) value: Linear,
+    pub(crate) output: Linear,
+    pub(crate) n_heads: usize,
 }
 
 impl SelfAttention {
@@ -130,8 +133,8 @@ impl SelfAttention {
 /// Cross-attention under the alignment mask: frame i sees audio frame i only (see module docs).
 #[derive(Module, Debug)]
 pub struct AlignedCrossAttention {
-    value: Linear,
-    output: Linear,
+    pub(crate) value: Linear,
+    pub(crate) output: Linear,
 }
 
 impl AlignedCrossAttention {
@@ -142,8 +145,8 @@ impl AlignedCrossAttention {
 
 #[derive(Module, Debug)]
 pub struct FeedForward {
-    inner: Linear,
-    outer: Linear,
+    pub(crate) inner: Linear,
+    pub(crate) outer: Linear,
 }
 
 impl FeedForward {
@@ -155,14 +158,14 @@ impl FeedForward {
 
 #[derive(Module, Debug)]
 pub struct DecoderBlock {
-    norm_self: LayerNorm,
-    self_attention: SelfAttention,
-    film_self: Film,
-    cross_attention: AlignedCrossAttention,
-    film_cross: Film,
-    norm_ff: LayerNorm,
-    feed_forward: FeedForward,
-    film_ff: Film,
+    pub(crate) norm_self: LayerNorm,
+    pub(crate) self_attention: SelfAttention,
+    pub(crate) film_self: Film,
+    pub(crate) cross_attention: AlignedCrossAttention,
+    pub(crate) film_cross: Film,
+    pub(crate) norm_ff: LayerNorm,
+    pub(crate) feed_forward: FeedForward,
+    pub(crate) film_ff: Film,
 }
 
 impl DecoderBlock {
@@ -188,17 +191,17 @@ impl DecoderBlock {
 
 #[derive(Module, Debug)]
 pub struct Denoiser {
-    expression_in: Linear,
-    audio_in: Linear,
+    pub(crate) expression_in: Linear,
+    pub(crate) audio_in: Linear,
     /// The null condition Phi, one learned vector broadcast over time (never tied to a length).
-    null_audio: Param<Tensor<3>>,
-    time_mlp_1: Linear,
-    time_mlp_2: Linear,
-    blocks: Vec<DecoderBlock>,
-    expression_out: Linear,
-    d_model: usize,
-    n_heads: usize,
-    alibi_period: usize,
+    pub(crate) null_audio: Param<Tensor<3>>,
+    pub(crate) time_mlp_1: Linear,
+    pub(crate) time_mlp_2: Linear,
+    pub(crate) blocks: Vec<DecoderBlock>,
+    pub(crate) expression_out: Linear,
+    pub(crate) d_model: usize,
+    pub(crate) n_heads: usize,
+    pub(crate) alibi_period: usize,
 }
 
 /// The audio side of the network for one batch of sequences: each block's cross-attention
@@ -206,8 +209,8 @@ pub struct Denoiser {
 /// computes them once.
 #[derive(Debug, Clone)]
 pub struct AudioContext {
-    per_block: Vec<Tensor<3>>,
-    self_attention_bias: Tensor<3>,
+    pub(crate) per_block: Vec<Tensor<3>>,
+    pub(crate) self_attention_bias: Tensor<3>,
     pub batch: usize,
     pub frames: usize,
 }
@@ -245,7 +248,11 @@ impl DenoiserConfig {
     pub fn init(&self, device: &Device) -> Denoiser {
         let d = self.d_model;
         let linear = |i: usize, o: usize| LinearConfig::new(i, o).init(device);
-        let norm = || LayerNormConfig::new(d).with_epsilon(1e-5).init(device);
+        let norm = || {
+            LayerNormConfig::new(d)
+                .with_epsilon(LAYER_NORM_EPSILON)
+                .init(device)
+        };
         let film = || Film {
             linear: linear(d, 2 * d),
         };
@@ -398,6 +405,12 @@ impl Denoiser {
 /// Sinusoidal embedding of timesteps (suppl. B): PE(t, 2i) = sin(t / 10000^(2i/d)),
 /// PE(t, 2i + 1) = cos(t / 10000^(2i/d)), with t the original integer index. [B, d]
 pub fn timestep_embedding(t: &[usize], d: usize, device: &Device) -> Tensor<2> {
+    let values = timestep_embedding_values(t, d);
+    Tensor::from_data(TensorData::new(values, [t.len(), d]), device)
+}
+
+/// The values of [`timestep_embedding`], row-major [B, d].
+pub(crate) fn timestep_embedding_values(t: &[usize], d: usize) -> Vec<f32> {
     let mut values = Vec::with_capacity(t.len() * d);
     for &step in t {
         for i in 0..d / 2 {
@@ -406,7 +419,7 @@ pub fn timestep_embedding(t: &[usize], d: usize, device: &Device) -> Tensor<2> {
             values.push(angle.cos() as f32);
         }
     }
-    Tensor::from_data(TensorData::new(values, [t.len(), d]), device)
+    values
 }
 
 /// Look-ahead mask (Eq. 6) in Burn's convention, true = blocked: frame i sees frames 0..=i.

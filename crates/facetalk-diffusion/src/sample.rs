@@ -12,6 +12,7 @@ use burn::prelude::*;
 use facetalk_core::{HostTensor, SeededRng};
 
 use crate::config::{SampleConfig, SamplerKind};
+use crate::host::{HostContext, HostDenoiser};
 use crate::model::{AudioContext, Denoiser};
 use crate::schedule::CosineSchedule;
 use crate::{DiffusionError, Result};
@@ -85,12 +86,20 @@ const CONTEXT_CACHE_BYTES: usize = 1 << 29;
 /// A group of windows evaluated in one network call, with its audio context when cached.
 struct Group {
     windows: Vec<(Window, Vec<f32>)>,
-    context: Option<AudioContext>,
+    context: Option<Context>,
+}
+
+/// An audio context in the form the network runs on.
+enum Context {
+    Burn(Box<AudioContext>),
+    Host(HostContext),
 }
 
 /// The guided x0 prediction for a whole [K, N, d] state, window by window.
 pub struct GuidedDenoiser<'a> {
     model: &'a Denoiser,
+    /// The network on host slices, on the CPU ([`crate::host`]); Burn ops elsewhere.
+    host: Option<HostDenoiser>,
     audio: &'a HostTensor,
     device: Device,
     passes: Passes,
@@ -129,8 +138,10 @@ impl<'a> GuidedDenoiser<'a> {
             * passes.copies()
             * model.context_width()
             * std::mem::size_of::<f32>();
+        let host = facetalk_core::activation::is_flex(device).then(|| HostDenoiser::new(model));
         let mut this = Self {
             model,
+            host,
             audio,
             device: device.clone(),
             passes,
@@ -158,9 +169,30 @@ impl<'a> GuidedDenoiser<'a> {
         self
     }
 
+    /// Runs the network through Burn ops on the CPU too (the reference for the host path).
+    pub fn with_burn_ops(mut self) -> Self {
+        self.host = None;
+        for i in 0..self.groups.len() {
+            if self.groups[i].context.is_some() {
+                let context = self.burn_context(&self.groups[i].windows);
+                self.groups[i].context = Some(Context::Burn(Box::new(context)));
+            }
+        }
+        self
+    }
+
+    /// A group's audio context, in the form the network runs on.
+    fn context(&self, windows: &[(Window, Vec<f32>)]) -> Context {
+        let context = self.burn_context(windows);
+        match &self.host {
+            Some(host) => Context::Host(host.context(&context)),
+            None => Context::Burn(Box::new(context)),
+        }
+    }
+
     /// The audio context of a group's rows: conditional rows (window by window, each repeated
     /// for the K samples), then null rows, as the passes need.
-    fn context(&self, windows: &[(Window, Vec<f32>)]) -> AudioContext {
+    fn burn_context(&self, windows: &[(Window, Vec<f32>)]) -> AudioContext {
         let audio_dim = self.audio.shape[1];
         let len = windows[0].0.len;
         let mut rows = Vec::new();
@@ -185,6 +217,24 @@ impl<'a> GuidedDenoiser<'a> {
         self.model.audio_context(audio, &keep)
     }
 
+    /// x0_hat of a group's rows [B, len, d] at timestep `t`.
+    fn network(&self, rows: Vec<f32>, t: usize, context: &Context) -> Result<Vec<f32>> {
+        match (context, &self.host) {
+            (Context::Host(context), Some(host)) => {
+                host.denoise(&rows, &vec![t; context.batch()], context)
+            }
+            (Context::Burn(context), _) => {
+                let shape = [context.batch, context.frames, self.dim];
+                let input = Tensor::<3>::from_data(TensorData::new(rows, shape), &self.device);
+                let out = self
+                    .model
+                    .denoise(input, &vec![t; context.batch], context)?;
+                Ok(HostTensor::from_tensor(out).data)
+            }
+            (Context::Host(_), None) => unreachable!("host contexts are made for the host path"),
+        }
+    }
+
     /// Guided x0_hat = u + w (c - u) (Eq. 10) of the state `x` [K, N, d] at timestep `t`.
     pub fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>> {
         let (k, n, d) = (self.samples, self.frames, self.dim);
@@ -203,16 +253,10 @@ impl<'a> GuidedDenoiser<'a> {
                 }
             }
             let batch = rows.len() / (len * d);
-            let input =
-                Tensor::<3>::from_data(TensorData::new(rows, [batch, len, d]), &self.device);
             let out = match &group.context {
-                Some(context) => self.model.denoise(input, &vec![t; batch], context)?,
-                None => {
-                    let context = self.context(&group.windows);
-                    self.model.denoise(input, &vec![t; batch], &context)?
-                }
+                Some(context) => self.network(rows, t, context)?,
+                None => self.network(rows, t, &self.context(&group.windows))?,
             };
-            let out = HostTensor::from_tensor(out).data;
             let half = batch / copies * len * d;
             for (wi, (w, weights)) in group.windows.iter().enumerate() {
                 for s in 0..k {

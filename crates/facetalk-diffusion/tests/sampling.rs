@@ -118,8 +118,8 @@ fn guidance_zero_ignores_audio_and_one_is_the_conditional_model() {
     let d = 4;
     let x = SeededRng::new(3).normal_vec(2 * 25 * d, 1.0);
     let device = Device::flex();
-    let guided = |w: f64| {
-        GuidedDenoiser::new(
+    let guided = |w: f64, burn_ops: bool| {
+        let g = GuidedDenoiser::new(
             &m.denoiser,
             &a1,
             d,
@@ -130,11 +130,11 @@ fn guidance_zero_ignores_audio_and_one_is_the_conditional_model() {
             },
             &device,
         )
-        .unwrap()
-        .x0(&x, 500)
-        .unwrap()
+        .unwrap();
+        let g = if burn_ops { g.with_burn_ops() } else { g };
+        g.x0(&x, 500).unwrap()
     };
-    let (c, u, both) = (guided(1.0), guided(0.0), guided(2.5));
+    let (c, u, both) = (guided(1.0, false), guided(0.0, false), guided(2.5, false));
     let input = Tensor::<3>::from_data(TensorData::new(x.clone(), [2, 25, d]), &device);
     let rows: Vec<f32> = a1.data.iter().chain(&a1.data).copied().collect();
     let audio_batch = Tensor::<3>::from_data(TensorData::new(rows, [2, 25, 3]), &device);
@@ -146,7 +146,15 @@ fn guidance_zero_ignores_audio_and_one_is_the_conditional_model() {
             &m.denoiser.audio_context(audio_batch, &[true, true]),
         )
         .unwrap();
-    assert_eq!(c, HostTensor::from_tensor(direct).data);
+    let direct = HostTensor::from_tensor(direct).data;
+    // Through Burn ops exactly the network; on the host (what the CPU runs) to float rounding.
+    assert_eq!(guided(1.0, true), direct);
+    let max = c
+        .iter()
+        .zip(&direct)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(max < 1e-5, "host network differs from Burn ops by {max}");
     let max = both
         .iter()
         .zip(c.iter().zip(&u))

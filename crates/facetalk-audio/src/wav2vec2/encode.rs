@@ -2,6 +2,7 @@
 //! animation frame rate (FaceFormer / FaceTalk), and windowed attention for long audio.
 
 use std::path::Path;
+use std::sync::OnceLock;
 
 use burn::prelude::*;
 use facetalk_core::HostTensor;
@@ -9,6 +10,7 @@ pub use facetalk_core::window_starts;
 use serde::{Deserialize, Serialize};
 
 use super::config::Wav2Vec2Config;
+use super::host::{HostEncoder, HostFeatureEncoder};
 use super::loader;
 use super::model::{ChannelStats, Wav2Vec2Model, normalize_waveform};
 use crate::error::{AudioError, Result};
@@ -88,19 +90,20 @@ impl Default for AudioConfig {
 #[derive(Debug)]
 pub struct Wav2Vec2 {
     pub config: Wav2Vec2Config,
-    pub model: Wav2Vec2Model,
+    /// Read-only once loaded, so that the host copies below always match it.
+    model: Wav2Vec2Model,
     pub device: Device,
+    /// Whether the CPU runs the model on host slices ([`super::host`]).
+    host_ops: bool,
+    /// The host copies of the model, made on first use (wav2vec2-base: 360 MB).
+    host: OnceLock<(HostFeatureEncoder, HostEncoder)>,
 }
 
 impl Wav2Vec2 {
     /// Loads a Hugging Face checkpoint folder (`config.json` + `model.safetensors`).
     pub fn load(dir: impl AsRef<Path>, device: &Device) -> Result<Self> {
         let (config, model) = loader::load(dir.as_ref(), device)?;
-        Ok(Self {
-            config,
-            model,
-            device: device.clone(),
-        })
+        Ok(Self::new(config, model, device))
     }
 
     pub fn new(config: Wav2Vec2Config, model: Wav2Vec2Model, device: &Device) -> Self {
@@ -108,7 +111,32 @@ impl Wav2Vec2 {
             config,
             model,
             device: device.clone(),
+            host_ops: true,
+            host: OnceLock::new(),
         }
+    }
+
+    /// The model (read-only: the host copies are made from it once).
+    pub fn model(&self) -> &Wav2Vec2Model {
+        &self.model
+    }
+
+    /// The host copies, where the model runs on the CPU.
+    fn host(&self) -> Option<&(HostFeatureEncoder, HostEncoder)> {
+        (self.host_ops && facetalk_core::activation::is_flex(&self.device)).then(|| {
+            self.host.get_or_init(|| {
+                (
+                    HostFeatureEncoder::new(&self.model.feature_extractor, &self.config),
+                    HostEncoder::new(&self.model, &self.config),
+                )
+            })
+        })
+    }
+
+    /// Runs every stage through Burn ops on the CPU too (the reference for the host path).
+    pub fn with_burn_ops(mut self) -> Self {
+        self.host_ops = false;
+        self
     }
 
     /// Conv features of a normalised waveform, [T, C] at the native rate (after the last GELU,
@@ -138,9 +166,10 @@ impl Wav2Vec2 {
         }
         let chunk_frames = chunk_frames.clamp(1, total);
         let fe = &self.model.feature_extractor;
+        let host = self.host().map(|(features, _)| features);
         let stats = match fe.group_norm {
             Some(_) if chunk_frames < total => {
-                Some(self.first_layer_stats(input_values, chunk_frames))
+                Some(self.first_layer_stats(input_values, chunk_frames, host))
             }
             _ => None,
         };
@@ -157,18 +186,27 @@ impl Wav2Vec2 {
                 hop * (end - 1) + field
             };
             let samples = &input_values[hop * start..stop];
-            let h = fe.forward(self.wave_tensor(samples), stats.as_ref());
-            // [1, C, T] -> [T, C]
-            let chunk = HostTensor::from_tensor(h.squeeze_dim::<2>(0).transpose());
-            debug_assert_eq!(chunk.shape, [end - start, channels]);
-            data.extend_from_slice(&chunk.data);
+            match &host {
+                Some(host) => data.extend(host.forward(samples, stats.as_ref())),
+                None => {
+                    let h = fe.forward(self.wave_tensor(samples), stats.as_ref());
+                    // [1, C, T] -> [T, C]
+                    data.extend(HostTensor::from_tensor(h.squeeze_dim::<2>(0).transpose()).data);
+                }
+            }
+            debug_assert_eq!(data.len(), end * channels);
             done(1);
         }
         Ok(HostTensor::new(vec![total, channels], data))
     }
 
     /// GroupNorm statistics of the first conv layer over the whole utterance, in chunks.
-    fn first_layer_stats(&self, input_values: &[f32], chunk_frames: usize) -> ChannelStats {
+    fn first_layer_stats(
+        &self,
+        input_values: &[f32],
+        chunk_frames: usize,
+        host: Option<&HostFeatureEncoder>,
+    ) -> ChannelStats {
         let c = &self.config;
         let (k, s) = (c.conv_kernel[0], c.conv_stride[0]);
         let positions = (input_values.len() - k) / s + 1;
@@ -177,11 +215,14 @@ impl Wav2Vec2 {
         let mut stats: Option<ChannelStats> = None;
         for p in (0..positions).step_by(chunk) {
             let q = (p + chunk).min(positions);
-            let h = self
-                .model
-                .feature_extractor
-                .first_conv(self.wave_tensor(&input_values[s * p..s * (q - 1) + k]));
-            let part = ChannelStats::of(&h);
+            let wave = &input_values[s * p..s * (q - 1) + k];
+            let part = match host {
+                Some(host) => ChannelStats::of_rows(&host.first_conv(wave), host.channels()),
+                None => {
+                    let fe = &self.model.feature_extractor;
+                    ChannelStats::of(&fe.first_conv(self.wave_tensor(wave)))
+                }
+            };
             stats = Some(match stats {
                 Some(acc) => acc.merge(part),
                 None => part,
@@ -199,6 +240,11 @@ impl Wav2Vec2 {
 
     /// Feature projection + encoder on conv features [T, C] -> [T, H] in one pass.
     pub fn encode_features(&self, features: &HostTensor) -> HostTensor {
+        if let Some((_, host)) = self.host() {
+            let hidden = host.forward(&features.data);
+            let frames = features.shape[0];
+            return HostTensor::new(vec![frames, hidden.len() / frames.max(1)], hidden);
+        }
         let x = features
             .to_tensor::<2>(&self.device)
             .expect("features are [T, C]")

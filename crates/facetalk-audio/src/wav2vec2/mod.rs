@@ -3,6 +3,7 @@
 
 pub mod config;
 pub mod encode;
+pub mod host;
 pub mod loader;
 pub mod model;
 pub mod train;

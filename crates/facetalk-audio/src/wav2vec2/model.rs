@@ -10,9 +10,9 @@ use burn::module::Param;
 use burn::nn::conv::Conv1d;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
+use facetalk_core::LinearRows;
 use facetalk_core::activation::gelu;
 use facetalk_core::attention::attention;
-use facetalk_core::{Conv1dTaps, LinearRows};
 
 use super::config::Wav2Vec2Config;
 
@@ -46,6 +46,29 @@ impl ChannelStats {
             count: len as f64,
             mean: host(mean_t),
             m2: host(m2_t),
+        }
+    }
+
+    /// Statistics of one chunk `h` [L, C] (channels-last, on the host), in f64.
+    pub fn of_rows(h: &[f32], channels: usize) -> Self {
+        let len = h.len() / channels.max(1);
+        let mut mean = vec![0.0f64; channels];
+        for row in h.chunks_exact(channels) {
+            mean.iter_mut()
+                .zip(row)
+                .for_each(|(m, &v)| *m += f64::from(v));
+        }
+        mean.iter_mut().for_each(|m| *m /= len.max(1) as f64);
+        let mut m2 = vec![0.0f64; channels];
+        for row in h.chunks_exact(channels) {
+            for ((s, &m), &v) in m2.iter_mut().zip(&mean).zip(row) {
+                *s += (f64::from(v) - m).powi(2);
+            }
+        }
+        Self {
+            count: len as f64,
+            mean,
+            m2,
         }
     }
 
@@ -134,7 +157,7 @@ pub struct FeatureEncoder {
 impl FeatureEncoder {
     /// The first convolution before its norm: [1, 1, S] -> [1, C, L0].
     pub fn first_conv(&self, wave: Tensor<3>) -> Tensor<3> {
-        self.conv_layers[0].forward_taps(wave)
+        self.conv_layers[0].forward(wave)
     }
 
     /// The whole encoder on one chunk of waveform [1, 1, S] -> [1, C, T].
@@ -157,7 +180,7 @@ impl FeatureEncoder {
         let mut h = self.first_conv(wave);
         for (i, conv) in self.conv_layers.iter().enumerate() {
             if i > 0 {
-                h = conv.forward_taps(h);
+                h = conv.forward(h);
             }
             if let Some(ln) = self.layer_norms.get(i) {
                 h = ln.forward(h.swap_dims(1, 2)).swap_dims(1, 2);
