@@ -24,6 +24,20 @@ use facetalk_core::attention::{Rows, RowsMut, head_attention};
 use super::config::Wav2Vec2Config;
 use super::model::{ChannelStats, EncoderLayer, FeatureEncoder, Wav2Vec2Model};
 
+/// A Conv1d weight [C_out, C_in, k] as the product's [k C_in, C_out]: row j C_in + c holds tap
+/// j of input channel c.
+fn taps_major(w: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<f32> {
+    let mut weight = vec![0.0; k * c_in * c_out];
+    for o in 0..c_out {
+        for c in 0..c_in {
+            for j in 0..k {
+                weight[(j * c_in + c) * c_out + o] = w[(o * c_in + c) * k + j];
+            }
+        }
+    }
+    weight
+}
+
 /// One convolution: kernel, stride and the product [k C_in] -> C_out.
 #[derive(Debug)]
 struct HostConv {
@@ -76,15 +90,7 @@ impl HostFeatureEncoder {
             .map(|conv| {
                 let [c_out, c_in, k] = conv.weight.dims();
                 let w = facetalk_core::HostTensor::from_tensor(conv.weight.val());
-                // [C_out, C_in, k] -> [k C_in, C_out]: row j C_in + c holds tap j of channel c.
-                let mut weight = vec![0.0; k * c_in * c_out];
-                for o in 0..c_out {
-                    for c in 0..c_in {
-                        for j in 0..k {
-                            weight[(j * c_in + c) * c_out + o] = w.data[(o * c_in + c) * k + j];
-                        }
-                    }
-                }
+                let weight = taps_major(&w.data, c_out, c_in, k);
                 let bias = conv.bias.as_ref().map(|b| host(b.val()));
                 HostConv {
                     kernel: k,
@@ -201,15 +207,9 @@ impl HostPositionalConv {
             .map(|b| facetalk_core::HostTensor::from_tensor(b.val()).data);
         let groups = (0..channels / per_group)
             .map(|g| {
-                let mut weight = vec![0.0; kernel * per_group * per_group];
-                for o in 0..per_group {
-                    for c in 0..per_group {
-                        for j in 0..kernel {
-                            weight[(j * per_group + c) * per_group + o] =
-                                w[((g * per_group + o) * per_group + c) * kernel + j];
-                        }
-                    }
-                }
+                let group = per_group * per_group * kernel;
+                let weight =
+                    taps_major(&w[g * group..(g + 1) * group], per_group, per_group, kernel);
                 let bias = bias
                     .as_ref()
                     .map(|b| b[g * per_group..(g + 1) * per_group].to_vec());
