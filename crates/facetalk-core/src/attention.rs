@@ -12,6 +12,7 @@ use burn::tensor::ops::AttentionModuleOptions;
 use rayon::prelude::*;
 
 use crate::activation::{host_evaluable, host_values};
+use crate::host::{Parallelism, View, product};
 use crate::simd_math;
 
 /// `q` [B, H, Nq, dh], `k` [B, H, Nk, dh], `v` [B, H, Nk, dv]; `bias` [1 or B, H, Nq, Nk] added
@@ -143,26 +144,15 @@ pub fn head_attention(
     // `scores` holds nq x nk values.
     unsafe {
         // scores = scale * q k^T
-        gemm::gemm(
-            nq,
-            nk,
-            dh,
+        product(
+            (nq, nk, dh),
             scores.as_mut_ptr(),
-            1,
-            nk as isize,
+            nk,
             false,
-            q.data.as_ptr(),
-            1,
-            q.stride as isize,
-            k.data.as_ptr(),
-            k.stride as isize,
-            1,
-            0.0,
+            View::rows(q.data.as_ptr(), q.stride),
+            View::transposed(k.data.as_ptr(), k.stride),
             scale,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
+            Parallelism::None,
         );
     }
     for (i, row) in scores.chunks_exact_mut(nk).enumerate() {
@@ -178,26 +168,101 @@ pub fn head_attention(
     // SAFETY: as above.
     unsafe {
         // out = p v
-        gemm::gemm(
-            nq,
-            dv,
-            nk,
+        product(
+            (nq, dv, nk),
             out.data.as_mut_ptr(),
-            1,
-            out.stride as isize,
+            out.stride,
             false,
-            scores.as_ptr(),
-            1,
-            nk as isize,
-            v.data.as_ptr(),
-            1,
-            v.stride as isize,
-            0.0,
+            View::rows(scores.as_ptr(), nk),
+            View::rows(v.data.as_ptr(), v.stride),
             1.0,
+            Parallelism::None,
+        );
+    }
+}
+
+/// The backward pass of [`head_attention`] for one (sequence, head), given its inputs, the
+/// attention weights `p` [Nq, Nk] it left in `scores` (0 where the mask blocks) and the
+/// output's gradient `d_out` [Nq, dv]: writes dq, dk and dv into the columns `columns` of
+/// `d_fused` (a fused projection's gradient rows; the bias is a constant).
+/// With S the scaled scores: dV = P^T dO, dP = dO V^T, dS = P (dP - rowsum(dP P)),
+/// dQ = scale dS K, dK = scale dS^T Q. `scratch` is resized as needed.
+#[allow(clippy::too_many_arguments)]
+pub fn head_attention_backward(
+    q: Rows,
+    k: Rows,
+    v: Rows,
+    p: &[f32],
+    d_out: Rows,
+    scratch: &mut Vec<f32>,
+    d_fused: RowsMut,
+    columns: [usize; 3],
+) {
+    let (nq, nk, dh, dvw) = (q.rows, k.rows, q.cols, v.cols);
+    assert!(k.cols == dh && v.rows == nk && p.len() == nq * nk);
+    assert!(d_out.rows == nq && d_out.cols == dvw && nq == nk && d_fused.rows == nq);
+    let [cq, ck, cv] = columns;
+    assert!(cq + dh <= d_fused.cols && ck + dh <= d_fused.cols && cv + dvw <= d_fused.cols);
+    let (fused, fused_rs) = (d_fused.data.as_mut_ptr(), d_fused.stride);
+    let scale = 1.0 / (dh as f32).sqrt();
+    scratch.resize(nq * nk, 0.0);
+    let ds = scratch.as_mut_slice();
+    let rows = View::rows;
+    // SAFETY (all four products): each view lies inside its slice (`Rows::new` and the asserts
+    // above), each gradient in its columns of `d_fused`.
+    unsafe {
+        // dV [nk, dv] = P^T [nk, nq] dO [nq, dv]
+        product(
+            (nk, dvw, nq),
+            fused.add(cv),
+            fused_rs,
             false,
+            View::transposed(p.as_ptr(), nk),
+            rows(d_out.data.as_ptr(), d_out.stride),
+            1.0,
+            Parallelism::None,
+        );
+        // dP [nq, nk] = dO [nq, dv] V^T [dv, nk]
+        product(
+            (nq, nk, dvw),
+            ds.as_mut_ptr(),
+            nk,
             false,
+            rows(d_out.data.as_ptr(), d_out.stride),
+            View::transposed(v.data.as_ptr(), v.stride),
+            1.0,
+            Parallelism::None,
+        );
+    }
+    // dS = P (dP - sum_j P dP), row by row (0 where P is).
+    for (row, p_row) in ds.chunks_exact_mut(nk).zip(p.chunks_exact(nk)) {
+        let dot: f32 = row.iter().zip(p_row).map(|(a, b)| a * b).sum();
+        for (d, &w) in row.iter_mut().zip(p_row) {
+            *d = w * (*d - dot);
+        }
+    }
+    unsafe {
+        // dQ [nq, dh] = scale dS [nq, nk] K [nk, dh]
+        product(
+            (nq, dh, nk),
+            fused.add(cq),
+            fused_rs,
             false,
-            gemm::Parallelism::None,
+            rows(ds.as_ptr(), nk),
+            rows(k.data.as_ptr(), k.stride),
+            scale,
+            Parallelism::None,
+        );
+        // dK [nk, dh] = scale dS^T [nk, nq] Q [nq, dh]
+        product(
+            (nk, dh, nq),
+            fused.add(ck),
+            fused_rs,
+            false,
+            View::transposed(ds.as_ptr(), nk),
+            rows(q.data.as_ptr(), q.stride),
+            scale,
+            Parallelism::None,
         );
     }
 }
@@ -259,6 +324,69 @@ mod tests {
                 max < 1e-6,
                 "causal {causal}, bias {bias_batches}: max difference {max}"
             );
+        }
+    }
+
+    /// The host backward pass against Burn's autodiff of the formula, causal with a bias,
+    /// the views strided as in a fused projection.
+    #[test]
+    fn host_attention_backward_equals_autodiff() {
+        let device = Device::flex().autodiff();
+        device.seed(12);
+        let (n, dh, stride) = (13, 6, 20);
+        let random = |shape: [usize; 2]| {
+            Tensor::<2>::random(shape, Distribution::Default, &device).require_grad()
+        };
+        let (q, k, v, target) = (
+            random([n, dh]),
+            random([n, dh]),
+            random([n, dh]),
+            random([n, dh]),
+        );
+        let bias = Tensor::<2>::random([n, n], Distribution::Default, &device);
+        let blocked: Vec<bool> = (0..n * n).map(|p| p % n > p / n).collect();
+        let mask = Tensor::<2, Bool>::from_data(TensorData::new(blocked, [n, n]), &device);
+        let scores = (q.clone().matmul(k.clone().transpose()) / (dh as f64).sqrt() + bias.clone())
+            .mask_fill(mask, f32::NEG_INFINITY);
+        let out = softmax(scores, 1).matmul(v.clone());
+        let grads = (out * target.clone()).sum().backward();
+        let host = |t: &Tensor<2>| t.clone().into_data().try_to_vec::<f32>().unwrap();
+        // q, k, v side by side in rows of `stride` values, as the fused projection holds them.
+        let mut joint = vec![0.0f32; n * stride];
+        for (offset, t) in [(0, &q), (dh, &k), (2 * dh, &v)] {
+            for (r, row) in host(t).chunks_exact(dh).enumerate() {
+                joint[r * stride + offset..r * stride + offset + dh].copy_from_slice(row);
+            }
+        }
+        let columns = |offset: usize| Rows::new(&joint[offset..], n, dh, stride);
+        let (mut scores, mut out) = (Vec::new(), vec![0.0; n * dh]);
+        head_attention(
+            columns(0),
+            columns(dh),
+            columns(2 * dh),
+            Some(&host(&bias)),
+            true,
+            &mut scores,
+            RowsMut::packed(&mut out, dh),
+        );
+        let mut d_joint = vec![0.0f32; n * stride];
+        let target = host(&target);
+        head_attention_backward(
+            columns(0),
+            columns(dh),
+            columns(2 * dh),
+            &scores,
+            Rows::packed(&target, dh),
+            &mut Vec::new(),
+            RowsMut::new(&mut d_joint, n, stride, stride),
+            [0, dh, 2 * dh],
+        );
+        for (offset, t, what) in [(0, &q, "dq"), (dh, &k, "dk"), (2 * dh, &v, "dv")] {
+            let expected = host(&t.grad(&grads).unwrap());
+            let max = (0..n * dh)
+                .map(|i| (d_joint[i / dh * stride + offset + i % dh] - expected[i]).abs())
+                .fold(0.0f32, f32::max);
+            assert!(max < 1e-5, "{what}: max difference {max}");
         }
     }
 }

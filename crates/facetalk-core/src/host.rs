@@ -115,25 +115,14 @@ impl HostLinear {
         // SAFETY: every row of x lies inside it, W holds in x out values, out rows x out
         // (checked above and in `new`).
         unsafe {
-            gemm::gemm(
-                rows,
-                self.outputs,
-                self.inputs,
+            product(
+                (rows, self.outputs, self.inputs),
                 out.as_mut_ptr(),
-                1,
-                self.outputs as isize,
+                self.outputs,
                 true,
-                x.as_ptr(),
-                1,
-                stride as isize,
-                self.weight.as_ptr(),
-                1,
-                self.outputs as isize,
+                View::rows(x.as_ptr(), stride),
+                View::rows(self.weight.as_ptr(), self.outputs),
                 1.0,
-                1.0,
-                false,
-                false,
-                false,
                 parallelism,
             );
         }
@@ -145,6 +134,185 @@ impl HostLinear {
         self.forward(x, &mut out, parallelism);
         out
     }
+
+    /// The weight [in, out], row-major.
+    pub fn weight(&self) -> &[f32] {
+        &self.weight
+    }
+
+    pub fn bias(&self) -> &[f32] {
+        &self.bias
+    }
+
+    /// A layer of this shape with every value 0: the accumulator of its gradient.
+    pub fn zeros_like(&self) -> Self {
+        Self::new(
+            self.inputs,
+            self.outputs,
+            vec![0.0; self.weight.len()],
+            None,
+        )
+    }
+
+    /// Adds `other`'s values (same shape) to this layer's: sums gradients.
+    pub fn add_assign(&mut self, other: &HostLinear) {
+        assert!(self.inputs == other.inputs && self.outputs == other.outputs);
+        add_into(&mut self.weight, &other.weight);
+        add_into(&mut self.bias, &other.bias);
+    }
+
+    /// The layers [`Self::side_by_side`] joined, given their output widths.
+    pub fn split_side_by_side(&self, widths: &[usize]) -> Vec<HostLinear> {
+        assert_eq!(
+            widths.iter().sum::<usize>(),
+            self.outputs,
+            "widths of the parts"
+        );
+        let mut column = 0;
+        widths
+            .iter()
+            .map(|&w| {
+                let weight = self
+                    .weight
+                    .chunks_exact(self.outputs)
+                    .flat_map(|row| &row[column..column + w])
+                    .copied()
+                    .collect();
+                let bias = self.bias[column..column + w].to_vec();
+                column += w;
+                Self::new(self.inputs, w, weight, Some(bias))
+            })
+            .collect()
+    }
+
+    /// The backward pass of [`Self::forward`] at input `x` [rows, in] for the output's
+    /// gradient `dy` [rows, out]: `grad` (this layer's shape) accumulates dW = x^T dy and
+    /// db = the column sums of dy; `dx` [rows, in], when given, receives dy W^T, added to what
+    /// it holds when `accumulate` (a residual's two branches), written over it otherwise.
+    pub fn backward(
+        &self,
+        x: &[f32],
+        dy: &[f32],
+        grad: &mut HostLinear,
+        dx: Option<(&mut [f32], bool)>,
+        parallelism: Parallelism,
+    ) {
+        let rows = dy.len() / self.outputs;
+        assert!(dy.len() == rows * self.outputs && x.len() == rows * self.inputs);
+        assert!(grad.inputs == self.inputs && grad.outputs == self.outputs);
+        for row in dy.chunks_exact(self.outputs) {
+            add_into(&mut grad.bias, row);
+        }
+        if rows == 0 {
+            return;
+        }
+        // SAFETY: x is [rows, in], dy [rows, out], both weights [in, out], dx [rows, in]
+        // (checked here and above).
+        unsafe {
+            product(
+                (self.inputs, self.outputs, rows),
+                grad.weight.as_mut_ptr(),
+                self.outputs,
+                true,
+                View::transposed(x.as_ptr(), self.inputs),
+                View::rows(dy.as_ptr(), self.outputs),
+                1.0,
+                parallelism,
+            );
+            if let Some((dx, accumulate)) = dx {
+                assert_eq!(dx.len(), rows * self.inputs, "[{rows}, {}] dx", self.inputs);
+                product(
+                    (rows, self.inputs, self.outputs),
+                    dx.as_mut_ptr(),
+                    self.inputs,
+                    accumulate,
+                    View::rows(dy.as_ptr(), self.outputs),
+                    View::transposed(self.weight.as_ptr(), self.outputs),
+                    1.0,
+                    parallelism,
+                );
+            }
+        }
+    }
+}
+
+/// A matrix operand of [`product`] in memory: element (r, c) at `ptr + r * row_stride +
+/// c * col_stride`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct View {
+    ptr: *const f32,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl View {
+    /// A row-major matrix whose rows start `stride` values apart.
+    pub(crate) fn rows(ptr: *const f32, stride: usize) -> Self {
+        Self {
+            ptr,
+            row_stride: stride,
+            col_stride: 1,
+        }
+    }
+
+    /// The transpose of a row-major matrix whose rows start `stride` values apart (read in
+    /// place: gemm takes any strides).
+    pub(crate) fn transposed(ptr: *const f32, stride: usize) -> Self {
+        Self {
+            ptr,
+            row_stride: 1,
+            col_stride: stride,
+        }
+    }
+}
+
+/// `dst` [m, n] (rows `dst_stride` apart) = (`accumulate` ? dst : 0) + beta lhs [m, k] rhs
+/// [k, n]: one gemm call.
+///
+/// # Safety
+/// Every element the shapes and strides address lies inside the allocation its pointer
+/// points into, and `dst` does not overlap `lhs` or `rhs`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn product(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    dst_stride: usize,
+    accumulate: bool,
+    lhs: View,
+    rhs: View,
+    beta: f32,
+    parallelism: Parallelism,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            dst_stride as isize,
+            accumulate,
+            lhs.ptr,
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.ptr,
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            beta,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// `into` += `values`, element by element.
+fn add_into(into: &mut [f32], values: &[f32]) {
+    assert_eq!(into.len(), values.len());
+    into.iter_mut().zip(values).for_each(|(a, b)| *a += *b);
 }
 
 /// A [`LayerNorm`] over the last dimension on the host: (x - mean) / sqrt(var + eps) gamma +
@@ -172,18 +340,84 @@ impl HostLayerNorm {
         }
     }
 
+    /// A layer norm from its gamma and beta (same length) and epsilon.
+    pub fn new(gamma: Vec<f32>, beta: Vec<f32>, epsilon: f32) -> Self {
+        assert_eq!(gamma.len(), beta.len(), "gamma and beta of one width");
+        Self {
+            gamma,
+            beta,
+            epsilon,
+        }
+    }
+
+    pub fn gamma(&self) -> &[f32] {
+        &self.gamma
+    }
+
+    pub fn beta(&self) -> &[f32] {
+        &self.beta
+    }
+
+    /// A layer of this width with gamma and beta 0: the accumulator of its gradient.
+    pub fn zeros_like(&self) -> Self {
+        let d = self.gamma.len();
+        Self::new(vec![0.0; d], vec![0.0; d], self.epsilon)
+    }
+
+    /// Adds `other`'s gamma and beta to this layer's: sums gradients.
+    pub fn add_assign(&mut self, other: &HostLayerNorm) {
+        add_into(&mut self.gamma, &other.gamma);
+        add_into(&mut self.beta, &other.beta);
+    }
+
     /// `out` = LayerNorm(`x`), row by row.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
         let d = self.gamma.len();
         assert!(x.len() == out.len() && x.len().is_multiple_of(d));
         for (x, out) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            let mean = lane_sum(x, |v| v) / d as f32;
-            let var = lane_sum(x, |v| (v - mean) * (v - mean)) / d as f32;
-            let inverse = 1.0 / (var + self.epsilon).sqrt();
+            let (mean, inverse) = self.statistics(x);
             for (((o, &v), &g), &b) in out.iter_mut().zip(x).zip(&self.gamma).zip(&self.beta) {
                 *o = (v - mean) * inverse * g + b;
             }
         }
+    }
+
+    /// The backward pass of [`Self::forward`] at input `x` for the output's gradient `dy`:
+    /// `grad` accumulates dgamma = sum dy x_hat and dbeta = sum dy over the rows, and `dx`
+    /// accumulates inverse (g - mean(g) - x_hat mean(g x_hat)) with g = dy gamma. The row
+    /// statistics are computed again from `x` (cheaper than keeping them).
+    pub fn backward(&self, x: &[f32], dy: &[f32], grad: &mut HostLayerNorm, dx: &mut [f32]) {
+        let d = self.gamma.len();
+        assert!(x.len() == dy.len() && x.len() == dx.len() && x.len().is_multiple_of(d));
+        let mut x_hat = vec![0.0f32; d];
+        let mut g = vec![0.0f32; d];
+        for ((x, dy), dx) in x
+            .chunks_exact(d)
+            .zip(dy.chunks_exact(d))
+            .zip(dx.chunks_exact_mut(d))
+        {
+            let (mean, inverse) = self.statistics(x);
+            for j in 0..d {
+                x_hat[j] = (x[j] - mean) * inverse;
+                g[j] = dy[j] * self.gamma[j];
+                grad.gamma[j] += dy[j] * x_hat[j];
+                grad.beta[j] += dy[j];
+            }
+            let mean_g = lane_sum(&g, |v| v) / d as f32;
+            let mean_gx = g.iter().zip(&x_hat).map(|(a, b)| a * b).sum::<f32>() / d as f32;
+            for j in 0..d {
+                dx[j] += inverse * (g[j] - mean_g - x_hat[j] * mean_gx);
+            }
+        }
+    }
+
+    /// A row's mean and 1 / sqrt(biased variance + epsilon).
+    #[inline(always)]
+    fn statistics(&self, x: &[f32]) -> (f32, f32) {
+        let d = x.len() as f32;
+        let mean = lane_sum(x, |v| v) / d;
+        let var = lane_sum(x, |v| (v - mean) * (v - mean)) / d;
+        (mean, 1.0 / (var + self.epsilon).sqrt())
     }
 }
 
@@ -238,6 +472,88 @@ mod tests {
         host.forward(&values, &mut ours);
         let expected = host_values(norm.forward(x));
         assert!(max_difference(&ours, &expected) < 1e-5);
+    }
+
+    /// The host backward passes against Burn's autodiff of the same layers: the loss is
+    /// sum(y * target), so dy = target.
+    #[test]
+    fn host_backward_passes_equal_burns_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let (rows, d, out) = (29, 24, 11);
+        let random = |shape: [usize; 2]| {
+            Tensor::<2>::random(shape, Distribution::Normal(0.3, 1.5), &device).require_grad()
+        };
+
+        let linear = LinearConfig::new(d, out).init(&device);
+        let (x, target) = (random([rows, d]), random([rows, out]));
+        let grads = (linear.forward(x.clone()) * target.clone())
+            .sum()
+            .backward();
+        let host = HostLinear::from_linear(&linear);
+        let mut grad = host.zeros_like();
+        // dx accumulates onto what it holds: start it at 1.
+        let mut dx = vec![1.0; rows * d];
+        host.backward(
+            &host_values(x.clone()),
+            &host_values(target.clone()),
+            &mut grad,
+            Some((&mut dx, true)),
+            Parallelism::None,
+        );
+        let expected_dx: Vec<f32> = host_values(x.grad(&grads).unwrap())
+            .iter()
+            .map(|v| v + 1.0)
+            .collect();
+        assert!(max_difference(&dx, &expected_dx) < 1e-5);
+        let weight = host_values(linear.weight.grad(&grads).unwrap());
+        assert!(max_difference(grad.weight(), &weight) < 1e-4);
+        let bias = host_values(linear.bias.as_ref().unwrap().grad(&grads).unwrap());
+        assert!(max_difference(grad.bias(), &bias) < 1e-5);
+        // Written over without `accumulate`.
+        host.backward(
+            &host_values(x.clone()),
+            &host_values(target),
+            &mut grad,
+            Some((&mut dx, false)),
+            Parallelism::None,
+        );
+        assert!(max_difference(&dx, &host_values(x.grad(&grads).unwrap())) < 1e-5);
+
+        let mut norm = LayerNormConfig::new(d).with_epsilon(1e-5).init(&device);
+        let random_like = |t: Tensor<1>| t.random_like(Distribution::Default).require_grad();
+        norm.gamma = norm.gamma.map(random_like);
+        norm.beta = norm.beta.map(|b| b.map(random_like));
+        let (x, target) = (random([rows, d]), random([rows, d]));
+        let grads = (norm.forward(x.clone()) * target.clone()).sum().backward();
+        let host = HostLayerNorm::from_layer_norm(&norm, 1e-5);
+        let mut grad = host.zeros_like();
+        let mut dx = vec![0.0; rows * d];
+        host.backward(
+            &host_values(x.clone()),
+            &host_values(target),
+            &mut grad,
+            &mut dx,
+        );
+        assert!(max_difference(&dx, &host_values(x.grad(&grads).unwrap())) < 1e-4);
+        let gamma = host_values(norm.gamma.grad(&grads).unwrap());
+        assert!(max_difference(grad.gamma(), &gamma) < 1e-4);
+        let beta = host_values(norm.beta.as_ref().unwrap().grad(&grads).unwrap());
+        assert!(max_difference(grad.beta(), &beta) < 1e-4);
+    }
+
+    #[test]
+    fn side_by_side_layers_split_back_into_their_parts() {
+        let device = Device::flex();
+        device.seed(6);
+        let parts: Vec<HostLinear> = [3, 5]
+            .iter()
+            .map(|&o| HostLinear::from_linear(&LinearConfig::new(4, o).init(&device)))
+            .collect();
+        let split = HostLinear::side_by_side(&parts).split_side_by_side(&[3, 5]);
+        for (a, b) in parts.iter().zip(&split) {
+            assert_eq!((a.weight(), a.bias()), (b.weight(), b.bias()));
+        }
     }
 
     #[test]

@@ -44,7 +44,7 @@ impl Adam {
         let (b1, b2, eps, lr) = (self.beta1, self.beta2, self.epsilon, self.learning_rate);
         let c1 = 1.0 - b1.powi(step as i32);
         let c2 = 1.0 - b2.powi(step as i32);
-        let mut work: Vec<(
+        let work: Vec<(
             &mut HostTensor,
             &mut HostTensor,
             &mut HostTensor,
@@ -54,16 +54,25 @@ impl Adam {
             .zip(m.values_mut().zip(v.values_mut()))
             .filter_map(|((name, w), (m, v))| grads.get(name).map(|g| (w, m, v, g)))
             .collect();
-        work.par_iter_mut().for_each(|(w, m, v, g)| {
-            for i in 0..g.data.len() {
-                let gi = g.data[i];
-                m.data[i] = b1 * m.data[i] + (1.0 - b1) * gi;
-                v.data[i] = b2 * v.data[i] + (1.0 - b2) * gi * gi;
-                let m_hat = m.data[i] / c1;
-                let v_hat = v.data[i] / c2;
-                w.data[i] -= lr * m_hat / (v_hat.sqrt() + eps);
-            }
-        });
+        // Chunks of every tensor in parallel; zipped slices (no index checks) so the loop
+        // vectorises.
+        const CHUNK: usize = 1 << 14;
+        for (w, m, v, g) in work {
+            w.data
+                .par_chunks_mut(CHUNK)
+                .zip(m.data.par_chunks_mut(CHUNK))
+                .zip(v.data.par_chunks_mut(CHUNK))
+                .zip(g.data.par_chunks(CHUNK))
+                .for_each(|(((w, m), v), g)| {
+                    for (((w, m), v), &g) in w.iter_mut().zip(m).zip(v).zip(g) {
+                        *m = b1 * *m + (1.0 - b1) * g;
+                        *v = b2 * *v + (1.0 - b2) * g * g;
+                        let m_hat = *m / c1;
+                        let v_hat = *v / c2;
+                        *w -= lr * m_hat / (v_hat.sqrt() + eps);
+                    }
+                });
+        }
     }
 }
 

@@ -42,6 +42,20 @@ impl SeededRng {
     /// give it: 0 where the draw rounded to f32 is below `probability`, `keep` elsewhere.
     /// Computed in parallel, with the comparison on the draws' integer bits.
     pub fn dropout_mask(&mut self, n: usize, probability: f32, keep: f32) -> Vec<f32> {
+        let mut mask = vec![0.0f32; n];
+        mask.par_chunks_mut(1 << 14)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                self.dropout_mask_at((c << 14) as u64, probability, keep, chunk)
+            });
+        self.skip(n);
+        mask
+    }
+
+    /// Draws `offset..offset + mask.len()` of [`Self::dropout_mask`] from this state, into
+    /// `mask`, without advancing: a SplitMix64 draw is a function of its index, so parts of
+    /// one mask can be made apart (each where it is used).
+    pub fn dropout_mask_at(&self, offset: u64, probability: f32, keep: f32, mask: &mut [f32]) {
         // (m / 2^53) as f32 < p is monotone in the 53-bit integer m: find where it turns false.
         let below = |m: u64| (((m as f64) / (1u64 << 53) as f64) as f32) < probability;
         let (mut lo, mut hi) = (0u64, 1u64 << 53);
@@ -53,20 +67,19 @@ impl SeededRng {
                 hi = mid;
             }
         }
-        let (threshold, start) = (lo, self.state);
-        let mut mask = vec![0.0f32; n];
-        mask.par_chunks_mut(1 << 14)
-            .enumerate()
-            .for_each(|(c, chunk)| {
-                let first = (c << 14) as u64;
-                for (i, m) in chunk.iter_mut().enumerate() {
-                    let k = first + i as u64 + 1;
-                    let draw = mix(start.wrapping_add(k.wrapping_mul(GOLDEN_GAMMA))) >> 11;
-                    *m = if draw < threshold { 0.0 } else { keep };
-                }
-            });
-        self.state = start.wrapping_add((n as u64).wrapping_mul(GOLDEN_GAMMA));
-        mask
+        let threshold = lo;
+        for (i, m) in mask.iter_mut().enumerate() {
+            let k = offset + i as u64 + 1;
+            let draw = mix(self.state.wrapping_add(k.wrapping_mul(GOLDEN_GAMMA))) >> 11;
+            *m = if draw < threshold { 0.0 } else { keep };
+        }
+    }
+
+    /// Advances past `n` draws, as `n` calls of [`Self::next_u64`] would.
+    pub fn skip(&mut self, n: usize) {
+        self.state = self
+            .state
+            .wrapping_add((n as u64).wrapping_mul(GOLDEN_GAMMA));
     }
 
     pub fn normal(&mut self) -> f64 {

@@ -1,15 +1,16 @@
 //! Cost of the paper-size diffusion model on this CPU (random weights).
 //!
 //!   cargo bench -p facetalk-diffusion --bench diffusion [-- --seconds 4 --train-steps 3
+//!                                                        --train host,burn
 //!                                                        --samplers ddim-50,dpm-10
 //!                                                        --forward host,burn]
 //!
 //! Training steps per second (batch 32 x 48 frames, forward + backward + Adam + EMA) and
 //! sampling seconds per second of audio for DDPM-1000, DDIM-50 / 20 and DPM-Solver++-20 / 10,
 //! with guidance w = 2 (conditional and null passes batched), plus the achieved GFLOP/s from an
-//! analytic FLOP count of the network. `--forward` picks the network's forward pass while
-//! sampling: `host` (what sampling on the CPU runs, the default) and / or `burn` (Burn ops),
-//! alternating per sampler.
+//! analytic FLOP count of the network. `--train` picks how a training step gets its loss and
+//! gradients, `--forward` the network's forward pass while sampling: `host` (what the CPU
+//! runs, the default) and / or `burn` (Burn ops and autodiff), in the order given.
 
 use std::time::Instant;
 
@@ -45,6 +46,7 @@ fn main() {
     let samplers = bench_arg("--samplers", String::new());
     let wanted = |name: &str| samplers.is_empty() || samplers.split(',').any(|s| s == name);
     let forwards = bench_arg("--forward", "host".to_string());
+    let trains = bench_arg("--train", "host".to_string());
     let config = DiffusionConfig::default();
     let m = &config.model;
     let mut rng = SeededRng::new(1);
@@ -63,7 +65,7 @@ fn main() {
         fps: Some(24.0),
         audio_encoder: None,
     };
-    let mut trainer = Trainer::new(config.clone(), &data, &Device::flex().autodiff()).unwrap();
+    let trainer = Trainer::new(config.clone(), &data, &Device::flex().autodiff()).unwrap();
     println!(
         "paper-size denoiser: {} parameters",
         facetalk_core::named_params(&config.model.init(&Device::flex()))
@@ -71,7 +73,13 @@ fn main() {
             .map(|t| t.data.len())
             .sum::<usize>()
     );
-    if train_steps > 0 {
+    for ops in trains.split(',').filter(|_| train_steps > 0) {
+        let mut trainer = Trainer::new(config.clone(), &data, &Device::flex().autodiff()).unwrap();
+        trainer = match ops {
+            "host" => trainer,
+            "burn" => trainer.with_burn_ops(),
+            other => panic!("--train takes host and / or burn, not {other:?}"),
+        };
         trainer.train_step(&data).unwrap(); // warm-up
         let t = Instant::now();
         for _ in 0..train_steps {
@@ -81,7 +89,7 @@ fn main() {
         let tc = &config.training;
         let frames = (tc.batch_size * tc.clip_frames) as f64;
         println!(
-            "training: {:.2} s/step ({:.2} steps/s), batch {} x {} frames, {:.1} GFLOP/s",
+            "training ({ops}): {:.2} s/step ({:.2} steps/s), batch {} x {} frames, {:.1} GFLOP/s",
             per_step,
             1.0 / per_step,
             tc.batch_size,

@@ -58,19 +58,59 @@ impl Dropout {
         }
     }
 
+    /// The next mask of `len` elements: 0 with the probability, 1 / (1 - p) elsewhere (None
+    /// when dropout is off: nothing is drawn).
+    pub(crate) fn mask(&self, len: usize) -> Option<Vec<f32>> {
+        if self.probability <= 0.0 {
+            return None;
+        }
+        let keep = 1.0 / (1.0 - self.probability);
+        Some(
+            self.rng
+                .borrow_mut()
+                .dropout_mask(len, self.probability, keep),
+        )
+    }
+
+    /// Reserves the next mask of `len` elements (as [`Self::mask`] would draw it), to be
+    /// drawn in parts where they are used; None when dropout is off.
+    pub(crate) fn reserve(&self, len: usize) -> Option<MaskStream> {
+        if self.probability <= 0.0 {
+            return None;
+        }
+        let mut rng = self.rng.borrow_mut();
+        let stream = MaskStream {
+            start: rng.clone(),
+            probability: self.probability,
+            keep: 1.0 / (1.0 - self.probability),
+        };
+        rng.skip(len);
+        Some(stream)
+    }
+
     /// Zeroes each element with the probability and scales the kept ones by 1 / (1 - p).
     fn apply<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        if self.probability <= 0.0 {
-            return x;
+        let (shape, device) = (x.shape(), x.device());
+        match self.mask(shape.num_elements()) {
+            Some(mask) => x * Tensor::from_data(TensorData::new(mask, shape), &device),
+            None => x,
         }
-        let shape = x.shape();
-        let keep = 1.0 / (1.0 - self.probability);
-        let mask = self
-            .rng
-            .borrow_mut()
-            .dropout_mask(shape.num_elements(), self.probability, keep);
-        let mask = Tensor::from_data(TensorData::new(mask, shape), &x.device());
-        x * mask
+    }
+}
+
+/// A dropout mask reserved by [`Dropout::reserve`].
+#[derive(Debug, Clone)]
+pub(crate) struct MaskStream {
+    start: SeededRng,
+    probability: f32,
+    keep: f32,
+}
+
+impl MaskStream {
+    /// Elements `offset..offset + out.len()` of the mask, into `out`.
+    pub(crate) fn part(&self, offset: usize, out: &mut [f32]) {
+        self.start
+            .dropout_mask_at(offset as u64, self.probability, self.keep, out);
     }
 }
 
@@ -444,6 +484,12 @@ fn alibi_slopes(n_heads: usize) -> Vec<f32> {
 /// Additive self-attention scores [H, N, N]: `-slope_h * floor((i - j) / period)` where the
 /// look-ahead mask allows (j <= i), blocked elsewhere.
 pub fn self_attention_bias(n: usize, n_heads: usize, period: usize, device: &Device) -> Tensor<3> {
+    let values = self_attention_bias_values(n, n_heads, period);
+    Tensor::from_data(TensorData::new(values, [n_heads, n, n]), device)
+}
+
+/// The values of [`self_attention_bias`], row-major [H, N, N].
+pub(crate) fn self_attention_bias_values(n: usize, n_heads: usize, period: usize) -> Vec<f32> {
     let slopes = alibi_slopes(n_heads);
     let mut values = Vec::with_capacity(n_heads * n * n);
     for slope in slopes {
@@ -457,7 +503,7 @@ pub fn self_attention_bias(n: usize, n_heads: usize, period: usize, device: &Dev
             }
         }
     }
-    Tensor::from_data(TensorData::new(values, [n_heads, n, n]), device)
+    values
 }
 
 /// Scaled dot-product attention over heads: q [B, H, Nq, dh], k, v [B, H, Nk, dh], `bias`

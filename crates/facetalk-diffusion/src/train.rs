@@ -5,6 +5,8 @@
 //! The master weights, Adam's moments and the EMA live on the host by parameter name; every
 //! random draw of step s comes from a generator seeded by (seed, s). A checkpoint is therefore
 //! the whole state, and a resumed run continues exactly as the uninterrupted one would have.
+//! On the CPU a step's loss and gradients come from the host pass ([`HostDenoiser`],
+//! host/training.rs; the same on any number of threads), elsewhere from Burn's autodiff.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -12,6 +14,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
+use facetalk_core::activation::is_flex;
 use facetalk_core::optim::zeros_like;
 use facetalk_core::{
     Adam, HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params,
@@ -21,6 +24,7 @@ use rayon::prelude::*;
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::DiffusionConfig;
 use crate::data::{AudioEncoderId, Sequence, TrainData};
+use crate::host::{HostDenoiser, TrainingBatch};
 use crate::model::{Denoiser, Dropout};
 use crate::schedule::CosineSchedule;
 use crate::{DiffusionError, Result};
@@ -51,7 +55,10 @@ pub struct Trainer {
     pub config: DiffusionConfig,
     pub step: usize,
     device: Device,
+    /// The network on the tape, for the Burn path ([`Self::with_burn_ops`]).
     model: Denoiser,
+    /// Loss and gradients through Burn's autodiff instead of [`HostDenoiser`] (off the CPU).
+    burn_ops: bool,
     weights: BTreeMap<String, HostTensor>,
     ema: BTreeMap<String, HostTensor>,
     adam_m: BTreeMap<String, HostTensor>,
@@ -73,6 +80,7 @@ impl Trainer {
         Ok(Self {
             step: 0,
             device: device.clone(),
+            burn_ops: !is_flex(device),
             model,
             ema: weights.clone(),
             adam_m: zeros_like(&weights),
@@ -116,6 +124,7 @@ impl Trainer {
         }
         Ok(Self {
             device: device.clone(),
+            burn_ops: !is_flex(device),
             model,
             schedule: CosineSchedule::new(&checkpoint.config.schedule),
             step: checkpoint.step,
@@ -235,6 +244,15 @@ impl Trainer {
         Ok((x0_hat - tensor(&batch.x0, d)).powf_scalar(2.0).mean())
     }
 
+    /// Computes the training step's loss and gradients through Burn's autodiff on the CPU too
+    /// (the reference the host pass is tested against; other devices always do).
+    pub fn with_burn_ops(mut self) -> Self {
+        self.burn_ops = true;
+        self.model =
+            assign_params(self.model.clone(), &self.weights).expect("same structure as before");
+        self
+    }
+
     /// One optimiser step; returns the batch loss.
     pub fn train_step(&mut self, data: &TrainData) -> Result<f64> {
         let batch = self.batch(&data.train);
@@ -242,20 +260,36 @@ impl Trainer {
             self.config.model.dropout,
             step_rng(self.config.training.seed, self.step, 2).next_u64(),
         );
-        let loss = self.loss(&self.model, &batch, &self.device, Some(&dropout))?;
-        let value = loss.clone().into_scalar::<f32>() as f64;
+        let (value, grads) = if self.burn_ops {
+            let loss = self.loss(&self.model, &batch, &self.device, Some(&dropout))?;
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            (value, named_grads(&self.model, &loss.backward()))
+        } else {
+            let host = HostDenoiser::from_params(&self.weights, &self.config.model)?;
+            let batch = TrainingBatch {
+                x_t: &batch.x_t,
+                x0: &batch.x0,
+                audio: &batch.audio,
+                t: &batch.t,
+                keep: &batch.keep,
+                frames: self.config.training.clip_frames,
+            };
+            let (value, grads) = host.loss_and_gradients(&batch, Some(&dropout))?;
+            (value, grads.to_params())
+        };
         if !value.is_finite() {
             return Err(DiffusionError::Shape(format!(
                 "training loss became {value} at step {}; lower training.learning_rate",
                 self.step
             )));
         }
-        let grads = named_grads(&self.model, &loss.backward());
         self.step += 1;
         self.adam_update(&grads);
         self.ema_update();
-        self.model =
-            assign_params(self.model.clone(), &self.weights).expect("same structure as before");
+        if self.burn_ops {
+            self.model =
+                assign_params(self.model.clone(), &self.weights).expect("same structure as before");
+        }
         Ok(value)
     }
 
@@ -491,6 +525,71 @@ mod tests {
     use super::*;
     use crate::config::{DenoiserConfig, TrainConfig};
     use facetalk_core::HostTensor;
+
+    /// The host pass and Burn's autodiff train alike: three steps from the same start (dropout
+    /// on, null audio drawn) give the same losses and weights to float rounding.
+    #[test]
+    fn host_and_burn_training_steps_agree() {
+        let config = DiffusionConfig {
+            model: DenoiserConfig {
+                expression_dim: 5,
+                audio_dim: 3,
+                d_model: 16,
+                n_layers: 2,
+                n_heads: 2,
+                d_ff: 24,
+                dropout: 0.1,
+                alibi_period: 1,
+            },
+            training: TrainConfig {
+                batch_size: 6,
+                clip_frames: 7,
+                learning_rate: 1e-3,
+                ..TrainConfig::default()
+            },
+            ..DiffusionConfig::default()
+        };
+        let mut rng = SeededRng::new(5);
+        let sequence = Sequence {
+            name: "s".into(),
+            codes: HostTensor::new(vec![30, 5], rng.normal_vec(150, 1.0)),
+            audio: HostTensor::new(vec![30, 3], rng.normal_vec(90, 1.0)),
+        };
+        let data = TrainData {
+            train: vec![sequence],
+            validation: vec![],
+            head_model: None,
+            fps: None,
+            audio_encoder: None,
+        };
+        let device = Device::flex().autodiff();
+        let mut host = Trainer::new(config.clone(), &data, &device).unwrap();
+        let mut burn = Trainer::new(config, &data, &device)
+            .unwrap()
+            .with_burn_ops();
+        for step in 0..3 {
+            let (a, b) = (
+                host.train_step(&data).unwrap(),
+                burn.train_step(&data).unwrap(),
+            );
+            assert!(
+                (a - b).abs() < 1e-5 * b,
+                "step {step}: loss {a} against {b}"
+            );
+        }
+        // The key bias adds q.b to every score of a row, which softmax ignores: its gradient is
+        // rounding noise, which Adam scales up to steps of the learning rate.
+        let key_bias = |name: &str| name.ends_with("self_attention.key.bias");
+        for (name, w) in burn.weights.iter().filter(|(name, _)| !key_bias(name)) {
+            let max = w
+                .data
+                .iter()
+                .zip(&host.weights[name].data)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max);
+            assert!(max < 1e-5, "{name}: {max:e}");
+        }
+    }
 
     /// The paper's training draws, counted: the audio is dropped to the null condition in 25 %
     /// of clips (classifier-free guidance) and r ~ U(0.8, 1.2) (Eq. 8).
