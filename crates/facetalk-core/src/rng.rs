@@ -43,18 +43,14 @@ impl SeededRng {
     /// Computed in parallel, with the comparison on the draws' integer bits.
     pub fn dropout_mask(&mut self, n: usize, probability: f32, keep: f32) -> Vec<f32> {
         let mut mask = vec![0.0f32; n];
-        mask.par_chunks_mut(1 << 14)
-            .enumerate()
-            .for_each(|(c, chunk)| {
-                self.dropout_mask_at((c << 14) as u64, probability, keep, chunk)
-            });
+        self.dropout_mask_at(0, probability, keep, &mut mask);
         self.skip(n);
         mask
     }
 
     /// Draws `offset..offset + mask.len()` of [`Self::dropout_mask`] from this state, into
     /// `mask`, without advancing: a SplitMix64 draw is a function of its index, so parts of
-    /// one mask can be made apart (each where it is used).
+    /// one mask can be made apart (each where it is used), and in parallel.
     pub fn dropout_mask_at(&self, offset: u64, probability: f32, keep: f32, mask: &mut [f32]) {
         // (m / 2^53) as f32 < p is monotone in the 53-bit integer m: find where it turns false.
         let below = |m: u64| (((m as f64) / (1u64 << 53) as f64) as f32) < probability;
@@ -67,12 +63,18 @@ impl SeededRng {
                 hi = mid;
             }
         }
-        let threshold = lo;
-        for (i, m) in mask.iter_mut().enumerate() {
-            let k = offset + i as u64 + 1;
-            let draw = mix(self.state.wrapping_add(k.wrapping_mul(GOLDEN_GAMMA))) >> 11;
-            *m = if draw < threshold { 0.0 } else { keep };
-        }
+        let (threshold, start) = (lo, self.state);
+        const CHUNK: usize = 1 << 14;
+        mask.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(c, chunk)| {
+                let first = offset + (c * CHUNK) as u64;
+                for (i, m) in chunk.iter_mut().enumerate() {
+                    let k = first + i as u64 + 1;
+                    let draw = mix(start.wrapping_add(k.wrapping_mul(GOLDEN_GAMMA))) >> 11;
+                    *m = if draw < threshold { 0.0 } else { keep };
+                }
+            });
     }
 
     /// Advances past `n` draws, as `n` calls of [`Self::next_u64`] would.
@@ -138,6 +140,11 @@ mod tests {
                 .collect();
             let mask = parallel.dropout_mask(n, p, keep);
             assert_eq!(mask, expected, "p = {p}, n = {n}");
+            // A part drawn alone is that part of the whole.
+            let (from, to) = (n / 3, n - n / 5);
+            let mut part = vec![0.0; to - from];
+            SeededRng::new(11).dropout_mask_at(from as u64, p, keep, &mut part);
+            assert_eq!(part, expected[from..to], "p = {p}, n = {n}: part");
             // The generator goes on where the sequential one does.
             assert_eq!(parallel.next_u64(), sequential.next_u64());
             let dropped = mask.iter().filter(|&&m| m == 0.0).count() as f64 / n as f64;

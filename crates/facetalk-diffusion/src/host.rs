@@ -360,7 +360,7 @@ impl HostDenoiser {
         let (linears, norms, null) = self.layers_mut();
         let (other_linears, other_norms, other_null) = other.layers_mut();
         linears
-            .into_iter()
+            .into_par_iter()
             .zip(other_linears)
             .for_each(|(a, b)| a.add_assign(b));
         norms

@@ -60,16 +60,11 @@ impl Dropout {
 
     /// The next mask of `len` elements: 0 with the probability, 1 / (1 - p) elsewhere (None
     /// when dropout is off: nothing is drawn).
-    pub(crate) fn mask(&self, len: usize) -> Option<Vec<f32>> {
-        if self.probability <= 0.0 {
-            return None;
-        }
-        let keep = 1.0 / (1.0 - self.probability);
-        Some(
-            self.rng
-                .borrow_mut()
-                .dropout_mask(len, self.probability, keep),
-        )
+    fn mask(&self, len: usize) -> Option<Vec<f32>> {
+        let stream = self.reserve(len)?;
+        let mut mask = vec![0.0f32; len];
+        stream.part(0, &mut mask);
+        Some(mask)
     }
 
     /// Reserves the next mask of `len` elements (as [`Self::mask`] would draw it), to be
