@@ -23,6 +23,7 @@ MODEL="$out/no-augmentation/model.safetensors" WAV2VEC2="$work/encoder" \
   scripts/evaluate_demo.sh "$work/heldout" "$out/eval-no-augmentation"
 
 "$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
+  "$work/encoder-speech-voices" "$work/encoder-free-voices" \
   --config configs/encoder.toml -o "$out/random-encoder-weights" --steps 1
 "$ft" train --data "$work/manifest.toml" --config configs/demo-diffusion.toml \
   --wav2vec2 "$out/random-encoder-weights" -o "$out/random-encoder"

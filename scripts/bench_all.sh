@@ -73,9 +73,9 @@ echo "| workload (round 1 / round $rounds) | facetalk | PyTorch | PyTorch time /
 echo "|---|---|---|---|"
 row "wav2vec 2.0 base, 10 s of audio" $(both w2v rust 'wav2vec2-base 10 s \([^)]*\): *') \
   $(both w2v torch 'threads: *') s
-row "diffusion training step, paper size, 32 x 48 frames" $(both diff rust 'training: ') \
+row "diffusion training step, paper size, 32 x 48 frames" $(both diff rust 'training \(host\): ') \
   $(both diff torch 'training: ') s
-row "DDIM-50, w = 2, per second of audio" $(both diff rust 'Ddim-50 *') \
+row "DDIM-50, w = 2, per second of audio" $(both diff rust 'Ddim-50 \(host\) *') \
   $(both diff torch '50 guided network calls: ') s
 row "backward NPHM posed SDF, full size, per query" \
   $(both nphm rust 'backward posed SDF \(deformation \+ kNN identity\) *') \

@@ -19,11 +19,13 @@ log() { echo "[$(date +%H:%M:%S)] $*"; }
 start=$(date +%s)
 
 # 1. Speech and captures. Thirty subjects speak four sentences each and are scanned at 128^3
-#    (the fitting set, in three parts: grammar sentences of two seeds and free text); two hundred
-#    more speak eight sentences each (grammar and free text), scanned coarsely, only to give the
-#    audio encoder more speech (with an accent more), and two speak its validation sentences in
-#    an accent of their own; the held-out set has other sentences and the ten voices that none
-#    of them uses. The fitting set runs beside the others.
+#    (the fitting set, in three parts: grammar sentences of two seeds and free text); four
+#    hundred more speak eight sentences each (grammar and free text), scanned coarsely, only to
+#    give the audio encoder more speech (with an accent more, and half of it in 39 voice
+#    variants per accent instead of 9), and two speak its validation sentences in an accent of
+#    their own; the held-out sets have other sentences, spoken by the ten voices of an accent
+#    none of them uses and by ten voice variants none of them uses. The fitting set runs
+#    beside the others.
 log "synth"
 "$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 10 --sentences 4 --seed 1 &
 fit_set=$!
@@ -35,9 +37,14 @@ fit_set=$!
   --sentences 8 --seed 4 --resolution 24 --points 64
 "$ft" synth configs/demo-free-corpus.toml -o "$work/encoder-free" --subjects 100 \
   --sentences 8 --seed 6 --resolution 24 --points 64
+"$ft" synth configs/demo-encoder-speech.toml -o "$work/encoder-speech-voices" --subjects 100 \
+  --sentences 8 --seed 4 --resolution 24 --points 64
+"$ft" synth configs/demo-encoder-free.toml -o "$work/encoder-free-voices" --subjects 100 \
+  --sentences 8 --seed 6 --resolution 24 --points 64
 "$ft" synth configs/demo-validation.toml -o "$work/validation" --subjects 2 --seed 5 \
   --resolution 24 --points 64
 "$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
+"$ft" synth configs/demo-heldout-speakers.toml -o "$work/heldout-speakers" --subjects 1 --seed 3
 wait "$fit_set"
 
 # 2. The audio encoder on one core (its frame accuracy on the validation speech in
@@ -46,7 +53,8 @@ wait "$fit_set"
 #    one shard per remaining core: fitting does not need the encoder.
 log "train-encoder beside fit"
 RAYON_NUM_THREADS=1 "$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
-  --validate "$work/validation" --config configs/encoder.toml -o "$work/encoder" \
+  "$work/encoder-speech-voices" "$work/encoder-free-voices" --validate "$work/validation" \
+  --config configs/encoder.toml -o "$work/encoder" \
   > "$work/encoder.log" 2>&1 &
 encoder=$!
 shards=$((jobs > 2 ? jobs - 1 : 1))
@@ -109,4 +117,5 @@ log "built in $(( ($(date +%s) - start) / 60 )) min"
 log "evaluate"
 cargo build --release -p facetalk
 scripts/evaluate_demo.sh "$work/heldout" "$work/eval"
+scripts/evaluate_demo.sh "$work/heldout-speakers" "$work/eval-speakers"
 log "done in $(( ($(date +%s) - start) / 60 )) min"

@@ -1,17 +1,18 @@
-//! The bundled demo on held-out speech (examples/heldout/: voices and sentences outside its
-//! training corpus): the mouth opening follows the true motion and the lips close at some
+//! The bundled demo on held-out speech (examples/heldout/: an accent and sentences outside its
+//! training corpus): the mouth opening follows the true motion and the lips close at most
 //! bilabials; seeds give different blinks and the same seed repeats exactly. The bounds are the
 //! measured level of today's bundle (docs/demo.md), below the targets it is meant to reach
 //! (correlation 0.7, closure 80 %).
 
 mod common;
 
-/// Correlation of the mouth opening with the truth on clip1 (measured 0.584 at 64^3).
-const CORRELATION: f64 = 0.50;
-/// Bilabials of clip1 at which the lips close (measured 8 of 11; 7 passes).
-const CLOSURE: f64 = 0.60;
+/// Correlation of the mouth opening with the truth, the mean of clip1 and clip2 (measured
+/// 0.531 and 0.689 at 64^3: 0.610).
+const CORRELATION: f64 = 0.55;
+/// Bilabials of clip1 and clip2 at which the lips close (measured 9 of 11 and 8 of 10: 81 %).
+const CLOSURE: f64 = 0.70;
 /// How much more the blinks than the mouth differ between seeds 1 and 2 on clip2, each relative
-/// to its own motion (`relative_diversity`; measured 1.06 / 0.53 = 2.0).
+/// to its own motion (`relative_diversity`; measured 0.877 / 0.394 = 2.2).
 const BLINKS_OVER_MOUTH: f32 = 1.4;
 
 use std::path::Path;
@@ -43,11 +44,11 @@ fn mesh(codes: &Path, out: &Path) {
     ]));
 }
 
-#[test]
-fn bundled_demo_lip_syncs_held_out_speech() {
-    let dir = tempfile::tempdir().unwrap();
-    let clip = root().join("examples/heldout/clip1");
-    let anim = dir.path().join("anim");
+/// `animate` of a held-out clip at 64^3, measured against its truth: (mouth-opening
+/// correlation, lips closed, bilabials).
+fn lip_sync(clip: &str, dir: &Path) -> (f64, u64, u64) {
+    let clip = root().join("examples/heldout").join(clip);
+    let anim = dir.join("anim");
     ok(&facetalk(&[
         "animate",
         &format!("{}.wav", clip.display()),
@@ -60,12 +61,12 @@ fn bundled_demo_lip_syncs_held_out_speech() {
         "-o",
         s(&anim),
     ]));
-    let truth = dir.path().join("truth");
+    let truth = dir.join("truth");
     mesh(
         Path::new(&format!("{}.truth.safetensors", clip.display())),
         &truth,
     );
-    let metrics = dir.path().join("metrics.json");
+    let metrics = dir.join("metrics.json");
     ok(&facetalk(&[
         "evaluate",
         s(&anim),
@@ -77,16 +78,37 @@ fn bundled_demo_lip_syncs_held_out_speech() {
         s(&metrics),
     ]));
     let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
-    let correlation = m["truth"]["correlation"].as_f64().unwrap();
-    let closure = m["bilabial_closure"]["fraction"].as_f64().unwrap();
-    let truth_closure = m["bilabial_closure"]["truth_fraction"].as_f64().unwrap();
-    eprintln!("correlation {correlation:.3}, closure {closure:.2} (truth {truth_closure:.2})");
+    let closure = &m["bilabial_closure"];
+    let truth_closure = closure["truth_fraction"].as_f64().unwrap();
     assert!(
         truth_closure >= 0.99,
         "the truth closes at every bilabial: {truth_closure}"
     );
-    assert!(correlation >= CORRELATION, "correlation {correlation:.3}");
-    assert!(closure >= CLOSURE, "closure {closure:.2}");
+    (
+        m["truth"]["correlation"].as_f64().unwrap(),
+        closure["closed"].as_u64().unwrap(),
+        closure["bilabials"].as_u64().unwrap(),
+    )
+}
+
+#[test]
+fn bundled_demo_lip_syncs_held_out_speech() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut correlation, mut closed, mut bilabials) = (0.0, 0, 0);
+    for clip in ["clip1", "clip2"] {
+        let out = dir.path().join(clip);
+        let (c, k, b) = lip_sync(clip, &out);
+        eprintln!("{clip}: correlation {c:.3}, lips closed at {k} of {b} bilabials");
+        correlation += c / 2.0;
+        closed += k;
+        bilabials += b;
+    }
+    let closure = closed as f64 / bilabials as f64;
+    assert!(
+        correlation >= CORRELATION,
+        "mean correlation {correlation:.3}"
+    );
+    assert!(closure >= CLOSURE, "closure {closed} / {bilabials}");
 }
 
 #[test]
