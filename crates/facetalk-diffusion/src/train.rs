@@ -526,6 +526,21 @@ mod tests {
     use crate::config::{DenoiserConfig, TrainConfig};
     use facetalk_core::HostTensor;
 
+    /// Training data of one sequence, nothing held out.
+    fn one_sequence(codes: HostTensor, audio: HostTensor) -> TrainData {
+        TrainData {
+            train: vec![Sequence {
+                name: "s".into(),
+                codes,
+                audio,
+            }],
+            validation: vec![],
+            head_model: None,
+            fps: None,
+            audio_encoder: None,
+        }
+    }
+
     /// The host pass and Burn's autodiff train alike: three steps from the same start (dropout
     /// on, null audio drawn) give the same losses and weights to float rounding.
     #[test]
@@ -550,18 +565,10 @@ mod tests {
             ..DiffusionConfig::default()
         };
         let mut rng = SeededRng::new(5);
-        let sequence = Sequence {
-            name: "s".into(),
-            codes: HostTensor::new(vec![30, 5], rng.normal_vec(150, 1.0)),
-            audio: HostTensor::new(vec![30, 3], rng.normal_vec(90, 1.0)),
-        };
-        let data = TrainData {
-            train: vec![sequence],
-            validation: vec![],
-            head_model: None,
-            fps: None,
-            audio_encoder: None,
-        };
+        let data = one_sequence(
+            HostTensor::new(vec![30, 5], rng.normal_vec(150, 1.0)),
+            HostTensor::new(vec![30, 3], rng.normal_vec(90, 1.0)),
+        );
         let device = Device::flex().autodiff();
         let mut host = Trainer::new(config.clone(), &data, &device).unwrap();
         let mut burn = Trainer::new(config, &data, &device)
@@ -613,18 +620,10 @@ mod tests {
             },
             ..DiffusionConfig::default()
         };
-        let sequence = Sequence {
-            name: "s".into(),
-            codes: HostTensor::new(vec![10, 2], (0..20).map(|i| i as f32).collect()),
-            audio: HostTensor::new(vec![10, 2], vec![0.0; 20]),
-        };
-        let data = TrainData {
-            train: vec![sequence],
-            validation: vec![],
-            head_model: None,
-            fps: None,
-            audio_encoder: None,
-        };
+        let data = one_sequence(
+            HostTensor::new(vec![10, 2], (0..20).map(|i| i as f32).collect()),
+            HostTensor::new(vec![10, 2], vec![0.0; 20]),
+        );
         let mut trainer = Trainer::new(config, &data, &Device::flex().autodiff()).unwrap();
         let (mut kept, mut scales) = (0usize, Vec::new());
         for step in 0..200 {
