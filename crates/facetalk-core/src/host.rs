@@ -1,5 +1,6 @@
-//! Inference layers on host slices, for models whose whole forward pass runs on the CPU without
-//! Burn ops (the denoiser while sampling).
+//! Layers on host slices, for models whose whole forward pass (the denoiser while sampling)
+//! or whole training step (the denoiser's, with these backward passes) runs on the CPU without
+//! Burn ops.
 //!
 //! At the sizes of these models (a few hundred rows, width 256-1024) a Burn op costs about as
 //! much around its matrix product as in it: a fresh output buffer per op (flex copies it once

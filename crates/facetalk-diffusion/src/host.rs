@@ -105,8 +105,8 @@ struct BlockMasks<'a> {
 }
 
 impl BlockTape {
-    /// Buffers for `rows` rows of `count` sequences of `frames` (`training`: what the backward
-    /// pass reads too).
+    /// Buffers for `count` sequences of `frames` frames (`training`: what the backward pass
+    /// reads too).
     fn new(denoiser: &HostDenoiser, count: usize, frames: usize, training: bool) -> Self {
         let (d, rows) = (denoiser.d_model, count * frames);
         let ff = rows * denoiser.blocks.first().map_or(0, |b| b.ff_inner.outputs());
