@@ -93,6 +93,16 @@ impl<'a> Rows<'a> {
     pub fn packed(data: &'a [f32], cols: usize) -> Self {
         Self::new(data, data.len() / cols.max(1), cols, cols)
     }
+
+    /// This matrix as an operand of a product.
+    fn view(&self) -> View {
+        View::rows(self.data.as_ptr(), self.stride)
+    }
+
+    /// Its transpose as an operand of a product (read in place).
+    fn transposed(&self) -> View {
+        View::transposed(self.data.as_ptr(), self.stride)
+    }
 }
 
 /// The writable form of [`Rows`].
@@ -149,8 +159,8 @@ pub fn head_attention(
             scores.as_mut_ptr(),
             nk,
             false,
-            View::rows(q.data.as_ptr(), q.stride),
-            View::transposed(k.data.as_ptr(), k.stride),
+            q.view(),
+            k.transposed(),
             scale,
             Parallelism::None,
         );
@@ -174,7 +184,7 @@ pub fn head_attention(
             out.stride,
             false,
             View::rows(scores.as_ptr(), nk),
-            View::rows(v.data.as_ptr(), v.stride),
+            v.view(),
             1.0,
             Parallelism::None,
         );
@@ -207,7 +217,6 @@ pub fn head_attention_backward(
     let scale = 1.0 / (dh as f32).sqrt();
     scratch.resize(nq * nk, 0.0);
     let ds = scratch.as_mut_slice();
-    let rows = View::rows;
     // SAFETY (all four products): each view lies inside its slice (`Rows::new` and the asserts
     // above), each gradient in its columns of `d_fused`.
     unsafe {
@@ -218,7 +227,7 @@ pub fn head_attention_backward(
             fused_rs,
             false,
             View::transposed(p.as_ptr(), nk),
-            rows(d_out.data.as_ptr(), d_out.stride),
+            d_out.view(),
             1.0,
             Parallelism::None,
         );
@@ -228,8 +237,8 @@ pub fn head_attention_backward(
             ds.as_mut_ptr(),
             nk,
             false,
-            rows(d_out.data.as_ptr(), d_out.stride),
-            View::transposed(v.data.as_ptr(), v.stride),
+            d_out.view(),
+            v.transposed(),
             1.0,
             Parallelism::None,
         );
@@ -248,8 +257,8 @@ pub fn head_attention_backward(
             fused.add(cq),
             fused_rs,
             false,
-            rows(ds.as_ptr(), nk),
-            rows(k.data.as_ptr(), k.stride),
+            View::rows(ds.as_ptr(), nk),
+            k.view(),
             scale,
             Parallelism::None,
         );
@@ -260,7 +269,7 @@ pub fn head_attention_backward(
             fused_rs,
             false,
             View::transposed(ds.as_ptr(), nk),
-            rows(q.data.as_ptr(), q.stride),
+            q.view(),
             scale,
             Parallelism::None,
         );

@@ -109,7 +109,7 @@ impl BlockTape {
     /// reads too).
     fn new(denoiser: &HostDenoiser, count: usize, frames: usize, training: bool) -> Self {
         let (d, rows) = (denoiser.d_model, count * frames);
-        let ff = rows * denoiser.blocks.first().map_or(0, |b| b.ff_inner.outputs());
+        let ff = rows * denoiser.ff_width();
         let kept = |len: usize| vec![0.0; if training { len } else { 0 }];
         Self {
             y_self: vec![0.0; rows * d],
@@ -297,6 +297,18 @@ impl HostDenoiser {
         out
     }
 
+    /// The feed-forward layers' inner width.
+    fn ff_width(&self) -> usize {
+        self.blocks.first().map_or(0, |b| b.ff_inner.outputs())
+    }
+
+    /// Values per row of a block's four dropout masks, in [`BlockMasks`]' (and Burn's draw)
+    /// order: attention, cross, ff, ff_out.
+    fn mask_widths(&self) -> [usize; 4] {
+        let d = self.d_model;
+        [d, d, self.ff_width(), d]
+    }
+
     /// Every layer, in a fixed order, and the null condition.
     fn layers_mut(&mut self) -> (Vec<&mut HostLinear>, Vec<&mut HostLayerNorm>, &mut [f32]) {
         let mut linears = vec![
@@ -374,8 +386,7 @@ impl HostDenoiser {
 
     /// The host copy of an audio context.
     pub fn context(&self, context: &AudioContext) -> HostContext {
-        let values =
-            |t: &burn::prelude::Tensor<3>| facetalk_core::HostTensor::from_tensor(t.clone()).data;
+        let values = |t: &burn::prelude::Tensor<3>| HostTensor::from_tensor(t.clone()).data;
         HostContext {
             per_block: context.per_block.iter().map(values).collect(),
             self_attention_bias: values(&context.self_attention_bias),

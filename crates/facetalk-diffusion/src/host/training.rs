@@ -71,7 +71,7 @@ impl HostDenoiser {
         dropout: Option<&Dropout>,
     ) -> Result<(f64, HostDenoiser), DiffusionError> {
         let (b, n) = (batch.t.len(), batch.frames);
-        let (d, width) = (self.d_model, self.expression_in.inputs());
+        let width = self.expression_in.inputs();
         let audio_width = self.audio_in.inputs();
         let rows = b * n;
         if batch.keep.len() != b
@@ -90,10 +90,9 @@ impl HostDenoiser {
                 batch.keep.len()
             )));
         }
-        let ff_width = self.blocks.first().map_or(0, |b| b.ff_inner.outputs());
         // Each block's four masks over the whole batch, reserved in Burn's order of draws;
         // each group draws its rows.
-        let widths = [d, d, ff_width, d];
+        let widths = self.mask_widths();
         let masks: Vec<[Option<MaskStream>; 4]> = self
             .blocks
             .iter()
@@ -144,8 +143,7 @@ impl HostDenoiser {
         let rows = count * n;
         let mut grad = self.zeros_like();
         // The group's rows of every dropout mask.
-        let ff_width = self.blocks.first().map_or(0, |b| b.ff_inner.outputs());
-        let widths = [d, d, ff_width, d];
+        let widths = self.mask_widths();
         let masks: Vec<[Vec<f32>; 4]> = masks
             .iter()
             .map(|streams| {
@@ -232,7 +230,7 @@ impl HostDenoiser {
         );
         let mut s = BackwardScratch {
             d_y: vec![0.0; rows * d],
-            d_ff: vec![0.0; rows * ff_width],
+            d_ff: vec![0.0; rows * self.ff_width()],
             d_context: vec![0.0; rows * d],
             d_query_key_value: vec![0.0; rows * 3 * d],
             d_cross: vec![0.0; rows * d],
