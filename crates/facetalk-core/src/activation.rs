@@ -35,7 +35,7 @@ pub fn is_flex(device: &Device) -> bool {
 }
 
 /// The host values of `x` (a copy, detached from any tape).
-pub(crate) fn host_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
+pub fn host_values<const D: usize>(x: Tensor<D>) -> Vec<f32> {
     x.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()

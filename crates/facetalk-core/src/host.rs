@@ -207,8 +207,8 @@ impl HostLinear {
         if rows == 0 {
             return;
         }
-        // SAFETY: x is [rows, in], dy [rows, out], both weights [in, out], dx [rows, in]
-        // (checked here and above).
+        // SAFETY: x is [rows, in], dy [rows, out], both weights [in, out] (checked here and
+        // above).
         unsafe {
             product(
                 (self.inputs, self.outputs, rows),
@@ -220,19 +220,44 @@ impl HostLinear {
                 1.0,
                 parallelism,
             );
-            if let Some((dx, accumulate)) = dx {
-                assert_eq!(dx.len(), rows * self.inputs, "[{rows}, {}] dx", self.inputs);
-                product(
-                    (rows, self.inputs, self.outputs),
-                    dx.as_mut_ptr(),
-                    self.inputs,
-                    accumulate,
-                    View::rows(dy.as_ptr(), self.outputs),
-                    View::transposed(self.weight.as_ptr(), self.outputs),
-                    1.0,
-                    parallelism,
-                );
-            }
+        }
+        if let Some((dx, accumulate)) = dx {
+            self.backward_input(dy, dx, accumulate, parallelism);
+        }
+    }
+
+    /// The input's part of [`Self::backward`] alone: `dx` [rows, in] receives dy W^T (added to
+    /// what it holds when `accumulate`), for inputs that are data, not parameters.
+    pub fn backward_input(
+        &self,
+        dy: &[f32],
+        dx: &mut [f32],
+        accumulate: bool,
+        parallelism: Parallelism,
+    ) {
+        let rows = dy.len() / self.outputs;
+        assert_eq!(
+            dy.len(),
+            rows * self.outputs,
+            "rows of {} values",
+            self.outputs
+        );
+        assert_eq!(dx.len(), rows * self.inputs, "[{rows}, {}] dx", self.inputs);
+        if rows == 0 {
+            return;
+        }
+        // SAFETY: dy is [rows, out], W [in, out], dx [rows, in] (checked here and in `new`).
+        unsafe {
+            product(
+                (rows, self.inputs, self.outputs),
+                dx.as_mut_ptr(),
+                self.inputs,
+                accumulate,
+                View::rows(dy.as_ptr(), self.outputs),
+                View::transposed(self.weight.as_ptr(), self.outputs),
+                1.0,
+                parallelism,
+            );
         }
     }
 }

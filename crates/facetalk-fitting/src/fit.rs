@@ -27,6 +27,7 @@ use std::path::Path;
 use burn::module::Param;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
+use facetalk_core::activation::host_values;
 use facetalk_core::{SeededRng, atomic_write};
 use facetalk_nphm::{HeadModel, IdentityState};
 use serde::{Deserialize, Serialize};
@@ -252,6 +253,9 @@ pub fn fit_sequence<M: HeadModel>(
         anchors: identity.anchors.clone().detach(),
     };
     let windows = config.windows(n);
+    // Eq. 17 on host slices where the model has that path: each iteration then tapes only
+    // the small terms below.
+    let host = model.host_posed_sdf(identity)?;
     let mut state = match checkpoint.map(FitState::load).transpose()?.flatten() {
         Some(s) if s.frames == n && s.config == *config => s,
         Some(_) => {
@@ -290,6 +294,7 @@ pub fn fit_sequence<M: HeadModel>(
         let frame_ids: Vec<i64> = (0..w)
             .flat_map(|f| std::iter::repeat_n(f as i64, s))
             .collect();
+        let host_frames: Vec<u32> = frame_ids.iter().map(|&f| f as u32).collect();
         let frame_ids = Tensor::<1, Int>::from_data(TensorData::new(frame_ids, [w * s]), device);
         let window_landmarks = landmarks
             .filter(|_| config.lambda_landmarks > 0.0)
@@ -302,14 +307,35 @@ pub fn fit_sequence<M: HeadModel>(
                     sample.extend_from_slice(&frame.points[i]);
                 }
             }
-            let points = Tensor::<2>::from_data(TensorData::new(sample, [w * s, 3]), device);
             let theta = codes.codes.val();
-            let sdf = model.posed_sdf_frames(points, frame_ids.clone(), identity, theta.clone())?;
-            let l_sdf = sdf.abs().sum() / s as f64;
             let l_reg = (theta.clone().powi_scalar(2).sum_dim(1) + 1e-12)
                 .sqrt()
                 .sum();
-            let mut loss = l_sdf * config.lambda_sdf + l_reg * config.lambda_reg;
+            let mut loss = l_reg * config.lambda_reg;
+            // The SDF term: its value, and (host path) a term whose gradient is its gradient.
+            let mut host_sdf = None;
+            if let Some(h) = &host {
+                let scale = (config.lambda_sdf / s as f64) as f32;
+                let slope = |v: f32| {
+                    if v > 0.0 {
+                        scale
+                    } else if v < 0.0 {
+                        -scale
+                    } else {
+                        0.0
+                    }
+                };
+                let theta_host = host_values(theta.clone());
+                let out = h.evaluate(&sample, &host_frames, &theta_host, Some(&slope));
+                let value = out.sdf.iter().map(|v| v.abs() as f64).sum::<f64>() * scale as f64;
+                let gradient = Tensor::<2>::from_data(TensorData::new(out.codes, [w, d]), device);
+                host_sdf = Some((value, (theta.clone() * gradient).sum()));
+            } else {
+                let points = Tensor::<2>::from_data(TensorData::new(sample, [w * s, 3]), device);
+                let sdf =
+                    model.posed_sdf_frames(points, frame_ids.clone(), identity, theta.clone())?;
+                loss = loss + sdf.abs().sum() * (config.lambda_sdf / s as f64);
+            }
             if w > 1 && config.lambda_temp > 0.0 {
                 let diff =
                     theta.clone().slice([1..w, 0..d]) - theta.clone().slice([0..w - 1, 0..d]);
@@ -327,7 +353,11 @@ pub fn fit_sequence<M: HeadModel>(
                 let l_lmk = (canonical - lm.canonical.clone()).abs().sum() / lm.columns as f64;
                 loss = loss + l_lmk * config.lambda_landmarks;
             }
-            let value = loss.clone().into_scalar::<f32>() as f64;
+            let mut value = loss.clone().into_scalar::<f32>() as f64;
+            if let Some((sdf_value, surrogate)) = host_sdf {
+                value += sdf_value;
+                loss = loss + surrogate;
+            }
             let lr = if it <= config.late_after {
                 config.learning_rate
             } else {

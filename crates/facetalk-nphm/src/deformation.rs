@@ -49,12 +49,17 @@ impl DeformationNetwork {
         anchors: Tensor<2>,
         codes: Tensor<2>,
     ) -> Tensor<2> {
-        let [n, _] = anchors.dims();
         let [w, _] = codes.dims();
-        let input = Tensor::cat(vec![id_code, anchors.reshape([n * 3])], 0).unsqueeze_dim::<2>(0);
-        let compressed = self.compressor.forward(input);
+        let compressed = self.compressed(id_code, anchors).unsqueeze_dim::<2>(0);
         let c = compressed.dims()[1];
         Tensor::cat(vec![compressed.expand([w, c]), codes], 1)
+    }
+
+    /// The identity's part of every condition: compressor([z_id, flattened anchors]).
+    pub fn compressed(&self, id_code: Tensor<1>, anchors: Tensor<2>) -> Tensor<1> {
+        let [n, _] = anchors.dims();
+        let input = Tensor::cat(vec![id_code, anchors.reshape([n * 3])], 0).unsqueeze_dim::<2>(0);
+        self.compressor.forward(input).squeeze_dim::<1>(0)
     }
 
     /// Points of several frames in one call: points [P, 3], `frame` [P] (row of `conditions`

@@ -9,6 +9,7 @@
 
 use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;
+use facetalk_core::activation::host_values;
 use rayon::prelude::*;
 
 use crate::anchors::{is_mirrored, slot_of};
@@ -103,13 +104,6 @@ fn blend(
     sdf
 }
 
-fn host(t: Tensor<2>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 after convert")
-}
-
 /// NPHM forward identity network (`FastEnsembleDeepSDFMirrored`): all n_anchors + 1 members
 /// around the predicted anchors, fixed Gaussian blend with a background member in the global
 /// frame. Member input `[local xyz, z_glob, z_loc]`.
@@ -151,7 +145,7 @@ impl DenseEnsemble {
         let w = logits.exp();
         let w = w.clone() / (w.sum_dim(1) + DENSE_NORM_EPS);
 
-        let selected: Option<Vec<f32>> = (threshold > 0.0).then(|| host(w.clone()));
+        let selected: Option<Vec<f32>> = (threshold > 0.0).then(|| host_values(w.clone()));
         let mut pairs = vec![SlotPairs::default(); self.slots.len()];
         for m in 0..members {
             let sp = &mut pairs[slot_of(m, self.n_symm)];
@@ -219,8 +213,8 @@ impl KnnEnsemble {
         let k = self.neighbours.min(n);
         let entries = k + 1;
         let nearest = nearest_anchors(
-            &host(q.clone().slice([0..p, 0..3])),
-            &host(anchors.clone()),
+            &host_values(q.clone().slice([0..p, 0..3])),
+            &host_values(anchors.clone()),
             k,
         );
 
@@ -296,27 +290,32 @@ impl KnnEnsemble {
 
 /// Indices of the `k` nearest anchors to every point, ascending distance (ties: lower index).
 pub fn nearest_anchors(points_xyz: &[f32], anchors: &[f32], k: usize) -> Vec<usize> {
-    let n = anchors.len() / 3;
     points_xyz
         .par_chunks(3 * 1024)
         .flat_map_iter(|chunk| {
             let mut out = Vec::with_capacity(chunk.len() / 3 * k);
-            let mut d: Vec<(f32, usize)> = Vec::with_capacity(n);
-            for q in chunk.chunks_exact(3) {
-                d.clear();
-                d.extend((0..n).map(|a| {
-                    let (dx, dy, dz) = (
-                        q[0] - anchors[3 * a],
-                        q[1] - anchors[3 * a + 1],
-                        q[2] - anchors[3 * a + 2],
-                    );
-                    (dx * dx + dy * dy + dz * dz, a)
-                }));
-                d.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                d[..k].sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                out.extend(d[..k].iter().map(|&(_, a)| a));
-            }
+            nearest_anchors_into(chunk, anchors, k, &mut out);
             out
         })
         .collect()
+}
+
+/// [`nearest_anchors`] on the calling thread, appended to `out`.
+pub fn nearest_anchors_into(points_xyz: &[f32], anchors: &[f32], k: usize, out: &mut Vec<usize>) {
+    let n = anchors.len() / 3;
+    let mut d: Vec<(f32, usize)> = Vec::with_capacity(n);
+    for q in points_xyz.chunks_exact(3) {
+        d.clear();
+        d.extend((0..n).map(|a| {
+            let (dx, dy, dz) = (
+                q[0] - anchors[3 * a],
+                q[1] - anchors[3 * a + 1],
+                q[2] - anchors[3 * a + 2],
+            );
+            (dx * dx + dy * dy + dz * dz, a)
+        }));
+        d.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        d[..k].sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        out.extend(d[..k].iter().map(|&(_, a)| a));
+    }
 }

@@ -18,12 +18,14 @@ pub mod deep_sdf;
 pub mod deformation;
 pub mod ensemble;
 pub mod error;
+pub mod host;
 pub mod loader;
 pub mod model;
 pub mod parametric;
 
 pub use config::Architecture;
 pub use error::{NphmError, Result};
+pub use host::{HostPosedSdf, PosedSdfGradient};
 pub use loader::load;
 pub use model::{
     BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState,

@@ -11,12 +11,14 @@
 //! canonical -> posed, meshes are extracted in canonical space and their vertices moved by E.
 
 use burn::prelude::*;
+use facetalk_core::activation::{host_values, is_flex};
 use serde::{Deserialize, Serialize};
 
 use crate::anchors::AnchorMlp;
 use crate::deformation::DeformationNetwork;
 use crate::ensemble::{DenseEnsemble, KnnEnsemble};
 use crate::error::{NphmError, Result};
+use crate::host::HostPosedSdf;
 use crate::parametric::ParametricHead;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -59,6 +61,10 @@ pub struct EvalOptions {
     /// Forward identity net: reproduce the original eval-mode bug that forces the last point of
     /// every chunk of `chunk_points` to SDF = sum of its blend weights (~ +1, "outside").
     pub forward_eval_quirk: bool,
+    /// Fitting's posed SDF and its gradient w.r.t. the codes on host slices where the model has
+    /// them (backward NPHMs on the CPU, [`crate::host`]); false: through Burn's tape, the
+    /// reference the host pass is tested against.
+    pub host: bool,
 }
 
 impl Default for EvalOptions {
@@ -67,6 +73,7 @@ impl Default for EvalOptions {
             chunk_points: 4096,
             member_weight_threshold: 1e-7,
             forward_eval_quirk: false,
+            host: true,
         }
     }
 }
@@ -182,6 +189,12 @@ pub trait HeadModel {
     ) -> Result<Option<Tensor<2>>> {
         Ok(None)
     }
+
+    /// The posed SDF of `identity` with its gradient w.r.t. the codes on host slices, where the
+    /// model has that path and lives on the CPU (fitting's hot loop); `None`: use the tape.
+    fn host_posed_sdf(&self, _identity: &IdentityState) -> Result<Option<HostPosedSdf>> {
+        Ok(None)
+    }
 }
 
 pub(crate) fn check_code(what: &'static str, code: &Tensor<1>, expected: usize) -> Result<()> {
@@ -242,6 +255,11 @@ pub(crate) fn chunked<const D: usize>(
 pub trait IdentityNetwork {
     fn sdf(&self, queries: Tensor<2>, identity: &IdentityState, options: &EvalOptions)
     -> Tensor<1>;
+
+    /// The kNN ensemble, which has a host path ([`HostPosedSdf`]).
+    fn as_knn(&self) -> Option<&KnnEnsemble> {
+        None
+    }
 }
 
 impl IdentityNetwork for DenseEnsemble {
@@ -265,6 +283,10 @@ impl IdentityNetwork for DenseEnsemble {
 impl IdentityNetwork for KnnEnsemble {
     fn sdf(&self, q: Tensor<2>, id: &IdentityState, _: &EvalOptions) -> Tensor<1> {
         KnnEnsemble::sdf(self, q, &id.code, &id.anchors)
+    }
+
+    fn as_knn(&self) -> Option<&KnnEnsemble> {
+        Some(self)
     }
 }
 
@@ -401,6 +423,27 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
             .collect();
         Ok(Tensor::cat(parts, 0))
     }
+
+    fn host_posed_sdf(&self, identity: &IdentityState) -> Result<Option<HostPosedSdf>> {
+        let Some(knn) = self.identity_net.as_knn() else {
+            return Ok(None);
+        };
+        if !self.options.host || !is_flex(&identity.code.device()) {
+            return Ok(None);
+        }
+        self.require_posed_sdf()?;
+        let compressed = self
+            .expression_net
+            .compressed(identity.code.clone(), identity.anchors.clone());
+        Ok(Some(HostPosedSdf::new(
+            &self.expression_net.mlp,
+            knn,
+            host_values(compressed),
+            &host_values(identity.code.clone()),
+            &host_values(identity.anchors.clone()),
+            self.options.chunk_points,
+        )))
+    }
 }
 
 /// A head model of either variant, as loaded from a file.
@@ -496,5 +539,8 @@ impl HeadModel for NphmModel {
     ) -> Result<Option<Tensor<2>>> {
         self.inner()
             .canonical_points_frames(points, frame, identity, codes)
+    }
+    fn host_posed_sdf(&self, identity: &IdentityState) -> Result<Option<HostPosedSdf>> {
+        self.inner().host_posed_sdf(identity)
     }
 }

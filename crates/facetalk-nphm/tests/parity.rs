@@ -52,6 +52,7 @@ fn exact() -> EvalOptions {
         chunk_points: 1 << 20,
         member_weight_threshold: 0.0,
         forward_eval_quirk: false,
+        host: true,
     }
 }
 

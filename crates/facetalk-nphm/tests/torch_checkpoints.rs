@@ -64,6 +64,7 @@ fn backward_checkpoint_loads_where_a_head_model_is_expected() {
         chunk_points: 1 << 20,
         member_weight_threshold: 0.0,
         forward_eval_quirk: false,
+        host: true,
     });
     let info = model.info().clone();
     assert_eq!(info.variant, Variant::Backward);

@@ -1,0 +1,185 @@
+//! The backward NPHM's posed SDF on host slices (fitting's hot loop) against the original's
+//! outputs and, with its gradient w.r.t. the codes, against Burn's tape.
+
+use std::path::PathBuf;
+
+use burn::prelude::*;
+use facetalk_core::{SeededRng, TensorFile};
+use facetalk_nphm::loader::random;
+use facetalk_nphm::{
+    Architecture, EvalOptions, HeadModel, HostPosedSdf, IdentityState, NphmModel, load,
+};
+
+fn fixture() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures/nphm/backward_small.safetensors")
+}
+
+fn host_path(model: &NphmModel, id: &IdentityState) -> HostPosedSdf {
+    model
+        .host_posed_sdf(id)
+        .unwrap()
+        .expect("a backward model on the CPU has a host path")
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap()
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn host_posed_sdf_matches_original() {
+    let dev = Device::flex();
+    let model = load(fixture(), &dev).unwrap();
+    let io = TensorFile::open(fixture()).unwrap();
+    let id = model
+        .identity(io.tensors["in.z_geo"].to_tensor::<1>(&dev).unwrap())
+        .unwrap();
+    let x = &io.tensors["in.x_posed"].data;
+    let frame = vec![0u32; x.len() / 3];
+    let out = host_path(&model, &id).evaluate(x, &frame, &io.tensors["in.z_exp"].data, None);
+    let err = max_abs_diff(&out.sdf, &io.tensors["out.sdf"].data);
+    eprintln!("host posed sdf: max abs error {err:.2e}");
+    assert!(err <= 1e-5, "{err}");
+    assert!(out.codes.is_empty(), "no gradient was asked for");
+}
+
+/// SDF and dL/dcodes for L = sum of sdf^2 / 2 over points of `frames` frames, host against the
+/// tape: returns the largest gradient error relative to the largest gradient.
+fn gradient_against_tape(
+    model: &NphmModel,
+    id_code: Vec<f32>,
+    points: &[f32],
+    frames: usize,
+) -> f32 {
+    let dev = Device::flex().autodiff();
+    let info = model.info().clone();
+    let id = model
+        .identity(Tensor::from_data(
+            TensorData::new(id_code, [info.identity_dim]),
+            &dev,
+        ))
+        .unwrap();
+    let id = IdentityState {
+        code: id.code.detach(),
+        anchors: id.anchors.detach(),
+    };
+    let d = info.expression_dim;
+    let mut rng = SeededRng::new(7);
+    let codes = rng.normal_vec(frames * d, 0.3);
+    let p = points.len() / 3;
+    let frame: Vec<u32> = (0..p).map(|i| (i * frames / p) as u32).collect();
+
+    let theta =
+        Tensor::<2>::from_data(TensorData::new(codes.clone(), [frames, d]), &dev).require_grad();
+    let frame_ids = Tensor::<1, Int>::from_data(
+        TensorData::new(frame.iter().map(|&f| f as i64).collect::<Vec<_>>(), [p]),
+        &dev,
+    );
+    let x = Tensor::<2>::from_data(TensorData::new(points.to_vec(), [p, 3]), &dev);
+    let sdf = model
+        .posed_sdf_frames(x, frame_ids, &id, theta.clone())
+        .unwrap();
+    let grads = (sdf.clone() * sdf.clone()).sum().div_scalar(2.0).backward();
+    let tape_grad = values(theta.grad(&grads).unwrap());
+    let tape_sdf = values(sdf);
+
+    let out = host_path(model, &id).evaluate(points, &frame, &codes, Some(&|v: f32| v));
+    let sdf_err = max_abs_diff(&out.sdf, &tape_sdf);
+    assert!(sdf_err <= 1e-5, "sdf: max abs error {sdf_err}");
+    let scale = tape_grad.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+    assert!(scale > 0.0, "the gradient reaches the codes");
+    max_abs_diff(&out.codes, &tape_grad) / scale
+}
+
+#[test]
+fn host_code_gradient_matches_the_tape() {
+    let dev = Device::flex().autodiff();
+    let model = load(fixture(), &dev).unwrap().valid();
+    let io = TensorFile::open(fixture()).unwrap();
+    let err = gradient_against_tape(
+        &model,
+        io.tensors["in.z_geo"].data.clone(),
+        &io.tensors["in.x_posed"].data,
+        3,
+    );
+    eprintln!("small model: gradient error {err:.2e} of the largest");
+    assert!(err <= 1e-4, "{err}");
+}
+
+/// The full-size architecture (39 anchors, 8 neighbours, hidden 512 / 200) on points in the
+/// head's box, in more than one chunk.
+#[test]
+fn host_code_gradient_matches_the_tape_at_full_size() {
+    let dev = Device::flex().autodiff();
+    let model = random(&Architecture::dphm_backward(), 3, &dev).valid();
+    let mut rng = SeededRng::new(5);
+    let id_code = rng.normal_vec(model.info().identity_dim, 0.1);
+    let (lo, hi) = ([-0.55f64, -0.50, -0.95], [0.55f64, 0.75, 0.40]);
+    let points: Vec<f32> = (0..2500 * 3)
+        .map(|i| (lo[i % 3] + (hi[i % 3] - lo[i % 3]) * rng.uniform()) as f32)
+        .collect();
+    let err = gradient_against_tape(&model, id_code, &points, 4);
+    eprintln!("full size: gradient error {err:.2e} of the largest");
+    assert!(err <= 1e-4, "{err}");
+}
+
+#[test]
+fn host_results_do_not_depend_on_the_number_of_threads() {
+    let dev = Device::flex();
+    let model = random(&Architecture::dphm_backward(), 3, &dev);
+    let mut rng = SeededRng::new(9);
+    let info = model.info().clone();
+    let id = model
+        .identity(Tensor::from_data(
+            TensorData::new(rng.normal_vec(info.identity_dim, 0.1), [info.identity_dim]),
+            &dev,
+        ))
+        .unwrap();
+    let host = host_path(&model, &id);
+    let points: Vec<f32> = (0..5000 * 3).map(|_| rng.uniform() as f32 - 0.5).collect();
+    let frame: Vec<u32> = (0..5000).map(|i| (i / 1000) as u32).collect();
+    let codes = rng.normal_vec(5 * info.expression_dim, 0.3);
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| host.evaluate(&points, &frame, &codes, Some(&|v: f32| v.signum())))
+    };
+    let one = run(1);
+    assert_eq!(one, run(3));
+    assert_eq!(one.codes.len(), codes.len());
+}
+
+#[test]
+fn the_tape_is_used_where_asked_or_where_there_is_no_host_path() {
+    let dev = Device::flex();
+    let mut model = load(fixture(), &dev).unwrap();
+    let io = TensorFile::open(fixture()).unwrap();
+    let id = model
+        .identity(io.tensors["in.z_geo"].to_tensor::<1>(&dev).unwrap())
+        .unwrap();
+    model.set_options(EvalOptions {
+        host: false,
+        ..EvalOptions::default()
+    });
+    assert!(model.host_posed_sdf(&id).unwrap().is_none());
+    let forward_fixture = fixture().with_file_name("forward_small.safetensors");
+    let forward = load(&forward_fixture, &dev).unwrap();
+    let info = forward.info().clone();
+    let id = forward
+        .identity(Tensor::zeros([info.identity_dim], &dev))
+        .unwrap();
+    assert!(forward.host_posed_sdf(&id).unwrap().is_none());
+}
