@@ -10,7 +10,7 @@
 //! w(v) x E(v) (constant topology: every frame shares the faces).
 
 use burn::prelude::*;
-use facetalk_nphm::{ExpressionState, HeadModel, IdentityState, NphmError};
+use facetalk_nphm::{ExpressionState, HeadModel, HostPosedSdf, IdentityState, NphmError};
 use serde::{Deserialize, Serialize};
 
 use crate::{
@@ -86,6 +86,8 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 pub struct HeadMesher<'m, M: HeadModel> {
     model: &'m M,
     identity: IdentityState,
+    /// Backward NPHMs on the CPU: both networks on host slices, copied out once.
+    host: Option<HostPosedSdf>,
     config: HeadMeshConfig,
     smoothing: Option<FacialSmoothing>,
     device: Device,
@@ -127,9 +129,11 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 .wants_facial_smoothing()
                 .then(|| smoothing_from_anchors(&anchors))
         });
+        let host = model.host_posed_sdf(&identity)?;
         Ok(Self {
             model,
             identity,
+            host,
             config,
             smoothing,
             device: device.clone(),
@@ -158,21 +162,34 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
 
     /// The mesh of one frame with expression code `code`.
     pub fn frame(&mut self, code: Tensor<1>) -> Result<(Mesh, FrameStats), MeshError> {
+        let code_values = host(code.clone());
         let expression = self.model.expression(&self.identity, code)?;
         if self.model.info().variant.constant_topology() {
             self.forward_frame(&expression)
         } else {
-            self.backward_frame(&expression)
+            self.backward_frame(&expression, &code_values)
         }
     }
 
-    /// SDF of the smoothed posed head at `points`: F_id([x + w d, w h]).
+    /// SDF of the smoothed posed head at `points`: F_id([x + w d, w h]), `code` the
+    /// expression's code.
     fn smoothed_sdf(
         &self,
         points: &[[f32; 3]],
         weights: &[f32],
         expression: &ExpressionState,
+        code: &[f32],
     ) -> Result<Vec<f32>, NphmError> {
+        if let Some(h) = &self.host {
+            let flat: Vec<f32> = points.iter().flatten().copied().collect();
+            let mut q = h.deform(&flat, &vec![0; points.len()], code);
+            let width = q.len() / points.len().max(1);
+            for ((row, p), &w) in q.chunks_exact_mut(width).zip(points).zip(weights) {
+                row.iter_mut().for_each(|v| *v *= w);
+                row[..3].iter_mut().zip(p).for_each(|(v, x)| *v += x);
+            }
+            return Ok(h.canonical_sdf(&q));
+        }
         let x = self.tensor(points);
         let d = self.model.deform(x.clone(), expression)?;
         let w = Tensor::<1>::from_data(
@@ -191,8 +208,15 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
     }
 
     fn identity_only_sdf(&self, points: &[[f32; 3]]) -> Result<Vec<f32>, NphmError> {
-        let x = self.tensor(points);
         let n_hyper = self.model.info().n_hyper;
+        if let Some(h) = &self.host {
+            let q: Vec<f32> = points
+                .iter()
+                .flat_map(|p| p.iter().copied().chain(std::iter::repeat_n(0.0, n_hyper)))
+                .collect();
+            return Ok(h.canonical_sdf(&q));
+        }
+        let x = self.tensor(points);
         let q = if n_hyper > 0 {
             Tensor::cat(
                 vec![x, Tensor::zeros([points.len(), n_hyper], &self.device)],
@@ -207,6 +231,7 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
     fn backward_frame(
         &mut self,
         expression: &ExpressionState,
+        code: &[f32],
     ) -> Result<(Mesh, FrameStats), MeshError> {
         let grid = self.config.grid;
         if self.identity_sdf.len() != grid.len() {
@@ -236,7 +261,10 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 if !full.is_empty() {
                     let pts: Vec<[f32; 3]> = full.iter().map(|&n| points[n]).collect();
                     let ws: Vec<f32> = full.iter().map(|&n| weights[n]).collect();
-                    for (&n, v) in full.iter().zip(this.smoothed_sdf(&pts, &ws, expression)?) {
+                    for (&n, v) in full
+                        .iter()
+                        .zip(this.smoothed_sdf(&pts, &ws, expression, code)?)
+                    {
                         out[n] = v;
                     }
                     deformed_queries += full.len();

@@ -4,7 +4,7 @@
 //!
 //! Per-query times and achieved GFLOP/s (FLOPs of the original's computation: all 40 members for the forward identity net) for
 //! the forward identity net (every member, and with negligible members skipped), the forward
-//! deformation net, and the full backward model; plus the kNN search alone and a dense matmul of
+//! deformation net, and the full backward model (on host slices, and through Burn ops); plus the kNN search alone and a dense matmul of
 //! the same width as a ceiling. `scripts/bench_nphm_torch.py` times the same in PyTorch.
 
 use burn::prelude::*;
@@ -128,12 +128,23 @@ fn main() {
     let s = median_seconds(repeats, || {
         sync(bwd.posed_sdf(x.clone(), &id, &ex).unwrap())
     });
+    let flop = 2.0 * (binfo.identity_macs + binfo.expression_macs) as f64;
     report(
         "backward posed SDF (deformation + kNN identity)",
         s,
         points,
-        2.0 * (binfo.identity_macs + binfo.expression_macs) as f64,
+        flop,
     );
+    // The same through Burn ops (the path autodiff and other devices take).
+    let mut burn_ops = bwd.valid();
+    burn_ops.set_options(EvalOptions {
+        host: false,
+        ..bwd.options()
+    });
+    let s = median_seconds(repeats, || {
+        sync(burn_ops.posed_sdf(x.clone(), &id, &ex).unwrap())
+    });
+    report("  the same through Burn ops", s, points, flop);
     let anchors: Vec<f32> = id.anchors.clone().into_data().try_to_vec().unwrap();
     let s = median_seconds(repeats, || {
         std::hint::black_box(nearest_anchors(&xyz, &anchors, 8));

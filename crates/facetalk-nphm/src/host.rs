@@ -597,31 +597,17 @@ impl HostPosedSdf {
         slope: Option<&(dyn Fn(f32) -> f32 + Sync)>,
     ) -> PosedSdfGradient {
         let frames = codes.len() / self.expression_dim;
-        let condition: Vec<f32> = codes
-            .chunks_exact(self.expression_dim)
-            .flat_map(|c| self.compressed.iter().chain(c).copied())
-            .collect();
-        let constants = self.deformation.constants(&condition);
-        let p = frame.len();
-        // Chunks of a fixed size, whatever the number of threads: the same sums in the same
-        // order on any machine.
-        let chunk = self.chunk.min(CHUNK);
-        let parts: Vec<(Vec<f32>, Option<Constants>)> = (0..p)
-            .step_by(chunk)
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .map(|start| {
-                let end = (start + chunk).min(p);
-                self.chunk_gradient(
-                    &points[start * 3..end * 3],
-                    &frame[start..end],
-                    &constants,
-                    frames,
-                    slope.map(|s| s as &dyn Fn(f32) -> f32),
-                )
-            })
-            .collect();
-        let mut sdf = Vec::with_capacity(p);
+        let constants = self.frame_constants(codes, points, frame);
+        let parts = self.in_chunks(frame.len(), |rows| {
+            self.chunk_gradient(
+                &points[rows.start * 3..rows.end * 3],
+                &frame[rows],
+                &constants,
+                frames,
+                slope.map(|s| s as &dyn Fn(f32) -> f32),
+            )
+        });
+        let mut sdf = Vec::with_capacity(frame.len());
         let mut total: Option<Constants> = None;
         for (values, grad) in parts {
             sdf.extend(values);
@@ -646,6 +632,69 @@ impl HostPosedSdf {
             d
         });
         PosedSdfGradient { sdf, codes }
+    }
+
+    /// The deformation network's output [P, 3 + n_hyper] (offset, hyper coordinates) at
+    /// `points` [P, 3], point i under row `frame[i]` of `codes`.
+    pub fn deform(&self, points: &[f32], frame: &[u32], codes: &[f32]) -> Vec<f32> {
+        let constants = self.frame_constants(codes, points, frame);
+        self.in_chunks(frame.len(), |rows| {
+            self.deformation.forward(
+                &points[rows.start * 3..rows.end * 3],
+                &frame[rows],
+                &constants,
+                None,
+            )
+        })
+        .concat()
+    }
+
+    /// The identity network's SDF at canonical `queries` [P, 3 + n_hyper].
+    pub fn canonical_sdf(&self, queries: &[f32]) -> Vec<f32> {
+        let d = self.identity.d_pos;
+        self.in_chunks(queries.len() / d, |rows| {
+            self.identity
+                .evaluate(&queries[rows.start * d..rows.end * d], None)
+                .0
+        })
+        .concat()
+    }
+
+    /// The deformation's per-frame constants of `codes` [frames, expression_dim].
+    fn frame_constants(&self, codes: &[f32], points: &[f32], frame: &[u32]) -> Constants {
+        let frames = codes.len() / self.expression_dim;
+        assert_eq!(
+            codes.len(),
+            frames * self.expression_dim,
+            "codes [frames, {}]",
+            self.expression_dim
+        );
+        assert_eq!(
+            points.len(),
+            frame.len() * 3,
+            "points [P, 3] with P = frame indices"
+        );
+        assert!(
+            frame.iter().all(|&f| (f as usize) < frames),
+            "frame indices below the {frames} codes"
+        );
+        let condition: Vec<f32> = codes
+            .chunks_exact(self.expression_dim)
+            .flat_map(|c| self.compressed.iter().chain(c).copied())
+            .collect();
+        self.deformation.constants(&condition)
+    }
+
+    /// `f` of each chunk of `rows` rows, in parallel, the results in order. The chunks have a
+    /// fixed size whatever the number of threads: the same sums in the same order anywhere.
+    fn in_chunks<T: Send>(&self, rows: usize, f: impl Fn(Range<usize>) -> T + Sync) -> Vec<T> {
+        let chunk = self.chunk.min(CHUNK);
+        (0..rows)
+            .step_by(chunk)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|start| f(start..(start + chunk).min(rows)))
+            .collect()
     }
 
     /// One chunk: forward through both networks and, with `slope`, back to the deformation's

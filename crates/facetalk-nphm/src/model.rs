@@ -303,6 +303,22 @@ pub struct Nphm<I: Module + IdentityNetwork> {
 }
 
 impl<I: Module + IdentityNetwork> Nphm<I> {
+    /// The host path where nothing is recorded for autodiff (the tape needs Burn ops).
+    fn host_untracked<const D: usize>(
+        &self,
+        identity: &IdentityState,
+        points: &Tensor<2>,
+        codes: &Tensor<D>,
+    ) -> Result<Option<HostPosedSdf>> {
+        if points.is_tracked() || codes.is_tracked() || identity.code.is_tracked() {
+            return Ok(None);
+        }
+        if identity.anchors.is_tracked() {
+            return Ok(None);
+        }
+        self.host_posed_sdf(identity)
+    }
+
     /// Only backward models define a posed SDF (the forward deformation maps canonical points to
     /// posed ones; inverting it would need an iterative solve).
     fn require_posed_sdf(&self) -> Result<()> {
@@ -380,6 +396,18 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
     ) -> Result<Tensor<1>> {
         self.require_posed_sdf()?;
         check_points(&points, 3)?;
+        if let Some(host) = self.host_untracked(identity, &points, &expression.condition)? {
+            let c = self.info.compressed_dim;
+            let code = host_values(expression.condition.clone())[c..].to_vec();
+            let frame = vec![0; points.dims()[0]];
+            let sdf = host
+                .evaluate(&host_values(points.clone()), &frame, &code, None)
+                .sdf;
+            return Ok(Tensor::from_data(
+                TensorData::new(sdf, [frame.len()]),
+                &points.device(),
+            ));
+        }
         // One chunk at a time through both networks keeps the memory bounded.
         Ok(chunked(points, self.options.chunk_points, |x| {
             let out = self
@@ -400,6 +428,28 @@ impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
         self.require_posed_sdf()?;
         check_points(&points, 3)?;
         check_code_rows(&codes, self.info.expression_dim)?;
+        if let Some(host) = self.host_untracked(identity, &points, &codes)? {
+            let frame: Vec<u32> = frame
+                .into_data()
+                .convert::<i64>()
+                .try_into_vec::<i64>()
+                .expect("i64 after convert")
+                .into_iter()
+                .map(|f| f as u32)
+                .collect();
+            let sdf = host
+                .evaluate(
+                    &host_values(points.clone()),
+                    &frame,
+                    &host_values(codes),
+                    None,
+                )
+                .sdf;
+            return Ok(Tensor::from_data(
+                TensorData::new(sdf, [frame.len()]),
+                &points.device(),
+            ));
+        }
         let conditions =
             self.expression_net
                 .conditions(identity.code.clone(), identity.anchors.clone(), codes);

@@ -54,6 +54,34 @@ fn host_posed_sdf_matches_original() {
     assert!(out.codes.is_empty(), "no gradient was asked for");
 }
 
+/// The deformation and the canonical SDF alone (meshing evaluates them apart, with the
+/// facial smoothing between): the original's offsets, hyper coordinates and SDF.
+#[test]
+fn host_deformation_and_canonical_sdf_match_original() {
+    let dev = Device::flex();
+    let model = load(fixture(), &dev).unwrap();
+    let io = TensorFile::open(fixture()).unwrap();
+    let id = model
+        .identity(io.tensors["in.z_geo"].to_tensor::<1>(&dev).unwrap())
+        .unwrap();
+    let host = host_path(&model, &id);
+    let x = &io.tensors["in.x_posed"].data;
+    let p = x.len() / 3;
+    let out = host.deform(x, &vec![0; p], &io.tensors["in.z_exp"].data);
+    let width = out.len() / p;
+    let column = |r: std::ops::Range<usize>| -> Vec<f32> {
+        out.chunks_exact(width)
+            .flat_map(|row| row[r.clone()].to_vec())
+            .collect()
+    };
+    let offsets = max_abs_diff(&column(0..3), &io.tensors["out.offsets_backward"].data);
+    let hyper = max_abs_diff(&column(3..width), &io.tensors["out.hyper_coords"].data);
+    let queries = &io.tensors["out.queries_canonical"].data;
+    let sdf = max_abs_diff(&host.canonical_sdf(queries), &io.tensors["out.sdf"].data);
+    eprintln!("offsets {offsets:.2e}, hyper {hyper:.2e}, canonical sdf {sdf:.2e}");
+    assert!(offsets <= 1e-5 && hyper <= 1e-5 && sdf <= 1e-5);
+}
+
 /// SDF and dL/dcodes for L = sum of sdf^2 / 2 over points of `frames` frames, host against the
 /// tape: returns the largest gradient error relative to the largest gradient.
 fn gradient_against_tape(
