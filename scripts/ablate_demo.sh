@@ -11,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-target/demo-build}
-ft=${CARGO_TARGET_DIR:-target}/release/facetalk
+ft=${FACETALK:-${CARGO_TARGET_DIR:-target}/release/facetalk}
 out="$work/ablations"
 mkdir -p "$out"
 

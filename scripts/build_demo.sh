@@ -6,14 +6,17 @@
 #   fitted codes) -> bundle, then the held-out evaluation.
 # Needs espeak-ng (Debian packages espeak-ng, libespeak-ng1). Fixed seeds throughout.
 #
-# Usage: scripts/build_demo.sh [WORK_DIR]   (default target/demo-build; a rerun resumes every
-# stage from what WORK_DIR holds).
+# Usage: [FACETALK=BINARY] scripts/build_demo.sh [WORK_DIR]   (default target/demo-build; a
+# rerun resumes every stage from what WORK_DIR holds). FACETALK: a facetalk binary to run
+# instead of building one (a copy keeps a long build independent of later rebuilds).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-target/demo-build}
 mkdir -p "$work"
-cargo build --release -p facetalk
-ft=${CARGO_TARGET_DIR:-target}/release/facetalk
+if [[ -z ${FACETALK:-} ]]; then
+  cargo build --release -p facetalk
+fi
+ft=${FACETALK:-${CARGO_TARGET_DIR:-target}/release/facetalk}
 jobs=${JOBS:-2}
 log() { echo "[$(date +%H:%M:%S)] $*"; }
 start=$(date +%s)
@@ -115,7 +118,11 @@ log "built in $(( ($(date +%s) - start) / 60 )) min"
 
 # 6. Held-out evaluation: every held-out clip animated by the bundled models and measured.
 log "evaluate"
-cargo build --release -p facetalk
+if [[ -z ${FACETALK:-} ]]; then
+  cargo build --release -p facetalk  # the binary embeds the new bundle
+fi
+# The bundle's files on disk, whichever bundle a given binary embeds.
+export FACETALK=$ft MODEL=assets/demo/diffusion.safetensors WAV2VEC2=assets/demo/wav2vec2
 scripts/evaluate_demo.sh "$work/heldout" "$work/eval"
 scripts/evaluate_demo.sh "$work/heldout-speakers" "$work/eval-speakers"
 log "done in $(( ($(date +%s) - start) / 60 )) min"

@@ -6,7 +6,7 @@
 # diversity over the five). The summary averages over samples and clips: one sample of six short
 # clips moves the correlation by +-0.04 from seed to seed.
 #
-# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64 MEASURED=5]
+# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64 MEASURED=5 FACETALK=BINARY]
 #        scripts/evaluate_demo.sh HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
 #   e.g. scripts/evaluate_demo.sh target/demo-build/heldout target/eval-ddpm --sampler ddpm
 #   MEASURED: how many of the five samples are meshed and measured (1 is the fast check).
@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 data=$1
 out=$2
 shift 2
-ft=${CARGO_TARGET_DIR:-target}/release/facetalk
+ft=${FACETALK:-${CARGO_TARGET_DIR:-target}/release/facetalk}
 res=${RESOLUTION:-64}
 model=${MODEL:-assets/demo/diffusion.safetensors}
 measured=${MEASURED:-5}

@@ -216,18 +216,62 @@ pub fn write_safetensors(
             path: path.into(),
             message: e.to_string(),
         })?;
-    let metadata: HashMap<String, String> = metadata.into_iter().collect();
+    let unordered: HashMap<String, String> = metadata.clone().into_iter().collect();
     let serialized =
-        safetensors::serialize(views, Some(metadata)).map_err(|e| CoreError::Safetensors {
+        safetensors::serialize(views, Some(unordered)).map_err(|e| CoreError::Safetensors {
             path: path.into(),
             message: e.to_string(),
         })?;
+    let serialized = with_sorted_metadata(serialized, &metadata);
     atomic_write(path, |w| w.write_all(&serialized))
+}
+
+/// `serialized` with its header's `__metadata__` in key order: safetensors writes it from a
+/// `HashMap`, in another order every run, and the same inputs must give the same bytes.
+fn with_sorted_metadata(serialized: Vec<u8>, metadata: &BTreeMap<String, String>) -> Vec<u8> {
+    let n = u64::from_le_bytes(serialized[..8].try_into().expect("8-byte length")) as usize;
+    let mut header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&serialized[8..8 + n]).expect("safetensors wrote JSON");
+    let sorted: serde_json::Map<String, serde_json::Value> = metadata
+        .iter()
+        .map(|(k, v)| (k.clone(), serde_json::Value::String(v.clone())))
+        .collect();
+    header.insert("__metadata__".into(), serde_json::Value::Object(sorted));
+    let mut json = serde_json::to_vec(&header).expect("a JSON map serialises");
+    // The header is padded with spaces to a multiple of 8 bytes, as safetensors pads it.
+    json.resize(json.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + json.len() + serialized.len() - 8 - n);
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&serialized[8 + n..]);
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_same_tensors_and_metadata_give_the_same_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let t = HostTensor::new(vec![2], vec![1.0, 2.0]);
+        let metadata: BTreeMap<String, String> = (0..12)
+            .map(|i| (format!("key{i}"), format!("value {i}")))
+            .collect();
+        let write = |name: &str| {
+            let path = dir.path().join(name);
+            write_safetensors(&path, &[("a", &t), ("b", &t)], metadata.clone()).unwrap();
+            std::fs::read(path).unwrap()
+        };
+        let first = write("1.safetensors");
+        // A HashMap's order changes between maps of the same keys: ten writes, one result.
+        for k in 2..12 {
+            assert_eq!(write(&format!("{k}.safetensors")), first);
+        }
+        let file = TensorFile::open(dir.path().join("1.safetensors")).unwrap();
+        assert_eq!(file.metadata, metadata.into_iter().collect());
+        assert_eq!(file.tensors["b"].data, [1.0, 2.0]);
+    }
 
     #[test]
     fn safetensors_round_trip_keeps_values_and_metadata() {
