@@ -73,6 +73,8 @@ echo "| workload (round 1 / round $rounds) | facetalk | PyTorch | PyTorch time /
 echo "|---|---|---|---|"
 row "wav2vec 2.0 base, 10 s of audio" $(both w2v rust 'wav2vec2-base 10 s \([^)]*\): *') \
   $(both w2v torch 'threads: *') s
+row "wav2vec 2.0 base, 10 s at 24 fps (conv features interpolated, as FaceTalk runs it)" \
+  $(both w2v rust 'at 24 fps \([^)]*\): *') $(both w2v torch 'at 24 fps \([^)]*\), [0-9]+ threads: *') s
 row "diffusion training step, paper size, 32 x 48 frames" $(both diff rust 'training \(host\): ') \
   $(both diff torch 'training: ') s
 row "DDIM-50, w = 2, per second of audio" $(both diff rust 'Ddim-50 \(host\) *') \

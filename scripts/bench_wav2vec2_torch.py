@@ -3,7 +3,10 @@
 
 Random weights from the base config (facebook/wav2vec2-base shapes), the same test signal as
 `cargo bench -p facetalk-audio --bench wav2vec2`, eval mode, no grad. Prints the median of
-`--repeats` runs after one warm-up. Needs torch and transformers (never needed by the tests).
+`--repeats` runs after one warm-up, then the same at `--fps` as FaceFormer and FaceTalk run it
+(and our pipeline: docs/audio.md): the conv features interpolated linearly (align_corners) to
+round(seconds * fps) frames before the feature projection and the transformer encoder. Needs
+torch and transformers (never needed by the tests).
 """
 import argparse
 import math
@@ -19,6 +22,7 @@ def main():
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--fps", type=float, default=24.0)
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -28,17 +32,36 @@ def main():
     wav = 0.3 * torch.sin(2 * math.pi * 220 * t) + 0.1 * torch.sin(2 * math.pi * 1700 * t)
     x = wav.float()
     x = ((x - x.mean()) / torch.sqrt(x.var(unbiased=False) + 1e-7))[None]
-    times = []
+    frames = round(n * a.fps / 16000)
+
+    def at_frame_rate():
+        conv = model.feature_extractor(x)  # [1, 512, T50]
+        conv = torch.nn.functional.interpolate(conv, size=frames, mode="linear", align_corners=True)
+        hidden, _ = model.feature_projection(conv.transpose(1, 2))
+        return model.encoder(hidden).last_hidden_state
+
     with torch.inference_mode():
-        model(x)
-        for _ in range(a.repeats):
-            s = time.perf_counter()
-            out = model(x).last_hidden_state
-            times.append(time.perf_counter() - s)
+        full = median_seconds(a.repeats, lambda: model(x).last_hidden_state)
+        interpolated = median_seconds(a.repeats, at_frame_rate)
     print(
-        f"pytorch {torch.__version__} wav2vec2-base {a.seconds} s ({out.shape[1]} frames), "
-        f"{a.threads} threads: {statistics.median(times):8.3f} s"
+        f"pytorch {torch.__version__} wav2vec2-base {a.seconds} s ({full[1].shape[1]} frames), "
+        f"{a.threads} threads: {full[0]:8.3f} s"
     )
+    print(
+        f"pytorch wav2vec2-base {a.seconds} s at {a.fps:g} fps ({frames} frames, interpolated "
+        f"conv features), {a.threads} threads: {interpolated[0]:8.3f} s"
+    )
+
+
+def median_seconds(repeats, run):
+    """Median wall time of `repeats` calls after one warm-up, with the last output."""
+    out = run()
+    times = []
+    for _ in range(repeats):
+        s = time.perf_counter()
+        out = run()
+        times.append(time.perf_counter() - s)
+    return statistics.median(times), out
 
 
 if __name__ == "__main__":

@@ -80,6 +80,12 @@ pub struct TrainConfig {
     /// motion is unchanged, and +-20 % stays within the spread of speaking styles.
     pub augment_min: f64,
     pub augment_max: f64,
+    /// Gaussian noise added to every audio feature of a training clip, in units of that
+    /// feature's standard deviation over the training sequences (not in the paper, which
+    /// trains on a fixed encoder's features of many real voices: 0). On a synthetic corpus of
+    /// few voices it keeps the denoiser from leaning on feature detail that other voices do not
+    /// reproduce.
+    pub audio_noise: f64,
     /// EMA decay per step, with the usual warm-up min(decay, (1 + step) / (10 + step)) so early
     /// checkpoints are usable; sampling uses the EMA weights.
     pub ema_decay: f64,
@@ -107,6 +113,7 @@ impl Default for TrainConfig {
             null_audio_probability: 0.25,
             augment_min: 0.8,
             augment_max: 1.2,
+            audio_noise: 0.0,
             ema_decay: 0.9999,
             checkpoint_every: 1000,
             log_every: 50,

@@ -64,6 +64,9 @@ pub struct Trainer {
     adam_m: BTreeMap<String, HostTensor>,
     adam_v: BTreeMap<String, HostTensor>,
     pub normalization: Normalization,
+    /// Per audio feature: its standard deviation over the training sequences (the unit of
+    /// `training.audio_noise`).
+    audio_std: Vec<f32>,
     schedule: CosineSchedule,
     head_model: Option<String>,
     audio_encoder: Option<AudioEncoderId>,
@@ -87,6 +90,7 @@ impl Trainer {
             adam_v: zeros_like(&weights),
             weights,
             normalization: Normalization::fit(data.train.iter().map(|s| &s.codes)),
+            audio_std: feature_std(data),
             schedule: CosineSchedule::new(&config.schedule),
             head_model: data.head_model.clone(),
             audio_encoder: data.audio_encoder.clone(),
@@ -133,6 +137,7 @@ impl Trainer {
             adam_m: checkpoint.adam_m,
             adam_v: checkpoint.adam_v,
             normalization: checkpoint.normalization,
+            audio_std: feature_std(data),
             head_model: checkpoint.head_model,
             audio_encoder: checkpoint.audio_encoder,
             fps: checkpoint.fps,
@@ -181,6 +186,17 @@ impl Trainer {
             let eps = rng.normal_vec(len * d, 1.0);
             let keep = rng.uniform() >= tc.null_audio_probability;
             self.push_clip(&mut batch, &sequences[s], pick, r, t, &eps, keep);
+        }
+        if tc.audio_noise > 0.0 {
+            // A stream of its own: the draws above are those of a run without noise.
+            let mut noise = step_rng(tc.seed, self.step, 3);
+            let a = self.config.model.audio_dim;
+            for row in batch.audio.chunks_exact_mut(a) {
+                let z = noise.normal_vec(a, tc.audio_noise);
+                for ((v, z), s) in row.iter_mut().zip(z).zip(&self.audio_std) {
+                    *v += z * s;
+                }
+            }
         }
         batch
     }
@@ -363,6 +379,26 @@ impl Trainer {
     }
 }
 
+/// Each audio feature's standard deviation over the training sequences' frames.
+fn feature_std(data: &TrainData) -> Vec<f32> {
+    let a = data.audio_dim();
+    let (mut sum, mut square, mut n) = (vec![0.0f64; a], vec![0.0f64; a], 0usize);
+    for s in &data.train {
+        for row in s.audio.data.chunks_exact(a) {
+            for ((m, q), &v) in sum.iter_mut().zip(&mut square).zip(row) {
+                *m += v as f64;
+                *q += v as f64 * v as f64;
+            }
+            n += 1;
+        }
+    }
+    let n = n.max(1) as f64;
+    sum.iter()
+        .zip(&square)
+        .map(|(m, q)| ((q / n - (m / n).powi(2)).max(0.0)).sqrt() as f32)
+        .collect()
+}
+
 fn validate(config: &DiffusionConfig, data: &TrainData) -> Result<()> {
     config.model.validate().map_err(DiffusionError::Config)?;
     let tc = &config.training;
@@ -375,6 +411,12 @@ fn validate(config: &DiffusionConfig, data: &TrainData) -> Result<()> {
         return Err(DiffusionError::Config(format!(
             "training.augment_min/max must satisfy 0 < min <= max, got {} and {}",
             tc.augment_min, tc.augment_max
+        )));
+    }
+    if !(tc.audio_noise.is_finite() && tc.audio_noise >= 0.0) {
+        return Err(DiffusionError::Config(format!(
+            "training.audio_noise must be finite and >= 0, got {}",
+            tc.audio_noise
         )));
     }
     if !(0.0..=1.0).contains(&tc.null_audio_probability) {
@@ -596,6 +638,64 @@ mod tests {
                 .fold(0.0f32, f32::max);
             assert!(max < 1e-5, "{name}: {max:e}");
         }
+    }
+
+    /// `training.audio_noise`: N(0, (s sigma_f)^2) on each audio feature f, none on a constant
+    /// one, and the same clips, times and null-audio draws as without it.
+    #[test]
+    fn audio_noise_is_scaled_per_feature_and_leaves_the_other_draws_alone() {
+        let config = |audio_noise: f64| DiffusionConfig {
+            model: DenoiserConfig {
+                expression_dim: 2,
+                audio_dim: 2,
+                d_model: 8,
+                n_layers: 1,
+                n_heads: 2,
+                d_ff: 8,
+                dropout: 0.0,
+                alibi_period: 1,
+            },
+            training: TrainConfig {
+                batch_size: 64,
+                clip_frames: 4,
+                audio_noise,
+                ..TrainConfig::default()
+            },
+            ..DiffusionConfig::default()
+        };
+        // Feature 0 alternates -1 / +1 (standard deviation 1), feature 1 is constant.
+        let audio: Vec<f32> = (0..10)
+            .flat_map(|f| [if f % 2 == 0 { -1.0 } else { 1.0 }, 5.0])
+            .collect();
+        let data = one_sequence(
+            HostTensor::new(vec![10, 2], (0..20).map(|i| i as f32).collect()),
+            HostTensor::new(vec![10, 2], audio),
+        );
+        let device = Device::flex().autodiff();
+        let plain = Trainer::new(config(0.0), &data, &device)
+            .unwrap()
+            .batch(&data.train);
+        let noisy = Trainer::new(config(0.5), &data, &device)
+            .unwrap()
+            .batch(&data.train);
+        assert_eq!(
+            (&plain.x_t, &plain.t, &plain.keep),
+            (&noisy.x_t, &noisy.t, &noisy.keep)
+        );
+        let diff: Vec<[f32; 2]> = plain
+            .audio
+            .chunks_exact(2)
+            .zip(noisy.audio.chunks_exact(2))
+            .map(|(a, b)| [b[0] - a[0], b[1] - a[1]])
+            .collect();
+        assert!(
+            diff.iter().all(|d| d[1] == 0.0),
+            "a constant feature gets no noise"
+        );
+        let rms =
+            (diff.iter().map(|d| (d[0] * d[0]) as f64).sum::<f64>() / diff.len() as f64).sqrt();
+        // 256 draws of N(0, 0.5^2): the RMS is within 0.06 of 0.5 (three standard errors).
+        assert!((rms - 0.5).abs() < 0.06, "noise RMS {rms}");
     }
 
     /// The paper's training draws, counted: the audio is dropped to the null condition in 25 %

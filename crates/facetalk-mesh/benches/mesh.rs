@@ -4,9 +4,12 @@
 //!
 //! An analytic head-like SDF (ellipsoid head, neck cylinder, nose) at 128^3 and 256^3, dense and
 //! coarse-to-fine; a sequence of it at 256^3 with a moving jaw and brows under the facial
-//! smoothing, coarse to fine vs tracked from the previous frame; then the full-size backward head
-//! model (random weights, real anchors) at 128^3, two frames (the second tracked, reusing the
-//! identity-only SDF).
+//! smoothing, coarse to fine vs tracked from the previous frame; one tracked 256^3 frame of that
+//! head-like surface with the full-size backward model evaluated at its queries (what a frame
+//! of a trained model costs: its surface, not a random field's, decides which points are
+//! queried); then the full-size backward head model (random weights, real anchors) at 128^3, two
+//! frames (the second tracked, reusing the identity-only SDF). `--analytic-only` stops before
+//! the random model's frames.
 
 use std::convert::Infallible;
 use std::time::Instant;
@@ -18,7 +21,7 @@ use facetalk_mesh::{
     evaluate_narrow_band, evaluate_tracked, marching_cubes,
 };
 use facetalk_nphm::loader::random;
-use facetalk_nphm::{Architecture, HeadModel, NphmModel};
+use facetalk_nphm::{Architecture, HeadModel, IdentityState, NphmModel};
 
 fn head_like(p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
     Ok(p.iter()
@@ -209,31 +212,15 @@ fn main() {
         );
     }
     sequence(&Grid::default(), 13);
+    let dev = Device::flex();
+    let (model, id) = full_size_backward(&dev);
+    tracked_frame_of_a_head(&Grid::default(), &model, &id);
     if std::env::args().any(|a| a == "--analytic-only") {
         return;
     }
 
-    let dev = Device::flex();
-    let mut model = random(&Architecture::dphm_backward(), 1, &dev);
-    let anchors = TensorFile::open(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../tests/fixtures/nphm/forward_small.safetensors"
-    ))
-    .unwrap()
-    .tensors["mean_anchors"]
-        .data
-        .clone();
-    if let NphmModel::Backward(b) = &mut model {
-        b.anchor_mlp.mean_anchors = anchors;
-    }
-    let mut rng = SeededRng::new(2);
+    let mut rng = SeededRng::new(3);
     let info = model.info().clone();
-    let id = model
-        .identity(Tensor::from_data(
-            TensorData::new(rng.normal_vec(info.identity_dim, 0.02), [info.identity_dim]),
-            &dev,
-        ))
-        .unwrap();
     let config = HeadMeshConfig {
         grid: Grid {
             resolution: 128,
@@ -263,4 +250,88 @@ fn main() {
             mesh.faces.len()
         );
     }
+}
+
+/// Frame 1 of the moving analytic head tracked from frame 0 at the grid's resolution, with the
+/// full-size backward model's smoothed posed SDF (deformation scaled by the facial smoothing,
+/// then the identity network; meshing's computation) evaluated at every tracked query whose
+/// smoothing weight keeps the deformation (the rest read the cached identity SDF). The time of
+/// one tracked frame of a head: the model's queries, the tracking and marching cubes.
+fn tracked_frame_of_a_head(grid: &Grid, model: &NphmModel, id: &IdentityState) {
+    let host = model
+        .host_posed_sdf(id)
+        .unwrap()
+        .expect("the backward model has a host path on the CPU");
+    let info = model.info().clone();
+    let code = SeededRng::new(4).normal_vec(info.expression_dim, 0.1);
+    let (values, _) = evaluate_narrow_band(grid, &NarrowBand::default(), &mut |p| {
+        moving_head(grid, 0, p)
+    })
+    .unwrap();
+    let seeds = crossing_cells(grid, &values);
+    let (mut queries, mut model_seconds) = (0usize, 0.0f64);
+    let clock = Instant::now();
+    let mut sdf = |p: &[[f32; 3]]| {
+        let weights = SMOOTHING.weights(grid, p);
+        let (points, w): (Vec<[f32; 3]>, Vec<f32>) = p
+            .iter()
+            .zip(&weights)
+            .filter(|&(_, &w)| w >= HeadMeshConfig::default().reuse_below)
+            .map(|(q, &w)| (*q, w))
+            .unzip();
+        let model_clock = Instant::now();
+        let flat: Vec<f32> = points.iter().flatten().copied().collect();
+        let mut q = host.deform(&flat, &vec![0; points.len()], &code);
+        let width = 3 + info.n_hyper;
+        for ((row, x), &w) in q.chunks_exact_mut(width).zip(&points).zip(&w) {
+            row.iter_mut().for_each(|v| *v *= w);
+            row[..3].iter_mut().zip(x).for_each(|(v, c)| *v += c);
+        }
+        std::hint::black_box(host.canonical_sdf(&q));
+        model_seconds += model_clock.elapsed().as_secs_f64();
+        queries += points.len();
+        moving_head(grid, 1, p)
+    };
+    let tracked = evaluate_tracked(grid, &seeds, &mut sdf)
+        .unwrap()
+        .expect("tracked");
+    let total = clock.elapsed().as_secs_f64();
+    let clock = Instant::now();
+    let mesh = marching_cubes(grid, &tracked.values).unwrap();
+    let t_mc = clock.elapsed().as_secs_f64();
+    println!(
+        "tracked {}^3 frame of a head, full-size backward model at its {queries} deformed queries \
+         ({} tracked in all): {:.2} s ({model_seconds:.2} s the model, {:.2} s tracking, {t_mc:.2} s \
+         marching cubes; {} triangles)",
+        grid.resolution,
+        tracked.stats.evaluated,
+        total + t_mc,
+        total - model_seconds,
+        mesh.faces.len()
+    );
+}
+
+/// The full-size backward model with random weights and the NPHM mean anchors, and an identity.
+fn full_size_backward(dev: &Device) -> (NphmModel, IdentityState) {
+    let mut model = random(&Architecture::dphm_backward(), 1, dev);
+    let anchors = TensorFile::open(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/fixtures/nphm/forward_small.safetensors"
+    ))
+    .unwrap()
+    .tensors["mean_anchors"]
+        .data
+        .clone();
+    if let NphmModel::Backward(b) = &mut model {
+        b.anchor_mlp.mean_anchors = anchors;
+    }
+    let mut rng = SeededRng::new(2);
+    let info = model.info().clone();
+    let id = model
+        .identity(Tensor::from_data(
+            TensorData::new(rng.normal_vec(info.identity_dim, 0.02), [info.identity_dim]),
+            dev,
+        ))
+        .unwrap();
+    (model, id)
 }

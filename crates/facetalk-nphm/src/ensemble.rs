@@ -21,9 +21,9 @@ const DENSE_DIST_EPS: f64 = 1e-5;
 const DENSE_BACKGROUND_LOGIT: f64 = -0.2 / DENSE_VAR;
 const DENSE_NORM_EPS: f64 = 1e-6;
 /// Blend constants of the kNN ensemble (DPHM backward, `softmax_mod_varySize2`).
-const KNN_EXTRA_DISTANCE: f64 = 0.75;
-const KNN_NORM_EPS: f64 = 1e-8;
-const KNN_SIGMA_ENTRIES: usize = 8;
+pub(crate) const KNN_EXTRA_DISTANCE: f64 = 0.75;
+pub(crate) const KNN_NORM_EPS: f64 = 1e-8;
+pub(crate) const KNN_SIGMA_ENTRIES: usize = 8;
 
 /// (point, member) pairs of one MLP slot.
 #[derive(Debug, Default, Clone)]

@@ -1,5 +1,6 @@
-//! The backward NPHM's posed SDF on host slices, with its gradient w.r.t. the expression codes:
-//! what each fitting iteration evaluates (Eq. 17), without Burn ops or a tape.
+//! The backward NPHM on host slices: its posed SDF, deformation and canonical SDF where nothing
+//! is recorded on a tape (meshing, queries), and the posed SDF with its gradient w.r.t. the
+//! expression codes, what each fitting iteration evaluates (Eq. 17).
 //!
 //! The same computation as [`crate::BackwardNphm::posed_sdf_frames`] (deformation, canonical
 //! query, kNN ensemble; docs/nphm.md sections 4-6), written for one purpose: the points are
@@ -19,12 +20,10 @@ use rayon::prelude::*;
 
 use crate::anchors::{is_mirrored, slot_of};
 use crate::deep_sdf::DeepSdf;
-use crate::ensemble::{KnnEnsemble, nearest_anchors_into};
+use crate::ensemble::{self, KNN_SIGMA_ENTRIES, KnnEnsemble, nearest_anchors_into};
 
-/// Blend constants of the kNN ensemble (`softmax_mod_varySize2`), as in `crate::ensemble`.
-const KNN_EXTRA_DISTANCE: f32 = 0.75;
-const KNN_NORM_EPS: f32 = 1e-8;
-const KNN_SIGMA_ENTRIES: usize = 8;
+const KNN_EXTRA_DISTANCE: f32 = ensemble::KNN_EXTRA_DISTANCE as f32;
+const KNN_NORM_EPS: f32 = ensemble::KNN_NORM_EPS as f32;
 const SQRT_HALF: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// Points per chunk (at most): each runs forward and backward on one thread; small enough
 /// that a window of fitting points makes a few chunks per thread.
