@@ -255,7 +255,7 @@ pub fn fit_sequence<M: HeadModel>(
     let windows = config.windows(n);
     // Eq. 17 on host slices where the model has that path: each iteration then tapes only
     // the small terms below.
-    let host = model.host_posed_sdf(identity)?;
+    let host = model.host_sdf_term(identity)?;
     let mut state = match checkpoint.map(FitState::load).transpose()?.flatten() {
         Some(s) if s.frames == n && s.config == *config => s,
         Some(_) => {

@@ -547,6 +547,34 @@ pub struct PosedSdfGradient {
     pub codes: Vec<f32>,
 }
 
+/// Fitting's SDF term (Eq. 17) on host slices: a head model's posed SDF at the points of a
+/// window of frames and, given the loss's slope dL/dsdf at each, dL/dcodes. The backward NPHM
+/// ([`HostPosedSdf`]) and the parametric head ([`crate::parametric::HostParametricSdf`]) have
+/// one ([`crate::HeadModel::host_sdf_term`]).
+pub trait PosedSdfWithGradient: Send + Sync {
+    /// `points` [P, 3] (flat); point p belongs to frame `frame[p]`, whose code is row
+    /// `frame[p]` of `codes` [W, expression_dim] (flat). Without `slope`, the SDF alone.
+    fn evaluate(
+        &self,
+        points: &[f32],
+        frame: &[u32],
+        codes: &[f32],
+        slope: Option<&(dyn Fn(f32) -> f32 + Sync)>,
+    ) -> PosedSdfGradient;
+}
+
+impl PosedSdfWithGradient for HostPosedSdf {
+    fn evaluate(
+        &self,
+        points: &[f32],
+        frame: &[u32],
+        codes: &[f32],
+        slope: Option<&(dyn Fn(f32) -> f32 + Sync)>,
+    ) -> PosedSdfGradient {
+        HostPosedSdf::evaluate(self, points, frame, codes, slope)
+    }
+}
+
 impl HostPosedSdf {
     /// `deformation` the expression network's MLP, `compressed` its compressor's output for
     /// this identity; `code` and `anchors` the identity's code and predicted anchors.

@@ -25,7 +25,7 @@ pub mod parametric;
 
 pub use config::Architecture;
 pub use error::{NphmError, Result};
-pub use host::{HostPosedSdf, PosedSdfGradient};
+pub use host::{HostPosedSdf, PosedSdfGradient, PosedSdfWithGradient};
 pub use loader::load;
 pub use model::{
     BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState,

@@ -18,7 +18,7 @@ use crate::anchors::AnchorMlp;
 use crate::deformation::DeformationNetwork;
 use crate::ensemble::{DenseEnsemble, KnnEnsemble};
 use crate::error::{NphmError, Result};
-use crate::host::HostPosedSdf;
+use crate::host::{HostPosedSdf, PosedSdfWithGradient};
 use crate::parametric::ParametricHead;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -62,8 +62,8 @@ pub struct EvalOptions {
     /// every chunk of `chunk_points` to SDF = sum of its blend weights (~ +1, "outside").
     pub forward_eval_quirk: bool,
     /// Fitting's posed SDF and its gradient w.r.t. the codes on host slices where the model has
-    /// them (backward NPHMs on the CPU, [`crate::host`]); false: through Burn's tape, the
-    /// reference the host pass is tested against.
+    /// them (backward NPHMs, [`crate::host`], and the parametric head, by forward mode, on the
+    /// CPU); false: through Burn's tape, the reference the host pass is tested against.
     pub host: bool,
 }
 
@@ -190,10 +190,22 @@ pub trait HeadModel {
         Ok(None)
     }
 
-    /// The posed SDF of `identity` with its gradient w.r.t. the codes on host slices, where the
-    /// model has that path and lives on the CPU (fitting's hot loop); `None`: use the tape.
+    /// The backward NPHM of `identity` on host slices (posed SDF with its code gradient,
+    /// deformation, canonical SDF), where the model is one and lives on the CPU; `None`: use
+    /// Burn ops.
     fn host_posed_sdf(&self, _identity: &IdentityState) -> Result<Option<HostPosedSdf>> {
         Ok(None)
+    }
+
+    /// Fitting's SDF term for `identity` on host slices, where the model has one and lives on
+    /// the CPU (fitting's hot loop); `None`: use the tape.
+    fn host_sdf_term(
+        &self,
+        identity: &IdentityState,
+    ) -> Result<Option<Box<dyn PosedSdfWithGradient>>> {
+        Ok(self
+            .host_posed_sdf(identity)?
+            .map(|h| Box::new(h) as Box<dyn PosedSdfWithGradient>))
     }
 }
 
@@ -592,5 +604,11 @@ impl HeadModel for NphmModel {
     }
     fn host_posed_sdf(&self, identity: &IdentityState) -> Result<Option<HostPosedSdf>> {
         self.inner().host_posed_sdf(identity)
+    }
+    fn host_sdf_term(
+        &self,
+        identity: &IdentityState,
+    ) -> Result<Option<Box<dyn PosedSdfWithGradient>>> {
+        self.inner().host_sdf_term(identity)
     }
 }

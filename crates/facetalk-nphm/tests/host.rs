@@ -1,5 +1,6 @@
-//! The backward NPHM's posed SDF on host slices (fitting's hot loop) against the original's
-//! outputs and, with its gradient w.r.t. the codes, against Burn's tape.
+//! Fitting's SDF term on host slices against Burn's tape: the backward NPHM's posed SDF
+//! against the original's outputs and, with its gradient w.r.t. the codes, against the tape;
+//! the parametric head's (forward mode) against the tape.
 
 use std::path::PathBuf;
 
@@ -7,7 +8,8 @@ use burn::prelude::*;
 use facetalk_core::{SeededRng, TensorFile};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{
-    Architecture, EvalOptions, HeadModel, HostPosedSdf, IdentityState, NphmModel, load,
+    Architecture, EvalOptions, HeadModel, HostPosedSdf, IdentityState, NphmModel, ParametricHead,
+    PosedSdfGradient, load,
 };
 
 fn fixture() -> PathBuf {
@@ -210,4 +212,111 @@ fn the_tape_is_used_where_asked_or_where_there_is_no_host_path() {
         .identity(Tensor::zeros([info.identity_dim], &dev))
         .unwrap();
     assert!(forward.host_posed_sdf(&id).unwrap().is_none());
+}
+
+/// A parametric head's identity, `frames` expressions in the parameters' ranges and `points`
+/// around the face (lips, jaw, lids, brows: every part an expression moves), point p in frame
+/// p * frames / points.
+fn parametric_window(
+    head: &ParametricHead,
+    device: &Device,
+    frames: usize,
+    points: usize,
+) -> (IdentityState, Vec<f32>, Vec<f32>, Vec<u32>) {
+    let info = head.info().clone();
+    let mut rng = SeededRng::new(11);
+    let id_code: Vec<f32> = (0..info.identity_dim)
+        .map(|_| 2.0 * rng.uniform() as f32 - 1.0)
+        .collect();
+    let id = head
+        .identity(Tensor::from_data(
+            TensorData::new(id_code, [info.identity_dim]),
+            device,
+        ))
+        .unwrap();
+    let d = info.expression_dim;
+    let codes: Vec<f32> = (0..frames * d)
+        .map(|i| {
+            let u = rng.uniform() as f32;
+            if i % d == d - 1 { 2.0 * u - 1.0 } else { u }
+        })
+        .collect();
+    let (lo, hi) = ([-0.3f64, -0.45, -0.1], [0.3f64, 0.3, 0.35]);
+    let xyz: Vec<f32> = (0..points * 3)
+        .map(|i| (lo[i % 3] + (hi[i % 3] - lo[i % 3]) * rng.uniform()) as f32)
+        .collect();
+    let frame = (0..points).map(|i| (i * frames / points) as u32).collect();
+    (id, codes, xyz, frame)
+}
+
+#[test]
+fn parametric_head_code_gradient_matches_the_tape() {
+    let dev = Device::flex().autodiff();
+    let head = ParametricHead::new(&dev);
+    let (frames, p) = (4, 3000);
+    let (id, codes, points, frame) = parametric_window(&head, &dev, frames, p);
+    let d = head.info().expression_dim;
+
+    let theta =
+        Tensor::<2>::from_data(TensorData::new(codes.clone(), [frames, d]), &dev).require_grad();
+    let frame_ids = Tensor::<1, Int>::from_data(
+        TensorData::new(frame.iter().map(|&f| f as i64).collect::<Vec<_>>(), [p]),
+        &dev,
+    );
+    let x = Tensor::<2>::from_data(TensorData::new(points.clone(), [p, 3]), &dev);
+    let sdf = head
+        .posed_sdf_frames(x, frame_ids, &id, theta.clone())
+        .unwrap();
+    let grads = (sdf.clone() * sdf.clone()).sum().div_scalar(2.0).backward();
+    let tape_grad = values(theta.grad(&grads).unwrap());
+    let tape_sdf = values(sdf);
+
+    let host = head
+        .host_sdf_term(&id)
+        .unwrap()
+        .expect("the parametric head on the CPU has a host SDF term");
+    let out = host.evaluate(&points, &frame, &codes, Some(&|v: f32| v));
+    let sdf_err = max_abs_diff(&out.sdf, &tape_sdf);
+    assert!(sdf_err <= 1e-5, "sdf: max abs error {sdf_err}");
+    // The values are the per-point path's, bit for bit.
+    let plain = host.evaluate(&points, &frame, &codes, None);
+    assert_eq!(
+        plain,
+        PosedSdfGradient {
+            sdf: out.sdf.clone(),
+            codes: vec![]
+        }
+    );
+    let scale = tape_grad.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+    let err = max_abs_diff(&out.codes, &tape_grad) / scale;
+    eprintln!("parametric head: sdf error {sdf_err:.2e}, gradient error {err:.2e} of the largest");
+    // Every parameter is reached (each moves some of these points).
+    for k in 0..d {
+        assert!(
+            (0..frames).any(|f| out.codes[f * d + k] != 0.0),
+            "parameter {k}"
+        );
+    }
+    assert!(err <= 1e-4, "{err}");
+}
+
+#[test]
+fn parametric_head_results_do_not_depend_on_the_number_of_threads() {
+    let dev = Device::flex();
+    let head = ParametricHead::new(&dev);
+    let (id, codes, points, frame) = parametric_window(&head, &dev, 5, 5000);
+    let host = head.host_sdf_term(&id).unwrap().unwrap();
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| host.evaluate(&points, &frame, &codes, Some(&|v: f32| v.signum())))
+    };
+    let one = run(1);
+    assert_eq!(one, run(3));
+    assert_eq!(one.codes.len(), codes.len());
+    let mut tape_head = head.clone();
+    tape_head.options.host = false;
+    assert!(tape_head.host_sdf_term(&id).unwrap().is_none());
 }

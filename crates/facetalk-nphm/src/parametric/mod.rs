@@ -20,14 +20,16 @@
 //! monotone solve (Newton, [`forward`]). Posed SDF = canonical SDF at the backward-mapped points.
 
 pub mod sdf;
+pub mod tangent;
 
 use burn::prelude::*;
 use facetalk_core::HostTensor;
-use facetalk_core::activation::host_evaluable;
+use facetalk_core::activation::{host_evaluable, is_flex};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{NphmError, Result};
+use crate::host::{PosedSdfGradient, PosedSdfWithGradient};
 use crate::model::{
     Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
     check_code, check_code_rows, check_points, chunked,
@@ -35,6 +37,7 @@ use crate::model::{
 use sdf::{
     Dual, Lane, Points, capsule, ellipsoid, plane, ramp, smax, smin, smoothstep, sphere, subtract,
 };
+use tangent::Tangent;
 
 /// Identity parameters, nominally in [-1, 1] (0: the average head).
 pub const IDENTITY_PARAMETERS: [&str; 10] = [
@@ -498,6 +501,96 @@ fn per_row<const N: usize, const D: usize>(
     Tensor::from_data(TensorData::new(out, shape), &device)
 }
 
+const EXPRESSION_DIM: usize = EXPRESSION_PARAMETERS.len();
+
+/// Fitting's SDF term for one identity on the host, point by point on every core: the posed SDF
+/// (bit-equal to the per-point path) and dL/dcodes by forward mode ([`tangent`]).
+#[derive(Debug, Clone)]
+pub struct HostParametricSdf {
+    geometry: Geometry,
+}
+
+impl PosedSdfWithGradient for HostParametricSdf {
+    fn evaluate(
+        &self,
+        points: &[f32],
+        frame: &[u32],
+        codes: &[f32],
+        slope: Option<&(dyn Fn(f32) -> f32 + Sync)>,
+    ) -> PosedSdfGradient {
+        const POINTS_PER_TASK: usize = 512;
+        let g = &self.geometry;
+        let n = EXPRESSION_DIM;
+        let gradient_len = slope.map_or(0, |_| codes.len());
+        let parts: Vec<(Vec<f32>, Vec<f32>)> = points
+            .par_chunks(POINTS_PER_TASK * 3)
+            .zip(frame.par_chunks(POINTS_PER_TASK))
+            .map(|(points, frame)| {
+                let mut sdf = Vec::with_capacity(frame.len());
+                let mut gradient = vec![0.0f32; gradient_len];
+                for (x, &f) in points.chunks_exact(3).zip(frame) {
+                    let rows = f as usize * n..(f as usize + 1) * n;
+                    let x = [x[0], x[1], x[2]];
+                    let Some(slope) = slope else {
+                        sdf.push(canonical_sdf(
+                            &backward(&Points::new(x), &codes[rows], g),
+                            g,
+                        ));
+                        continue;
+                    };
+                    let (v, dv) = sdf_with_code_gradient(x, &codes[rows.clone()], g);
+                    let w = slope(v);
+                    for (acc, d) in gradient[rows].iter_mut().zip(dv) {
+                        *acc += w * d;
+                    }
+                    sdf.push(v);
+                }
+                (sdf, gradient)
+            })
+            .collect();
+        // Partial sums added in task order: the same on any number of threads.
+        let mut out = PosedSdfGradient {
+            sdf: Vec::with_capacity(frame.len()),
+            codes: vec![0.0; gradient_len],
+        };
+        for (sdf, gradient) in parts {
+            out.sdf.extend(sdf);
+            for (acc, d) in out.codes.iter_mut().zip(gradient) {
+                *acc += d;
+            }
+        }
+        out
+    }
+}
+
+/// The posed SDF at `x` under expression `e` and its gradient w.r.t. `e`: the canonical point's
+/// Jacobian w.r.t. the 8 parameters (forward mode through the backward map) times the canonical
+/// SDF's spatial gradient (forward mode along x, y, z), which is cheaper than carrying all 8
+/// directions through the many primitives of the canonical SDF.
+fn sdf_with_code_gradient(x: [f32; 3], e: &[f32], g: &Geometry) -> (f32, [f32; EXPRESSION_DIM]) {
+    let point = Points {
+        x: Tangent::constant(x[0]),
+        y: Tangent::constant(x[1]),
+        z: Tangent::constant(x[2]),
+    };
+    let e: [Tangent<EXPRESSION_DIM>; EXPRESSION_DIM] =
+        std::array::from_fn(|k| Tangent::seed(e[k], k));
+    let c = backward(&point, &e, g);
+    let sdf = canonical_sdf(
+        &Points {
+            x: Tangent::<3>::seed(c.x.v, 0),
+            y: Tangent::seed(c.y.v, 1),
+            z: Tangent::seed(c.z.v, 2),
+        },
+        g,
+    );
+    let [sx, sy, sz] = sdf.d;
+    (
+        sdf.v,
+        std::array::from_fn(|k| sx * c.x.d[k] + sy * c.y.d[k] + sz * c.z.d[k]),
+    )
+}
+
 /// The parametric head as a model: dimensions, landmarks and evaluation options.
 #[derive(Debug, Clone)]
 pub struct ParametricHead {
@@ -795,6 +888,18 @@ impl HeadModel for ParametricHead {
 
     fn landmark_names(&self) -> &[&'static str] {
         &LANDMARKS
+    }
+
+    fn host_sdf_term(
+        &self,
+        identity: &IdentityState,
+    ) -> Result<Option<Box<dyn PosedSdfWithGradient>>> {
+        if !self.options.host || !is_flex(&identity.code.device()) {
+            return Ok(None);
+        }
+        Ok(Some(Box::new(HostParametricSdf {
+            geometry: self.geometry(identity),
+        })))
     }
 
     fn canonical_points_frames(
