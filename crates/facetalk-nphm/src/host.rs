@@ -563,60 +563,9 @@ pub trait PosedSdfWithGradient: Send + Sync {
     ) -> PosedSdfGradient;
 }
 
+/// Chunks of points run in parallel; their gradients are summed in order.
 impl PosedSdfWithGradient for HostPosedSdf {
     fn evaluate(
-        &self,
-        points: &[f32],
-        frame: &[u32],
-        codes: &[f32],
-        slope: Option<&(dyn Fn(f32) -> f32 + Sync)>,
-    ) -> PosedSdfGradient {
-        HostPosedSdf::evaluate(self, points, frame, codes, slope)
-    }
-}
-
-impl HostPosedSdf {
-    /// `deformation` the expression network's MLP, `compressed` its compressor's output for
-    /// this identity; `code` and `anchors` the identity's code and predicted anchors.
-    pub(crate) fn new(
-        deformation: &DeepSdf,
-        identity: &KnnEnsemble,
-        compressed: Vec<f32>,
-        code: &[f32],
-        anchors: &[f32],
-        chunk: usize,
-    ) -> Self {
-        let deformation = FactoredMlp::new(deformation, 3, true);
-        assert_eq!(
-            deformation.outputs(),
-            identity.d_pos(),
-            "the deformation's output is the identity network's query"
-        );
-        let expression_dim = deformation.latent_width() - compressed.len();
-        // The code's rows: the last expression_dim rows of each latent part.
-        let code_rows = |l: &HostLinear| {
-            let c = l.inputs() - expression_dim..l.inputs();
-            rows_of(l.weight(), l.outputs(), c, None, 1.0)
-        };
-        Self {
-            code_rows_first: code_rows(&deformation.first_latent),
-            code_rows_skip: deformation.skip_latent().map(code_rows),
-            identity: HostKnn::new(identity, code, anchors),
-            deformation,
-            compressed,
-            expression_dim,
-            chunk: chunk.max(1),
-        }
-    }
-
-    pub fn expression_dim(&self) -> usize {
-        self.expression_dim
-    }
-
-    /// The SDF at `points` [P, 3], point i posed by the code of row `frame[i]` of `codes`
-    /// [frames, expression_dim]; with `slope` (dL/dsdf at point i given its SDF) also dL/dcodes.
-    /// Chunks of points run in parallel; their gradients are summed in order.
-    pub fn evaluate(
         &self,
         points: &[f32],
         frame: &[u32],
@@ -659,6 +608,45 @@ impl HostPosedSdf {
             d
         });
         PosedSdfGradient { sdf, codes }
+    }
+}
+
+impl HostPosedSdf {
+    /// `deformation` the expression network's MLP, `compressed` its compressor's output for
+    /// this identity; `code` and `anchors` the identity's code and predicted anchors.
+    pub(crate) fn new(
+        deformation: &DeepSdf,
+        identity: &KnnEnsemble,
+        compressed: Vec<f32>,
+        code: &[f32],
+        anchors: &[f32],
+        chunk: usize,
+    ) -> Self {
+        let deformation = FactoredMlp::new(deformation, 3, true);
+        assert_eq!(
+            deformation.outputs(),
+            identity.d_pos(),
+            "the deformation's output is the identity network's query"
+        );
+        let expression_dim = deformation.latent_width() - compressed.len();
+        // The code's rows: the last expression_dim rows of each latent part.
+        let code_rows = |l: &HostLinear| {
+            let c = l.inputs() - expression_dim..l.inputs();
+            rows_of(l.weight(), l.outputs(), c, None, 1.0)
+        };
+        Self {
+            code_rows_first: code_rows(&deformation.first_latent),
+            code_rows_skip: deformation.skip_latent().map(code_rows),
+            identity: HostKnn::new(identity, code, anchors),
+            deformation,
+            compressed,
+            expression_dim,
+            chunk: chunk.max(1),
+        }
+    }
+
+    pub fn expression_dim(&self) -> usize {
+        self.expression_dim
     }
 
     /// The deformation network's output [P, 3 + n_hyper] (offset, hyper coordinates) at

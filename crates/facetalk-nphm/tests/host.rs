@@ -9,7 +9,7 @@ use facetalk_core::{SeededRng, TensorFile};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{
     Architecture, EvalOptions, HeadModel, HostPosedSdf, IdentityState, NphmModel, ParametricHead,
-    PosedSdfGradient, load,
+    PosedSdfGradient, PosedSdfWithGradient, load,
 };
 
 fn fixture() -> PathBuf {
@@ -84,6 +84,32 @@ fn host_deformation_and_canonical_sdf_match_original() {
     assert!(offsets <= 1e-5 && hyper <= 1e-5 && sdf <= 1e-5);
 }
 
+/// The tape's SDF and dL/dcodes for L = sum of sdf^2 / 2, point p in frame `frame[p]` of
+/// `codes` [frames, d].
+fn tape_gradient(
+    model: &impl HeadModel,
+    id: &IdentityState,
+    points: &[f32],
+    frame: &[u32],
+    codes: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
+    let dev = id.code.device();
+    let d = model.info().expression_dim;
+    let p = frame.len();
+    let theta = Tensor::<2>::from_data(TensorData::new(codes.to_vec(), [codes.len() / d, d]), &dev)
+        .require_grad();
+    let frame_ids = Tensor::<1, Int>::from_data(
+        TensorData::new(frame.iter().map(|&f| f as i64).collect::<Vec<_>>(), [p]),
+        &dev,
+    );
+    let x = Tensor::<2>::from_data(TensorData::new(points.to_vec(), [p, 3]), &dev);
+    let sdf = model
+        .posed_sdf_frames(x, frame_ids, id, theta.clone())
+        .unwrap();
+    let grads = (sdf.clone() * sdf.clone()).sum().div_scalar(2.0).backward();
+    (values(sdf), values(theta.grad(&grads).unwrap()))
+}
+
 /// SDF and dL/dcodes for L = sum of sdf^2 / 2 over points of `frames` frames, host against the
 /// tape: returns the largest gradient error relative to the largest gradient.
 fn gradient_against_tape(
@@ -110,19 +136,7 @@ fn gradient_against_tape(
     let p = points.len() / 3;
     let frame: Vec<u32> = (0..p).map(|i| (i * frames / p) as u32).collect();
 
-    let theta =
-        Tensor::<2>::from_data(TensorData::new(codes.clone(), [frames, d]), &dev).require_grad();
-    let frame_ids = Tensor::<1, Int>::from_data(
-        TensorData::new(frame.iter().map(|&f| f as i64).collect::<Vec<_>>(), [p]),
-        &dev,
-    );
-    let x = Tensor::<2>::from_data(TensorData::new(points.to_vec(), [p, 3]), &dev);
-    let sdf = model
-        .posed_sdf_frames(x, frame_ids, &id, theta.clone())
-        .unwrap();
-    let grads = (sdf.clone() * sdf.clone()).sum().div_scalar(2.0).backward();
-    let tape_grad = values(theta.grad(&grads).unwrap());
-    let tape_sdf = values(sdf);
+    let (tape_sdf, tape_grad) = tape_gradient(model, &id, points, &frame, &codes);
 
     let out = host_path(model, &id).evaluate(points, &frame, &codes, Some(&|v: f32| v));
     let sdf_err = max_abs_diff(&out.sdf, &tape_sdf);
@@ -257,19 +271,7 @@ fn parametric_head_code_gradient_matches_the_tape() {
     let (id, codes, points, frame) = parametric_window(&head, &dev, frames, p);
     let d = head.info().expression_dim;
 
-    let theta =
-        Tensor::<2>::from_data(TensorData::new(codes.clone(), [frames, d]), &dev).require_grad();
-    let frame_ids = Tensor::<1, Int>::from_data(
-        TensorData::new(frame.iter().map(|&f| f as i64).collect::<Vec<_>>(), [p]),
-        &dev,
-    );
-    let x = Tensor::<2>::from_data(TensorData::new(points.clone(), [p, 3]), &dev);
-    let sdf = head
-        .posed_sdf_frames(x, frame_ids, &id, theta.clone())
-        .unwrap();
-    let grads = (sdf.clone() * sdf.clone()).sum().div_scalar(2.0).backward();
-    let tape_grad = values(theta.grad(&grads).unwrap());
-    let tape_sdf = values(sdf);
+    let (tape_sdf, tape_grad) = tape_gradient(&head, &id, &points, &frame, &codes);
 
     let host = head
         .host_sdf_term(&id)
