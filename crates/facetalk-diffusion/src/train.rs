@@ -640,21 +640,26 @@ mod tests {
         }
     }
 
+    /// A one-layer denoiser of 2 expression and 2 audio features, for counting training draws.
+    fn two_feature_model() -> DenoiserConfig {
+        DenoiserConfig {
+            expression_dim: 2,
+            audio_dim: 2,
+            d_model: 8,
+            n_layers: 1,
+            n_heads: 2,
+            d_ff: 8,
+            dropout: 0.0,
+            alibi_period: 1,
+        }
+    }
+
     /// `training.audio_noise`: N(0, (s sigma_f)^2) on each audio feature f, none on a constant
     /// one, and the same clips, times and null-audio draws as without it.
     #[test]
     fn audio_noise_is_scaled_per_feature_and_leaves_the_other_draws_alone() {
         let config = |audio_noise: f64| DiffusionConfig {
-            model: DenoiserConfig {
-                expression_dim: 2,
-                audio_dim: 2,
-                d_model: 8,
-                n_layers: 1,
-                n_heads: 2,
-                d_ff: 8,
-                dropout: 0.0,
-                alibi_period: 1,
-            },
+            model: two_feature_model(),
             training: TrainConfig {
                 batch_size: 64,
                 clip_frames: 4,
@@ -703,16 +708,7 @@ mod tests {
     #[test]
     fn null_audio_rate_and_augmentation_follow_the_paper() {
         let config = DiffusionConfig {
-            model: DenoiserConfig {
-                expression_dim: 2,
-                audio_dim: 2,
-                d_model: 8,
-                n_layers: 1,
-                n_heads: 2,
-                d_ff: 8,
-                dropout: 0.0,
-                alibi_period: 1,
-            },
+            model: two_feature_model(),
             training: TrainConfig {
                 batch_size: 32,
                 clip_frames: 4,

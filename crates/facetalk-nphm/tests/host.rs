@@ -178,6 +178,25 @@ fn host_code_gradient_matches_the_tape_at_full_size() {
     assert!(err <= 1e-4, "{err}");
 }
 
+/// SDF and gradient (L1 slope, as fitting's) equal on 1 and 3 threads.
+fn same_on_one_and_three_threads(
+    host: &dyn PosedSdfWithGradient,
+    points: &[f32],
+    frame: &[u32],
+    codes: &[f32],
+) {
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| host.evaluate(points, frame, codes, Some(&|v: f32| v.signum())))
+    };
+    let one = run(1);
+    assert_eq!(one, run(3));
+    assert_eq!(one.codes.len(), codes.len());
+}
+
 #[test]
 fn host_results_do_not_depend_on_the_number_of_threads() {
     let dev = Device::flex();
@@ -194,16 +213,7 @@ fn host_results_do_not_depend_on_the_number_of_threads() {
     let points: Vec<f32> = (0..5000 * 3).map(|_| rng.uniform() as f32 - 0.5).collect();
     let frame: Vec<u32> = (0..5000).map(|i| (i / 1000) as u32).collect();
     let codes = rng.normal_vec(5 * info.expression_dim, 0.3);
-    let run = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| host.evaluate(&points, &frame, &codes, Some(&|v: f32| v.signum())))
-    };
-    let one = run(1);
-    assert_eq!(one, run(3));
-    assert_eq!(one.codes.len(), codes.len());
+    same_on_one_and_three_threads(&host, &points, &frame, &codes);
 }
 
 #[test]
@@ -308,16 +318,7 @@ fn parametric_head_results_do_not_depend_on_the_number_of_threads() {
     let head = ParametricHead::new(&dev);
     let (id, codes, points, frame) = parametric_window(&head, &dev, 5, 5000);
     let host = head.host_sdf_term(&id).unwrap().unwrap();
-    let run = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| host.evaluate(&points, &frame, &codes, Some(&|v: f32| v.signum())))
-    };
-    let one = run(1);
-    assert_eq!(one, run(3));
-    assert_eq!(one.codes.len(), codes.len());
+    same_on_one_and_three_threads(host.as_ref(), &points, &frame, &codes);
     let mut tape_head = head.clone();
     tape_head.options.host = false;
     assert!(tape_head.host_sdf_term(&id).unwrap().is_none());
