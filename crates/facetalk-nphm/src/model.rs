@@ -322,10 +322,11 @@ impl<I: Module + IdentityNetwork> Nphm<I> {
         points: &Tensor<2>,
         codes: &Tensor<D>,
     ) -> Result<Option<HostPosedSdf>> {
-        if points.is_tracked() || codes.is_tracked() || identity.code.is_tracked() {
-            return Ok(None);
-        }
-        if identity.anchors.is_tracked() {
+        let tracked = points.is_tracked()
+            || codes.is_tracked()
+            || identity.code.is_tracked()
+            || identity.anchors.is_tracked();
+        if tracked {
             return Ok(None);
         }
         self.host_posed_sdf(identity)

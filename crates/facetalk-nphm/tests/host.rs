@@ -39,14 +39,20 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
-#[test]
-fn host_posed_sdf_matches_original() {
+/// The small backward fixture's model, its tensors and its identity, on the CPU.
+fn small_fixture() -> (NphmModel, TensorFile, IdentityState) {
     let dev = Device::flex();
     let model = load(fixture(), &dev).unwrap();
     let io = TensorFile::open(fixture()).unwrap();
     let id = model
         .identity(io.tensors["in.z_geo"].to_tensor::<1>(&dev).unwrap())
         .unwrap();
+    (model, io, id)
+}
+
+#[test]
+fn host_posed_sdf_matches_original() {
+    let (model, io, id) = small_fixture();
     let x = &io.tensors["in.x_posed"].data;
     let frame = vec![0u32; x.len() / 3];
     let out = host_path(&model, &id).evaluate(x, &frame, &io.tensors["in.z_exp"].data, None);
@@ -60,12 +66,7 @@ fn host_posed_sdf_matches_original() {
 /// facial smoothing between): the original's offsets, hyper coordinates and SDF.
 #[test]
 fn host_deformation_and_canonical_sdf_match_original() {
-    let dev = Device::flex();
-    let model = load(fixture(), &dev).unwrap();
-    let io = TensorFile::open(fixture()).unwrap();
-    let id = model
-        .identity(io.tensors["in.z_geo"].to_tensor::<1>(&dev).unwrap())
-        .unwrap();
+    let (model, io, id) = small_fixture();
     let host = host_path(&model, &id);
     let x = &io.tensors["in.x_posed"].data;
     let p = x.len() / 3;
