@@ -23,6 +23,12 @@ pub struct DenoiserConfig {
     /// `-slope_h * floor((i - j) / period)` (FaceFormer's periodic form): it depends only on the
     /// distance, so a model trained on 48-frame clips applies unchanged to any length.
     pub alibi_period: usize,
+    /// The expression-audio alignment mask of Eq. 7: frame i's cross-attention sees audio frame
+    /// i only. `false` is the paper's ablation without it: every frame attends to the whole
+    /// clip's audio, through the query and key projections (and LN_2) that the aligned form
+    /// does not need. Such a model trains and samples on Burn ops (the host passes implement
+    /// the aligned form).
+    pub alignment_mask: bool,
 }
 
 impl Default for DenoiserConfig {
@@ -36,6 +42,7 @@ impl Default for DenoiserConfig {
             d_ff: 1024,
             dropout: 0.1,
             alibi_period: 1,
+            alignment_mask: true,
         }
     }
 }

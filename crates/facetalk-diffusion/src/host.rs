@@ -20,7 +20,9 @@ use rayon::prelude::*;
 
 use crate::DiffusionError;
 use crate::config::DenoiserConfig;
-use crate::model::{AudioContext, Denoiser, LAYER_NORM_EPSILON, timestep_embedding_values};
+use crate::model::{
+    AudioContext, CrossContext, Denoiser, LAYER_NORM_EPSILON, timestep_embedding_values,
+};
 
 mod training;
 
@@ -135,15 +137,18 @@ impl HostContext {
 }
 
 impl HostDenoiser {
-    /// A copy of `model`'s parameters (on any device).
-    pub fn new(model: &Denoiser) -> Self {
-        Self::build(
-            &facetalk_core::named_params(model),
-            model.blocks.len(),
-            model.n_heads,
-            model.alibi_period,
-        )
-        .expect("a model's own parameters")
+    /// A copy of `model`'s parameters (on any device); None for a model without the alignment
+    /// mask, whose full cross-attention the host passes do not implement.
+    pub fn new(model: &Denoiser) -> Option<Self> {
+        model.is_aligned().then(|| {
+            Self::build(
+                &facetalk_core::named_params(model),
+                model.blocks.len(),
+                model.n_heads,
+                model.alibi_period,
+            )
+            .expect("a model's own parameters")
+        })
     }
 
     /// The denoiser of `config` with the parameters `params` (by their path in [`Denoiser`],
@@ -152,6 +157,13 @@ impl HostDenoiser {
         params: &BTreeMap<String, HostTensor>,
         config: &DenoiserConfig,
     ) -> Result<Self, DiffusionError> {
+        if !config.alignment_mask {
+            return Err(DiffusionError::Config(
+                "the host passes implement the aligned cross-attention only \
+                 (model.alignment_mask = false runs on Burn ops)"
+                    .into(),
+            ));
+        }
         Self::build(
             params,
             config.n_layers,
@@ -387,8 +399,14 @@ impl HostDenoiser {
     /// The host copy of an audio context.
     pub fn context(&self, context: &AudioContext) -> HostContext {
         let values = |t: &burn::prelude::Tensor<3>| HostTensor::from_tensor(t.clone()).data;
+        let aligned = |c: &CrossContext| match c {
+            CrossContext::Aligned(out) => values(out),
+            CrossContext::Full { .. } => {
+                unreachable!("host denoisers exist for aligned models only (HostDenoiser::new)")
+            }
+        };
         HostContext {
-            per_block: context.per_block.iter().map(values).collect(),
+            per_block: context.per_block.iter().map(aligned).collect(),
             self_attention_bias: values(&context.self_attention_bias),
             batch: context.batch,
             frames: context.frames,
@@ -664,6 +682,7 @@ mod tests {
             d_ff: 24,
             dropout,
             alibi_period: 2,
+            alignment_mask: true,
         }
     }
 
@@ -696,7 +715,7 @@ mod tests {
     fn host_denoiser_equals_the_burn_network() {
         let device = Device::flex();
         let model = denoiser();
-        let host = HostDenoiser::new(&model);
+        let host = HostDenoiser::new(&model).unwrap();
         let (batch, frames) = (3, 11);
         let mut rng = SeededRng::new(2);
         let audio = rng.normal_vec(batch * frames * 5, 1.0);

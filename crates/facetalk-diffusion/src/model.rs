@@ -18,7 +18,9 @@
 //! softmax weight is exactly 1 and cross-attention is `W_o (W_v a_i + b_v) + b_o` whatever the
 //! query: the block computes that directly (its query/key projections and LN_2 would receive no
 //! gradient), once per sequence rather than once per denoising step ([`AudioContext`]). The
-//! equivalence with masked attention is a test.
+//! equivalence with masked attention is a test. Without the mask (`model.alignment_mask =
+//! false`, the paper's ablation) the cross-attention is the full one, with LN_2 and the query
+//! and key projections; the audio's keys and values are still computed once per sequence.
 //!
 //! FaceTalk's code is not released. The look-ahead mask with ALiBi biases and the alignment
 //! mask follow [FaceFormer](https://github.com/EvelynFan/FaceFormer) at `dfaea81`,
@@ -148,33 +150,71 @@ impl SelfAttention {
     /// x [B, N, d]; `bias` [H, N, N] holds the look-ahead mask and the ALiBi distances.
     fn forward(&self, x: Tensor<3>, bias: Tensor<3>) -> Tensor<3> {
         let heads = |t: Tensor<3>| split_heads(t, self.n_heads);
-        let on_tape = x.is_tracked();
         let (q, k, v) = (
             heads(self.query.forward_rows(x.clone())),
             heads(self.key.forward_rows(x.clone())),
             heads(self.value.forward_rows(x)),
         );
-        let bias = bias.unsqueeze_dim(0);
-        // Off the tape: the host kernel, which never reads the blocked pairs.
-        let context = if on_tape {
-            attention(q, k, v, bias)
-        } else {
-            facetalk_core::attention::attention(q, k, v, Some(bias), true)
-        };
+        let context = attend(q, k, v, Some(bias.unsqueeze_dim(0)), true);
         self.output.forward_rows(merge_heads(context))
     }
 }
 
-/// Cross-attention under the alignment mask: frame i sees audio frame i only (see module docs).
+/// Cross-attention of the expression frames to the audio. Under the alignment mask frame i
+/// sees audio frame i only and the output is `W_o (W_v a_i + b_v) + b_o` (see module docs):
+/// `full` is None. Without the mask, `full` holds LN_2 and the query and key projections.
 #[derive(Module, Debug)]
-pub struct AlignedCrossAttention {
+pub struct CrossAttention {
     pub(crate) value: Linear,
     pub(crate) output: Linear,
+    pub(crate) full: Option<FullCrossAttention>,
 }
 
-impl AlignedCrossAttention {
-    fn forward(&self, audio: Tensor<3>) -> Tensor<3> {
-        self.output.forward_rows(self.value.forward_rows(audio))
+/// What the cross-attention needs beyond the aligned form.
+#[derive(Module, Debug)]
+pub struct FullCrossAttention {
+    pub(crate) norm: LayerNorm,
+    pub(crate) query: Linear,
+    pub(crate) key: Linear,
+    pub(crate) n_heads: usize,
+}
+
+/// A block's audio side, computed once per sequence.
+// One per block and batch: the variants' size difference costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub(crate) enum CrossContext {
+    /// The aligned cross-attention's output [B, N, d] (it does not depend on the query).
+    Aligned(Tensor<3>),
+    /// The audio's keys and values by head [B, H, N, dh], for the unmasked attention.
+    Full { key: Tensor<4>, value: Tensor<4> },
+}
+
+impl CrossAttention {
+    /// The audio side for `audio` [B, N, d] (the projected condition).
+    fn context(&self, audio: Tensor<3>) -> CrossContext {
+        match &self.full {
+            None => CrossContext::Aligned(self.output.forward_rows(self.value.forward_rows(audio))),
+            Some(full) => CrossContext::Full {
+                key: split_heads(full.key.forward_rows(audio.clone()), full.n_heads),
+                value: split_heads(self.value.forward_rows(audio), full.n_heads),
+            },
+        }
+    }
+
+    /// The cross-attention output for the block's input `h` [B, N, d].
+    fn forward(&self, h: Tensor<3>, context: &CrossContext) -> Tensor<3> {
+        match (context, &self.full) {
+            (CrossContext::Aligned(out), _) => out.clone(),
+            (CrossContext::Full { key, value }, Some(full)) => {
+                let q = split_heads(full.query.forward_rows(full.norm.forward(h)), full.n_heads);
+                let context = attend(q, key.clone(), value.clone(), None, false);
+                self.output.forward_rows(merge_heads(context))
+            }
+            (CrossContext::Full { .. }, None) => {
+                unreachable!("full contexts are made by blocks with the full cross-attention")
+            }
+        }
     }
 }
 
@@ -196,7 +236,7 @@ pub struct DecoderBlock {
     pub(crate) norm_self: LayerNorm,
     pub(crate) self_attention: SelfAttention,
     pub(crate) film_self: Film,
-    pub(crate) cross_attention: AlignedCrossAttention,
+    pub(crate) cross_attention: CrossAttention,
     pub(crate) film_cross: Film,
     pub(crate) norm_ff: LayerNorm,
     pub(crate) feed_forward: FeedForward,
@@ -208,7 +248,7 @@ impl DecoderBlock {
         &self,
         h: Tensor<3>,
         temb: Tensor<2>,
-        cross: Tensor<3>,
+        cross: &CrossContext,
         bias: Tensor<3>,
         dropout: Option<&Dropout>,
     ) -> Tensor<3> {
@@ -216,7 +256,8 @@ impl DecoderBlock {
             .self_attention
             .forward(self.norm_self.forward(h.clone()), bias);
         let h = h + self.film_self.forward(drop(dropout, a), temb.clone());
-        let h = h + self.film_cross.forward(drop(dropout, cross), temb.clone());
+        let c = self.cross_attention.forward(h.clone(), cross);
+        let h = h + self.film_cross.forward(drop(dropout, c), temb.clone());
         let f = self
             .feed_forward
             .forward(self.norm_ff.forward(h.clone()), dropout);
@@ -240,11 +281,11 @@ pub struct Denoiser {
 }
 
 /// The audio side of the network for one batch of sequences: each block's cross-attention
-/// output, and the self-attention bias of its length. Neither depends on x_t or t, so sampling
-/// computes them once.
+/// output (or, without the alignment mask, the audio's keys and values), and the self-attention
+/// bias of its length. Neither depends on x_t or t, so sampling computes them once.
 #[derive(Debug, Clone)]
 pub struct AudioContext {
-    pub(crate) per_block: Vec<Tensor<3>>,
+    pub(crate) per_block: Vec<CrossContext>,
     pub(crate) self_attention_bias: Tensor<3>,
     pub batch: usize,
     pub frames: usize,
@@ -302,9 +343,15 @@ impl DenoiserConfig {
                     n_heads: self.n_heads,
                 },
                 film_self: film(),
-                cross_attention: AlignedCrossAttention {
+                cross_attention: CrossAttention {
                     value: linear(d, d),
                     output: linear(d, d),
+                    full: (!self.alignment_mask).then(|| FullCrossAttention {
+                        norm: norm(),
+                        query: linear(d, d),
+                        key: linear(d, d),
+                        n_heads: self.n_heads,
+                    }),
                 },
                 film_cross: film(),
                 norm_ff: norm(),
@@ -359,9 +406,16 @@ impl DenoiserConfig {
 }
 
 impl Denoiser {
-    /// Floats per frame of an [`AudioContext`] (every block's cross-attention output).
+    /// Whether its cross-attention has the alignment mask (the host passes need it).
+    pub fn is_aligned(&self) -> bool {
+        self.blocks.iter().all(|b| b.cross_attention.full.is_none())
+    }
+
+    /// Floats per frame of an [`AudioContext`] (every block's cross-attention output, or its
+    /// keys and values).
     pub fn context_width(&self) -> usize {
-        self.blocks.len() * self.d_model
+        let per_block = if self.is_aligned() { 1 } else { 2 };
+        per_block * self.blocks.len() * self.d_model
     }
 
     /// The audio context of a batch: `audio` [B, N, audio_dim]; `keep[b]` false replaces
@@ -379,7 +433,7 @@ impl Denoiser {
             per_block: self
                 .blocks
                 .iter()
-                .map(|b| b.cross_attention.forward(condition.clone()))
+                .map(|b| b.cross_attention.context(condition.clone()))
                 .collect(),
             self_attention_bias: self_attention_bias(
                 frames,
@@ -431,7 +485,7 @@ impl Denoiser {
         let bias = &context.self_attention_bias;
         let mut h = self.expression_in.forward_rows(x_t);
         for (block, cross) in self.blocks.iter().zip(&context.per_block) {
-            h = block.forward(h, temb.clone(), cross.clone(), bias.clone(), dropout);
+            h = block.forward(h, temb.clone(), cross, bias.clone(), dropout);
         }
         Ok(self.expression_out.forward_rows(h))
     }
@@ -503,10 +557,30 @@ pub(crate) fn self_attention_bias_values(n: usize, n_heads: usize, period: usize
 
 /// Scaled dot-product attention over heads: q [B, H, Nq, dh], k, v [B, H, Nk, dh], `bias`
 /// broadcastable to [B, H, Nq, Nk] (blocked pairs carry a large negative score).
-pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Tensor<4>) -> Tensor<4> {
+pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Option<Tensor<4>>) -> Tensor<4> {
     let dh = q.dims()[3];
-    let scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt() + bias;
+    let scores = q.matmul(k.swap_dims(2, 3)) / (dh as f64).sqrt();
+    let scores = match bias {
+        Some(bias) => scores + bias,
+        None => scores,
+    };
     softmax(scores, 3).matmul(v)
+}
+
+/// [`attention`] on the tape (what autodiff differentiates); off it the host kernel, which with
+/// `causal` never reads the pairs above the diagonal (the bias blocks them).
+fn attend(
+    q: Tensor<4>,
+    k: Tensor<4>,
+    v: Tensor<4>,
+    bias: Option<Tensor<4>>,
+    causal: bool,
+) -> Tensor<4> {
+    if q.is_tracked() {
+        attention(q, k, v, bias)
+    } else {
+        facetalk_core::attention::attention(q, k, v, bias, causal)
+    }
 }
 
 /// Additive form of a Burn-convention boolean mask (true = blocked), [1, 1, N, N].
@@ -544,6 +618,7 @@ mod tests {
             d_ff: 32,
             dropout: 0.0,
             alibi_period: 1,
+            alignment_mask: true,
         }
     }
 
@@ -609,7 +684,12 @@ mod tests {
             || Tensor::<4>::random([b, h, n, dh], burn::tensor::Distribution::Default, &device);
         let (q, k, v) = (random(), random(), random());
         let bias = self_attention_bias(n, h, 2, &device).unsqueeze_dim::<4>(0);
-        let composed = values(attention(q.clone(), k.clone(), v.clone(), bias.clone()));
+        let composed = values(attention(
+            q.clone(),
+            k.clone(),
+            v.clone(),
+            Some(bias.clone()),
+        ));
         let fused = values(facetalk_core::attention::attention(
             q,
             k,
@@ -637,13 +717,18 @@ mod tests {
         let x = Tensor::<3>::random([b, n, d], burn::tensor::Distribution::Default, &device);
         let audio = Tensor::<3>::random([b, n, d], burn::tensor::Distribution::Default, &device);
         let context = attention(
-            split_heads(query.forward(x), h),
+            split_heads(query.forward(x.clone()), h),
             split_heads(key.forward(audio.clone()), h),
             split_heads(value.forward(audio.clone()), h),
-            mask_bias(alignment_mask(n, &device)),
+            Some(mask_bias(alignment_mask(n, &device))),
         );
         let full = output.forward(merge_heads(context));
-        let shortcut = AlignedCrossAttention { value, output }.forward(audio);
+        let cross = CrossAttention {
+            value,
+            output,
+            full: None,
+        };
+        let shortcut = cross.forward(x.clone(), &cross.context(audio));
         let (a, s) = (values(full), values(shortcut));
         let max = a
             .iter()
@@ -672,6 +757,73 @@ mod tests {
         let b = values(model.denoise(changed, &[500], &ctx).unwrap());
         assert_eq!(a[..8 * 6], b[..8 * 6]);
         assert_ne!(a[8 * 6..], b[8 * 6..]);
+    }
+
+    /// Without the alignment mask a frame's output depends on later audio, which the aligned
+    /// model (frame i's cross-attention sees audio frame i, self-attention looks back only) never
+    /// reads; only then does the model have LN_2 and the cross query and key projections.
+    #[test]
+    fn without_the_alignment_mask_frames_hear_the_whole_clip() {
+        let device = Device::flex();
+        device.seed(4);
+        let n = 12;
+        let x = Tensor::<3>::random([1, n, 6], burn::tensor::Distribution::Default, &device);
+        let audio = Tensor::<3>::random([1, n, 5], burn::tensor::Distribution::Default, &device);
+        let later = audio.clone().slice_assign(
+            [0..1, 8..n, 0..5],
+            Tensor::ones([1, n - 8, 5], &device) * 3.0,
+        );
+        for aligned in [true, false] {
+            let config = DenoiserConfig {
+                alignment_mask: aligned,
+                ..small()
+            };
+            let model = config.init_seeded(2, &device);
+            assert_eq!(model.is_aligned(), aligned);
+            let params = named_params(&model);
+            for name in ["norm.gamma", "query.weight", "key.bias"] {
+                let name = format!("blocks.1.cross_attention.full.{name}");
+                assert_eq!(params.contains_key(&name), !aligned, "{name}");
+            }
+            let run = |a: Tensor<3>| {
+                let context = model.audio_context(a, &[true]);
+                values(model.denoise(x.clone(), &[300], &context).unwrap())
+            };
+            let (a, b) = (run(audio.clone()), run(later.clone()));
+            assert_eq!(a[..8 * 6] == b[..8 * 6], aligned, "aligned {aligned}");
+            assert_ne!(a[8 * 6..], b[8 * 6..]);
+        }
+    }
+
+    /// The full cross-attention on the tape (Burn's composition, what training runs) and off it
+    /// (the host attention kernel, what sampling runs) agree.
+    #[test]
+    fn full_cross_attention_is_the_same_on_and_off_the_tape() {
+        let config = DenoiserConfig {
+            alignment_mask: false,
+            ..small()
+        };
+        let run = |device: &Device| {
+            let model = config.init_seeded(3, device);
+            let mut rng = SeededRng::new(9);
+            let (b, n) = (2, 10);
+            let mut tensor = |dim: usize| {
+                let data = TensorData::new(rng.normal_vec(b * n * dim, 1.0), [b, n, dim]);
+                Tensor::<3>::from_data(data, device)
+            };
+            let audio = tensor(5);
+            let context = model.audio_context(audio, &[true, false]);
+            let out = model.denoise(tensor(6), &[10, 700], &context).unwrap();
+            assert_eq!(out.is_tracked(), device.is_autodiff());
+            values(out)
+        };
+        let (off, on) = (run(&Device::flex()), run(&Device::flex().autodiff()));
+        let max = off
+            .iter()
+            .zip(&on)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        assert!(max < 1e-5, "max difference {max}");
     }
 
     #[test]

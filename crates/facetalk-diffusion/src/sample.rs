@@ -138,7 +138,9 @@ impl<'a> GuidedDenoiser<'a> {
             * passes.copies()
             * model.context_width()
             * std::mem::size_of::<f32>();
-        let host = facetalk_core::activation::is_flex(device).then(|| HostDenoiser::new(model));
+        let host = facetalk_core::activation::is_flex(device)
+            .then(|| HostDenoiser::new(model))
+            .flatten();
         let mut this = Self {
             model,
             host,

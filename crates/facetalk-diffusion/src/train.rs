@@ -83,7 +83,7 @@ impl Trainer {
         Ok(Self {
             step: 0,
             device: device.clone(),
-            burn_ops: !is_flex(device),
+            burn_ops: needs_burn_ops(&config, device),
             model,
             ema: weights.clone(),
             adam_m: zeros_like(&weights),
@@ -128,7 +128,7 @@ impl Trainer {
         }
         Ok(Self {
             device: device.clone(),
-            burn_ops: !is_flex(device),
+            burn_ops: needs_burn_ops(&checkpoint.config, device),
             model,
             schedule: CosineSchedule::new(&checkpoint.config.schedule),
             step: checkpoint.step,
@@ -379,6 +379,12 @@ impl Trainer {
     }
 }
 
+/// Whether a step must run on Burn's autodiff: off the CPU, or for a model the host pass does
+/// not implement (no alignment mask).
+fn needs_burn_ops(config: &DiffusionConfig, device: &Device) -> bool {
+    !is_flex(device) || !config.model.alignment_mask
+}
+
 /// Each audio feature's standard deviation over the training sequences' frames.
 fn feature_std(data: &TrainData) -> Vec<f32> {
     let a = data.audio_dim();
@@ -565,7 +571,8 @@ fn read_log(path: &Path, step: usize) -> Result<Vec<String>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{DenoiserConfig, TrainConfig};
+    use crate::config::{DenoiserConfig, SampleConfig, SamplerKind, TrainConfig};
+    use crate::inference::DiffusionModel;
     use facetalk_core::HostTensor;
 
     /// Training data of one sequence, nothing held out.
@@ -597,6 +604,7 @@ mod tests {
                 d_ff: 24,
                 dropout: 0.1,
                 alibi_period: 1,
+                alignment_mask: true,
             },
             training: TrainConfig {
                 batch_size: 6,
@@ -640,6 +648,61 @@ mod tests {
         }
     }
 
+    /// A model without the alignment mask trains on Burn's autodiff (the host pass implements
+    /// the aligned form only), its cross query and key projections learn, and it samples.
+    #[test]
+    fn a_model_without_the_alignment_mask_trains_on_the_tape_and_samples() {
+        let config = DiffusionConfig {
+            model: DenoiserConfig {
+                alignment_mask: false,
+                ..two_feature_model()
+            },
+            training: TrainConfig {
+                batch_size: 4,
+                clip_frames: 6,
+                learning_rate: 1e-2,
+                ..TrainConfig::default()
+            },
+            ..DiffusionConfig::default()
+        };
+        let mut rng = SeededRng::new(6);
+        let data = one_sequence(
+            HostTensor::new(vec![20, 2], rng.normal_vec(40, 1.0)),
+            HostTensor::new(vec![20, 2], rng.normal_vec(40, 1.0)),
+        );
+        let mut trainer = Trainer::new(config, &data, &Device::flex().autodiff()).unwrap();
+        assert!(trainer.burn_ops);
+        let query = "blocks.0.cross_attention.full.query.weight";
+        let before = trainer.weights[query].clone();
+        for _ in 0..3 {
+            assert!(trainer.train_step(&data).unwrap().is_finite());
+        }
+        assert_ne!(trainer.weights[query], before);
+        let model =
+            DiffusionModel::from_checkpoint(&trainer.checkpoint(), &Device::flex()).unwrap();
+        assert!(!model.denoiser.is_aligned());
+        let sampling = SampleConfig {
+            sampler: SamplerKind::Ddim,
+            steps: 5,
+            ..SampleConfig::default()
+        };
+        let samples = model
+            .sample(
+                &data.train[0].audio,
+                2,
+                &sampling,
+                &Device::flex(),
+                &mut |_, _| {},
+            )
+            .unwrap();
+        assert_eq!(samples.len(), 2);
+        assert!(
+            samples
+                .iter()
+                .all(|s| s.shape == vec![20, 2] && s.data.iter().all(|v| v.is_finite()))
+        );
+    }
+
     /// A one-layer denoiser of 2 expression and 2 audio features, for counting training draws.
     fn two_feature_model() -> DenoiserConfig {
         DenoiserConfig {
@@ -651,6 +714,7 @@ mod tests {
             d_ff: 8,
             dropout: 0.0,
             alibi_period: 1,
+            alignment_mask: true,
         }
     }
 

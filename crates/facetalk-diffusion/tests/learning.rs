@@ -122,6 +122,7 @@ fn config(steps: usize) -> DiffusionConfig {
             d_ff: 128,
             dropout: 0.0,
             alibi_period: 1,
+            alignment_mask: true,
         },
         training: TrainConfig {
             batch_size: 16,

@@ -19,6 +19,7 @@ fn small() -> DiffusionConfig {
             d_ff: 32,
             dropout: 0.1,
             alibi_period: 1,
+            alignment_mask: true,
         },
         training: TrainConfig {
             batch_size: 4,
