@@ -6,10 +6,12 @@
 # diversity over the five). The summary averages over samples and clips: one sample of six short
 # clips moves the correlation by +-0.04 from seed to seed.
 #
-# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64 MEASURED=5 FACETALK=BINARY]
-#        scripts/evaluate_demo.sh HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
+# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64 MEASURED=5 FACETALK=BINARY
+#         FEATURES=DIR] scripts/evaluate_demo.sh HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
 #   e.g. scripts/evaluate_demo.sh target/demo-build/heldout target/eval-ddpm --sampler ddpm
 #   MEASURED: how many of the five samples are meshed and measured (1 is the fast check).
+#   FEATURES: sample from DIR/subject_XXX-seq_YYY.safetensors (`facetalk sample --features`)
+#   instead of encoding each clip's audio (scripts/probe_condition.py writes such folders).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=$1
@@ -26,8 +28,9 @@ for seq in "$data"/subject_*/seq_*; do
   name=$(basename "$(dirname "$seq")")-$(basename "$seq")
   dir="$out/$name"
   mkdir -p "$dir"
-  "$ft" sample "$seq/audio.wav" --model "$model" "${encoder[@]}" --samples 5 "$@" \
-    -o "$dir/codes.safetensors"
+  input=("$seq/audio.wav" "${encoder[@]}")
+  if [[ -n ${FEATURES:-} ]]; then input=(--features "$FEATURES/$name.safetensors"); fi
+  "$ft" sample "${input[@]}" --model "$model" --samples 5 "$@" -o "$dir/codes.safetensors"
   # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes.
   "$ft" mesh "$seq/truth.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
     --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/truth"
