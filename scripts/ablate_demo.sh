@@ -18,24 +18,23 @@ ft=${FACETALK:-${CARGO_TARGET_DIR:-target}/release/facetalk}
 out="$work/ablations"
 mkdir -p "$out"
 
+# ablate NAME CONFIG ENCODER: the diffusion model trained with CONFIG on ENCODER's features,
+# measured on the held-out sentences.
+ablate() {
+  "$ft" train --data "$work/manifest.toml" --config "$2" --wav2vec2 "$3" -o "$out/$1"
+  MODEL="$out/$1/model.safetensors" WAV2VEC2="$3" \
+    scripts/evaluate_demo.sh "$work/heldout" "$out/eval-$1"
+}
+
 sed 's/^\[training\]$/[training]\naugment_min = 1.0\naugment_max = 1.0/' \
   configs/demo-diffusion.toml > "$out/no-augmentation.toml"
-"$ft" train --data "$work/manifest.toml" --config "$out/no-augmentation.toml" \
-  --wav2vec2 "$work/encoder" -o "$out/no-augmentation"
-MODEL="$out/no-augmentation/model.safetensors" WAV2VEC2="$work/encoder" \
-  scripts/evaluate_demo.sh "$work/heldout" "$out/eval-no-augmentation"
+ablate no-augmentation "$out/no-augmentation.toml" "$work/encoder"
 
 "$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
   "$work/encoder-speech-voices" "$work/encoder-free-voices" \
   --config configs/encoder.toml -o "$out/random-encoder-weights" --steps 1
-"$ft" train --data "$work/manifest.toml" --config configs/demo-diffusion.toml \
-  --wav2vec2 "$out/random-encoder-weights" -o "$out/random-encoder"
-MODEL="$out/random-encoder/model.safetensors" WAV2VEC2="$out/random-encoder-weights" \
-  scripts/evaluate_demo.sh "$work/heldout" "$out/eval-random-encoder"
+ablate random-encoder configs/demo-diffusion.toml "$out/random-encoder-weights"
 
 sed 's/^\[model\]$/[model]\nalignment_mask = false/' \
   configs/demo-diffusion.toml > "$out/no-alignment.toml"
-"$ft" train --data "$work/manifest.toml" --config "$out/no-alignment.toml" \
-  --wav2vec2 "$work/encoder" -o "$out/no-alignment"
-MODEL="$out/no-alignment/model.safetensors" WAV2VEC2="$work/encoder" \
-  scripts/evaluate_demo.sh "$work/heldout" "$out/eval-no-alignment"
+ablate no-alignment "$out/no-alignment.toml" "$work/encoder"
