@@ -626,6 +626,13 @@ mod tests {
         HostTensor::from_tensor(t).data
     }
 
+    fn max_difference(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
     /// The count docs/diffusion.md quotes for the paper's size (configs/diffusion.toml).
     #[test]
     fn paper_size_denoiser_has_the_documented_parameter_count() {
@@ -697,11 +704,7 @@ mod tests {
             Some(bias),
             true,
         ));
-        let max = composed
-            .iter()
-            .zip(&fused)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max);
+        let max = max_difference(&composed, &fused);
         assert!(max < 1e-6, "max difference {max}");
     }
 
@@ -730,11 +733,7 @@ mod tests {
         };
         let shortcut = cross.forward(x.clone(), &cross.context(audio));
         let (a, s) = (values(full), values(shortcut));
-        let max = a
-            .iter()
-            .zip(&s)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max);
+        let max = max_difference(&a, &s);
         assert!(max < 1e-6, "max difference {max}");
     }
 
@@ -818,11 +817,7 @@ mod tests {
             values(out)
         };
         let (off, on) = (run(&Device::flex()), run(&Device::flex().autodiff()));
-        let max = off
-            .iter()
-            .zip(&on)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max);
+        let max = max_difference(&off, &on);
         assert!(max < 1e-5, "max difference {max}");
     }
 
