@@ -132,6 +132,9 @@ fn run_config(steps: usize) -> EncoderTrainingConfig {
         checkpoint_every: 10,
         seed: 3,
         speed_perturbation: [0.9, 1.1],
+        fps: None,
+        context_frames: 0,
+        context_weight: 1.0,
     }
 }
 
@@ -173,6 +176,124 @@ fn a_phoneme_classifier_learns_the_tones() {
         "{vocab}"
     );
     assert!(Wav2Vec2::load(dir.path(), &Device::flex()).is_ok());
+}
+
+#[test]
+fn the_training_forward_at_24_fps_is_the_features_path() {
+    // `forward_batch_at` interpolates where `Wav2Vec2::encode` does, so an encoder trained at
+    // 24 fps is trained on what `facetalk features` gives the diffusion model.
+    let device = Device::flex();
+    let (_, model) = loader::load(&tiny(), &device).unwrap();
+    let raw: Vec<f32> = (0..12_000)
+        .map(|i| (i as f32 * 0.05).sin() + 0.3 * (i as f32 * 0.37).cos())
+        .collect();
+    let wav = Waveform {
+        samples: raw.clone(),
+        sample_rate: 16_000,
+    };
+    let encoder = Wav2Vec2::load(tiny(), &device).unwrap();
+    let n = FrameRate::Fps(24.0).frames(&encoder.config, raw.len());
+    assert_eq!(n, 18);
+    let inference = encoder
+        .encode(&wav, FrameRate::Fps(24.0), &WindowConfig::default())
+        .unwrap();
+    let x = Tensor::<2>::from_data(
+        TensorData::new(normalize_waveform(&raw), [1, raw.len()]),
+        &device,
+    );
+    let training = HostTensor::from_tensor(model.forward_batch_at(x, Some(n)).squeeze_dim::<2>(0));
+    assert!(
+        max_diff(&inference, &training) <= 1e-4,
+        "{}",
+        max_diff(&inference, &training)
+    );
+}
+
+#[test]
+fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
+    let device = Device::flex().autodiff();
+    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
+    let data = tone_corpus(0..6, &vocab);
+    let config = EncoderTrainingConfig {
+        fps: Some(24.0),
+        ..run_config(80)
+    };
+    let mut trainer = EncoderTrainer::new(small(), config, vocab, &device).unwrap();
+    // A 0.6 s clip (9,680 samples: 30 native frames) has 15 frames at 24 fps, each labelled
+    // at the receptive-field centre of the native position it is interpolated from (both end
+    // frames kept).
+    let centres = trainer.frame_centres(9680);
+    assert_eq!(centres.len(), 15);
+    assert_eq!(centres[0], 200.0);
+    assert_eq!(centres[14], 200.0 + 29.0 * 320.0);
+    assert!((centres[7] - (200.0 + 14.5 * 320.0)).abs() < 1e-9);
+    while trainer.step < 80 {
+        trainer.train_step(&data).unwrap();
+    }
+    let unseen = tone_corpus(6..10, &trainer.vocab);
+    let held_out = trainer.accuracy(&unseen);
+    let frames: usize = unseen
+        .iter()
+        .map(|u| (u.input_values.len() as f64 * 24.0 / 16_000.0).round() as usize)
+        .sum();
+    assert_eq!(held_out.frames, frames);
+    assert!(held_out.fraction() >= 0.9, "{held_out:?}");
+    // Too short a clip for the rate is refused with the setting named.
+    let short = EncoderTrainingConfig {
+        clip_s: 0.12,
+        fps: Some(8.0),
+        ..run_config(1)
+    };
+    let err = short.validate().unwrap_err();
+    assert!(err.contains("clip_s"), "{err}");
+}
+
+#[test]
+fn context_heads_learn_the_neighbouring_phonemes_and_stay_out_of_the_export() {
+    let device = Device::flex().autodiff();
+    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
+    let data = tone_corpus(0..6, &vocab);
+    let config = EncoderTrainingConfig {
+        fps: Some(24.0),
+        context_frames: 2,
+        ..run_config(120)
+    };
+    let mut trainer = EncoderTrainer::new(small(), config, vocab, &device).unwrap();
+    while trainer.step < 120 {
+        trainer.train_step(&data).unwrap();
+    }
+    let unseen = tone_corpus(6..10, &trainer.vocab);
+    // What a head that copied the centre frame would score two frames away (tones last
+    // 150-298 ms, about five frames at 24 fps).
+    let (mut same, mut frames) = (0, 0);
+    for u in &unseen {
+        let centres = trainer.frame_centres(u.input_values.len());
+        let step = centres[1] - centres[0];
+        for c in &centres {
+            for k in [-2.0, 2.0] {
+                same += usize::from(u.label_at(*c) == u.label_at(c + k * step));
+                frames += 1;
+            }
+        }
+    }
+    let copying = same as f64 / frames as f64;
+    assert!(copying < 0.75, "{copying}");
+    for offset in [-2, 2] {
+        let a = trainer.accuracy_at(&unseen, offset).unwrap();
+        assert!(
+            a.fraction() >= copying + 0.1,
+            "offset {offset}: {a:?} against {copying:.3} by copying the centre"
+        );
+    }
+    assert!(trainer.accuracy(&unseen).fraction() >= 0.9);
+    let err = trainer.accuracy_at(&unseen, 3).unwrap_err().to_string();
+    assert!(err.contains("offset 3"), "{err}");
+    // The export is `Wav2Vec2ForCTC`: the centre head only.
+    let dir = tempfile::tempdir().unwrap();
+    trainer.export(dir.path()).unwrap();
+    let exported = TensorFile::open(dir.path().join("model.safetensors")).unwrap();
+    assert!(exported.tensors.contains_key("lm_head.weight"));
+    assert!(!exported.tensors.keys().any(|k| k.contains("context")));
 }
 
 #[test]

@@ -15,6 +15,7 @@ use facetalk_core::activation::gelu;
 use facetalk_core::attention::attention;
 
 use super::config::Wav2Vec2Config;
+use super::encode::interpolation_taps;
 
 /// Per-channel statistics of the first conv layer's output over the whole utterance: the
 /// GroupNorm(C, C) of wav2vec2-base normalises each channel over time, a global quantity that
@@ -351,10 +352,29 @@ impl Wav2Vec2Model {
     /// A batch of normalised clips of equal length [B, S] -> last hidden states [B, T, H],
     /// differentiable in every parameter (no attention mask: the clips are not padded).
     pub fn forward_batch(&self, input_values: Tensor<2>) -> Tensor<3> {
-        let features = self
+        self.forward_batch_at(input_values, None)
+    }
+
+    /// [`Self::forward_batch`] with the conv features interpolated to `frames` frames before
+    /// the projection, as [`super::Wav2Vec2::encode`] places the resampling (FaceFormer): the
+    /// encoder trained at the frame rate the diffusion model reads. `None`: native frames.
+    pub fn forward_batch_at(&self, input_values: Tensor<2>, frames: Option<usize>) -> Tensor<3> {
+        let mut features = self
             .feature_extractor
             .forward_batch(input_values.unsqueeze_dim(1))
             .swap_dims(1, 2);
+        if let Some(n_out) = frames {
+            let t_in = features.dims()[1];
+            let mut weights = vec![0.0f32; n_out * t_in];
+            for j in 0..n_out {
+                let (i0, i1, a) = interpolation_taps(j, t_in, n_out);
+                weights[j * t_in + i0] += 1.0 - a;
+                weights[j * t_in + i1] += a;
+            }
+            let device = features.device();
+            let map = Tensor::<2>::from_data(TensorData::new(weights, [n_out, t_in]), &device);
+            features = map.unsqueeze_dim::<3>(0).matmul(features);
+        }
         let (hidden, _) = self.feature_projection.forward(features);
         self.encoder.forward(hidden)
     }

@@ -3,11 +3,12 @@
 //!
 //! wav2vec2-base-960h is the pretrained model fine-tuned with CTC over characters, because
 //! LibriSpeech has transcripts without timings. The synthetic corpus knows when every phoneme
-//! starts (espeak-ng's events), so here every 50 Hz frame is labelled with the phoneme sounding at
-//! its centre and the loss is cross-entropy (`Wav2Vec2ForCTC`'s `lm_head` on the last hidden
-//! state): one target per frame instead of an alignment to infer, which converges in minutes, and
-//! features that change where the phonemes change instead of CTC's peaks between blanks. The
-//! diffusion model reads the last hidden state, as it reads wav2vec2-base-960h's.
+//! starts (espeak-ng's events), so here every frame (50 Hz, or the animation rate with `fps`) is
+//! labelled with the phoneme sounding at its centre and the loss is cross-entropy
+//! (`Wav2Vec2ForCTC`'s `lm_head` on the last hidden state): one target per frame instead of an
+//! alignment to infer, which converges in minutes, and features that change where the phonemes
+//! change instead of CTC's peaks between blanks. The diffusion model reads the last hidden state,
+//! as it reads wav2vec2-base-960h's.
 //!
 //! Training state (weights and Adam moments by parameter path, step) is host tensors, so a
 //! checkpoint resumes exactly; [`hf_tensors`] writes the model in the Hugging Face layout that
@@ -27,6 +28,7 @@ use facetalk_core::{
 use serde::{Deserialize, Serialize};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
+use super::encode::{FrameRate, interpolated_position};
 use super::loader;
 use super::model::{Wav2Vec2Model, normalize_waveform};
 use crate::error::{AudioError, Result};
@@ -49,6 +51,34 @@ pub struct EncoderTrainingConfig {
     /// as another speaker's vocal tract would, and stretches the phonemes with them. `[1, 1]`
     /// turns it off.
     pub speed_perturbation: [f64; 2],
+    /// The frame rate the transformer is trained at. With a rate, each clip's conv features are
+    /// interpolated to `round(seconds * fps)` frames before the projection, as `facetalk
+    /// features --fps` runs the encoder for the diffusion model (docs/audio.md, "Frame rate"),
+    /// and each frame is labelled at the native position it is read from. Absent: the native
+    /// 50 Hz frames, as wav2vec2-base-960h was fine-tuned.
+    // Left out of the serialised settings at their defaults, so a run folder made before the
+    // option existed still matches its fingerprint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fps: Option<f64>,
+    /// Neighbouring frames each frame also learns to classify: one more linear head per offset
+    /// `-k..=-1` and `1..=k` (frames at the training rate), each with its own cross-entropy,
+    /// averaged and weighted by `context_weight` beside the centre frame's. The diffusion model
+    /// hears each frame's own features only (the alignment mask, Eq. 7), while the mouth moves
+    /// towards a phoneme before it sounds: this makes the features say what comes next. The
+    /// heads are training-only; the export keeps `lm_head` (the centre) alone. 0: none.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub context_frames: usize,
+    /// The context heads' mean cross-entropy counts this much against the centre frame's.
+    #[serde(skip_serializing_if = "is_one")]
+    pub context_weight: f64,
+}
+
+fn is_zero(k: &usize) -> bool {
+    *k == 0
+}
+
+fn is_one(w: &f64) -> bool {
+    *w == 1.0
 }
 
 impl Default for EncoderTrainingConfig {
@@ -62,6 +92,9 @@ impl Default for EncoderTrainingConfig {
             checkpoint_every: 250,
             seed: 0,
             speed_perturbation: [0.9, 1.1],
+            fps: None,
+            context_frames: 0,
+            context_weight: 1.0,
         }
     }
 }
@@ -85,6 +118,25 @@ impl EncoderTrainingConfig {
             return Err(format!(
                 "speed_perturbation must be [low, high] with 0.5 <= low <= high <= 2, found \
                  [{low}, {high}]"
+            ));
+        }
+        if let Some(fps) = self.fps
+            && !(fps.is_finite() && (1.0..=200.0).contains(&fps))
+        {
+            return Err(format!("fps must be between 1 and 200, found {fps}"));
+        }
+        if !(self.context_weight.is_finite() && self.context_weight >= 0.0) {
+            return Err(format!(
+                "context_weight must be finite and non-negative, found {}",
+                self.context_weight
+            ));
+        }
+        if let Some(fps) = self.fps
+            && (self.clip_s * fps).round() < 2.0
+        {
+            return Err(format!(
+                "clip_s = {} s at fps = {fps} gives fewer than two frames; raise clip_s",
+                self.clip_s
             ));
         }
         Ok(())
@@ -225,22 +277,33 @@ impl LabelledUtterance {
     }
 }
 
-/// wav2vec 2.0 with the linear classifier of `Wav2Vec2ForCTC` (`lm_head`).
+/// wav2vec 2.0 with the linear classifier of `Wav2Vec2ForCTC` (`lm_head`), and the training-only
+/// heads of the neighbouring frames (`context_frames`).
 #[derive(Module, Debug)]
 pub struct PhonemeClassifier {
     pub wav2vec2: Wav2Vec2Model,
     pub lm_head: Linear,
+    /// Offsets `-k..=-1`, then `1..=k`.
+    pub context_heads: Vec<Linear>,
 }
 
 impl PhonemeClassifier {
-    /// Normalised clips [B, S] -> log-probabilities [B, T, V].
-    pub fn forward(&self, input_values: Tensor<2>) -> Tensor<3> {
-        log_softmax(
-            self.lm_head
-                .forward_rows(self.wav2vec2.forward_batch(input_values)),
-            2,
-        )
+    /// Normalised clips [B, S] -> last hidden states [B, T, H], at `frames` frames
+    /// ([`Wav2Vec2Model::forward_batch_at`]).
+    pub fn hidden(&self, input_values: Tensor<2>, frames: Option<usize>) -> Tensor<3> {
+        self.wav2vec2.forward_batch_at(input_values, frames)
     }
+
+    /// Hidden states -> log-probabilities [B, T, V] of one head.
+    pub fn log_probs(head: &Linear, hidden: Tensor<3>) -> Tensor<3> {
+        log_softmax(head.forward_rows(hidden), 2)
+    }
+}
+
+/// The frame offsets of `context_frames = k`: `-k..=-1`, then `1..=k`.
+fn context_offsets(k: usize) -> Vec<i64> {
+    let k = k as i64;
+    (-k..0).chain(1..=k).collect()
 }
 
 /// Frames classified right, of all frames.
@@ -292,7 +355,20 @@ impl EncoderTrainer {
             model_config.hidden_size,
             vocab.symbols.len(),
         );
-        let model = PhonemeClassifier { wav2vec2, lm_head };
+        let context_heads = (0..2 * config.context_frames)
+            .map(|i| {
+                ParamSource::random(config.seed ^ (0x6374_7800 + i as u64), device).linear(
+                    &format!("context_heads.{i}"),
+                    model_config.hidden_size,
+                    vocab.symbols.len(),
+                )
+            })
+            .collect();
+        let model = PhonemeClassifier {
+            wav2vec2,
+            lm_head,
+            context_heads,
+        };
         let weights = named_params(&model);
         Ok(Self {
             adam_m: zeros_like(&weights),
@@ -315,12 +391,46 @@ impl EncoderTrainer {
             - hop
     }
 
+    /// The frames of a clip of `samples` at the training rate, each as the 16 kHz sample its
+    /// label is read at: the receptive-field centre of the native frame it comes from, or of
+    /// the fractional one it is interpolated at.
+    pub fn frame_centres(&self, samples: usize) -> Vec<f64> {
+        let native = self.model_config.num_frames(samples);
+        let hop = self.model_config.hop_samples() as f64;
+        let centre = (self.model_config.receptive_field() / 2) as f64;
+        match self.config.fps {
+            None => (0..native).map(|f| f as f64 * hop + centre).collect(),
+            Some(fps) => {
+                let n_out = FrameRate::Fps(fps).frames(&self.model_config, samples);
+                (0..n_out)
+                    .map(|j| interpolated_position(j, native, n_out) * hop + centre)
+                    .collect()
+            }
+        }
+    }
+
+    /// Samples between consecutive frames at the training rate (the context heads' unit).
+    fn frame_spacing(&self, centres: &[f64]) -> f64 {
+        match centres {
+            [first, .., last] => (last - first) / (centres.len() - 1) as f64,
+            _ => self.model_config.hop_samples() as f64,
+        }
+    }
+
+    /// The frame count to interpolate to, if the training rate is not the native one.
+    fn interpolated_frames(&self, samples: usize) -> Option<usize> {
+        self.config
+            .fps
+            .map(|fps| FrameRate::Fps(fps).frames(&self.model_config, samples))
+    }
+
     /// One optimiser step on a batch cut from `utterances` (seeded by the step).
     pub fn train_step(&mut self, utterances: &[LabelledUtterance]) -> Result<StepReport> {
         let len = self.clip_samples();
-        let frames = self.model_config.num_frames(len);
-        let hop = self.model_config.hop_samples();
-        let centre = (self.model_config.receptive_field() / 2) as f64;
+        let centres = self.frame_centres(len);
+        let frames = centres.len();
+        let frame_step = self.frame_spacing(&centres);
+        let offsets = context_offsets(self.config.context_frames);
         let [slowest, fastest] = self.config.speed_perturbation;
         // Source samples a clip reads at the fastest speed, the last one's right neighbour
         // included for the interpolation.
@@ -342,23 +452,39 @@ impl EncoderTrainer {
         let v = self.vocab.symbols.len();
         let mut wave = Vec::with_capacity(b * len);
         let mut one_hot = vec![0.0f32; b * frames * v];
+        let mut context_hot = vec![vec![0.0f32; b * frames * v]; offsets.len()];
         let mut labels = Vec::with_capacity(b * frames);
         for i in 0..b {
             let u = usable[(rng.next_u64() % usable.len() as u64) as usize];
             let speed = slowest + (fastest - slowest) * rng.uniform();
             let start = (rng.next_u64() % (u.input_values.len() - longest + 1) as u64) as usize;
             wave.extend(u.resampled(start, speed, len));
-            for f in 0..frames {
-                let class = u.label_at(start as f64 + ((f * hop) as f64 + centre) * speed);
+            for (f, centre) in centres.iter().enumerate() {
+                let class = u.label_at(start as f64 + centre * speed);
                 one_hot[(i * frames + f) * v + class] = 1.0;
                 labels.push(class);
+                // Neighbours are read from the whole utterance, past the clip's edges too.
+                for (hot, &k) in context_hot.iter_mut().zip(&offsets) {
+                    let at = start as f64 + (centre + k as f64 * frame_step) * speed;
+                    hot[(i * frames + f) * v + u.label_at(at)] = 1.0;
+                }
             }
         }
         let wave = Tensor::<2>::from_data(TensorData::new(wave, [b, len]), &self.device);
-        let target = Tensor::<3>::from_data(TensorData::new(one_hot, [b, frames, v]), &self.device);
-        let log_probs = self.model.forward(wave);
+        let target = |hot: Vec<f32>| {
+            Tensor::<3>::from_data(TensorData::new(hot, [b, frames, v]), &self.device)
+        };
+        let hidden = self.model.hidden(wave, self.interpolated_frames(len));
+        let log_probs = PhonemeClassifier::log_probs(&self.model.lm_head, hidden.clone());
         let predicted = HostTensor::from_tensor(log_probs.clone().argmax(2).float());
-        let loss = -(log_probs * target).sum() / (b * frames) as f64;
+        let mut loss = -(log_probs * target(one_hot)).sum() / (b * frames) as f64;
+        if !offsets.is_empty() {
+            let weight = self.config.context_weight / (offsets.len() * b * frames) as f64;
+            for (head, hot) in self.model.context_heads.iter().zip(context_hot) {
+                let log_probs = PhonemeClassifier::log_probs(head, hidden.clone());
+                loss = loss - (log_probs * target(hot)).sum() * weight;
+            }
+        }
         let value = loss.clone().into_scalar::<f32>() as f64;
         if !value.is_finite() {
             return Err(AudioError::Invalid(format!(
@@ -395,13 +521,36 @@ impl EncoderTrainer {
         })
     }
 
-    /// Frame accuracy on whole utterances (held-out speech), no speed perturbation: the
-    /// fraction of frames whose most likely class is the phoneme at their receptive field's
-    /// centre.
+    /// Frame accuracy on whole utterances (held-out speech), no speed perturbation, at the
+    /// training rate: the fraction of frames whose most likely class is the phoneme at their
+    /// receptive field's centre ([`Self::frame_centres`]).
     pub fn accuracy(&self, utterances: &[LabelledUtterance]) -> HeldOutAccuracy {
+        self.accuracy_at(utterances, 0)
+            .expect("offset 0 is the centre head, always present")
+    }
+
+    /// [`Self::accuracy`] of the head of frame offset `offset` (0: `lm_head`; else one of the
+    /// `context_frames` heads) against the phoneme `offset` frames away.
+    pub fn accuracy_at(
+        &self,
+        utterances: &[LabelledUtterance],
+        offset: i64,
+    ) -> Result<HeldOutAccuracy> {
         let model = self.model.valid();
-        let hop = self.model_config.hop_samples() as f64;
-        let centre = (self.model_config.receptive_field() / 2) as f64;
+        let head = if offset == 0 {
+            &model.lm_head
+        } else {
+            context_offsets(self.config.context_frames)
+                .iter()
+                .position(|&k| k == offset)
+                .map(|i| &model.context_heads[i])
+                .ok_or_else(|| {
+                    AudioError::Invalid(format!(
+                        "no head for frame offset {offset} (context_frames = {})",
+                        self.config.context_frames
+                    ))
+                })?
+        };
         let device = model.lm_head.weight.device();
         let (mut correct, mut frames) = (0, 0);
         for u in utterances {
@@ -411,13 +560,18 @@ impl EncoderTrainer {
             }
             let wave =
                 Tensor::<2>::from_data(TensorData::new(u.input_values.clone(), [1, n]), &device);
-            let predicted = HostTensor::from_tensor(model.forward(wave).argmax(2).float());
-            for (f, p) in predicted.data.iter().enumerate() {
-                correct += usize::from(*p as usize == u.label_at(f as f64 * hop + centre));
+            let hidden = model.hidden(wave, self.interpolated_frames(n));
+            let predicted = HostTensor::from_tensor(
+                PhonemeClassifier::log_probs(head, hidden).argmax(2).float(),
+            );
+            let centres = self.frame_centres(n);
+            let step = self.frame_spacing(&centres);
+            for (p, centre) in predicted.data.iter().zip(centres) {
+                correct += usize::from(*p as usize == u.label_at(centre + offset as f64 * step));
             }
             frames += predicted.data.len();
         }
-        HeldOutAccuracy { correct, frames }
+        Ok(HeldOutAccuracy { correct, frames })
     }
 
     /// Writes weights, Adam moments and the step (safetensors; metadata `step`).
