@@ -7,12 +7,12 @@
 mod common;
 
 /// Correlation of the mouth opening with the truth, the mean of clip1 and clip2 (measured
-/// 0.531 and 0.689 at 64^3: 0.610).
-const CORRELATION: f64 = 0.55;
+/// 0.732 and 0.545 at 64^3: 0.639).
+const CORRELATION: f64 = 0.60;
 /// Bilabials of clip1 and clip2 at which the lips close (measured 9 of 11 and 8 of 10: 81 %).
 const CLOSURE: f64 = 0.70;
 /// How much more the blinks than the mouth differ between seeds 1 and 2 on clip2, each relative
-/// to its own motion (`relative_diversity`; measured 0.877 / 0.394 = 2.2).
+/// to its own motion (`relative_diversity`; measured 1.154 / 0.434 = 2.7).
 const BLINKS_OVER_MOUTH: f32 = 1.4;
 
 use std::path::Path;
