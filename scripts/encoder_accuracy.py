@@ -23,16 +23,9 @@ import wave
 import numpy as np
 from safetensors import safe_open
 
+from synth_timings import phonemes
+
 HOP, RECEPTIVE_FIELD = 320, 400
-
-
-def phonemes(tsv):
-    rows = []
-    for line in open(tsv):
-        if "\t" in line:
-            ms, p = line.rstrip("\n").split("\t")
-            rows.append((int(ms), p.strip().lstrip("',%=")))
-    return rows
 
 
 def frame_samples(samples, frames):

@@ -30,6 +30,8 @@ import numpy as np
 from safetensors import safe_open
 from safetensors.numpy import save_file
 
+from synth_timings import phonemes
+
 FPS = 24.0
 
 
@@ -43,15 +45,6 @@ def encode(ft, wav, encoder, out, frames=None):
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     with safe_open(str(out), "np") as f:
         return f.get_tensor("features")
-
-
-def phonemes(tsv):
-    rows = []
-    for line in open(tsv):
-        if "\t" in line:
-            ms, p = line.rstrip("\n").split("\t")
-            rows.append((int(ms), p.strip().lstrip("',%=")))
-    return rows
 
 
 def spoken(tsv, frames, vocab):
