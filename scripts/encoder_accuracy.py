@@ -4,8 +4,8 @@
 For every `synth` sequence of each DATASET: `facetalk features audio.wav --wav2vec2 ENCODER
 --fps F` (the inference path), the encoder's `lm_head` on those features, and its most likely
 phoneme against the phoneme sounding at each frame, read where `facetalk train-encoder` labels
-a frame at that rate: the receptive-field centre (200 samples in) of the native 50 Hz position
-the frame is interpolated from (align_corners = true). Phonemes outside the encoder's
+a frame at that rate: the receptive-field centre (wav2vec2-base: 200 samples in) of the native
+position the frame is interpolated from (align_corners = true). Phonemes outside the encoder's
 `vocab.json` count as errors. Prints one line per dataset: frames right, frames, fraction.
 
 Usage: [FACETALK=BINARY] scripts/encoder_accuracy.py ENCODER_DIR DATASET... [--fps 24]
@@ -25,14 +25,20 @@ from safetensors import safe_open
 
 from synth_timings import phonemes
 
-HOP, RECEPTIVE_FIELD = 320, 400
+def conv_geometry(config):
+    """Hop and receptive field (samples) of the conv stack in `config.json`."""
+    hop, field = 1, 1
+    for kernel, stride in zip(config["conv_kernel"], config["conv_stride"]):
+        field += (kernel - 1) * hop
+        hop *= stride
+    return hop, field
 
 
-def frame_samples(samples, frames):
+def frame_samples(samples, frames, hop, field):
     """The 16 kHz sample each output frame is labelled at (as the trainer labels it)."""
-    native = (samples - RECEPTIVE_FIELD) // HOP + 1
+    native = (samples - field) // hop + 1
     pos = np.arange(frames) * (native - 1) / max(frames - 1, 1)
-    return pos * HOP + RECEPTIVE_FIELD / 2
+    return pos * hop + field // 2
 
 
 def main():
@@ -43,6 +49,7 @@ def main():
     a = ap.parse_args()
     ft = os.environ.get("FACETALK", "target/release/facetalk")
     vocab = json.loads((a.encoder / "vocab.json").read_text())
+    hop, field = conv_geometry(json.loads((a.encoder / "config.json").read_text()))
     with safe_open(str(a.encoder / "model.safetensors"), "np") as f:
         w, b = f.get_tensor("lm_head.weight"), f.get_tensor("lm_head.bias")
     with tempfile.TemporaryDirectory() as tmp:
@@ -63,7 +70,7 @@ def main():
                 rows = phonemes(seq / "phonemes.tsv")
                 starts = np.array([ms for ms, _ in rows], np.float64)
                 classes = np.array([vocab.get(p, -1) for _, p in rows])
-                ms = frame_samples(samples, len(x)) / 16.0
+                ms = frame_samples(samples, len(x), hop, field) / 16.0
                 truth = classes[np.maximum(np.searchsorted(starts, ms, side="right") - 1, 0)]
                 right += int((predicted == truth).sum())
                 total += len(x)

@@ -209,16 +209,25 @@ fn the_training_forward_at_24_fps_is_the_features_path() {
     );
 }
 
-#[test]
-fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
-    let device = Device::flex().autodiff();
+/// A trainer run for `config.steps` steps on six tone utterances.
+fn trained_on_tones(config: EncoderTrainingConfig) -> EncoderTrainer {
     let vocab = PhonemeVocab::from_symbols(["a", "s"]);
     let data = tone_corpus(0..6, &vocab);
-    let config = EncoderTrainingConfig {
+    let steps = config.steps;
+    let mut trainer =
+        EncoderTrainer::new(small(), config, vocab, &Device::flex().autodiff()).unwrap();
+    while trainer.step < steps {
+        trainer.train_step(&data).unwrap();
+    }
+    trainer
+}
+
+#[test]
+fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
+    let trainer = trained_on_tones(EncoderTrainingConfig {
         fps: Some(24.0),
         ..run_config(80)
-    };
-    let mut trainer = EncoderTrainer::new(small(), config, vocab, &device).unwrap();
+    });
     // A 0.6 s clip (9,680 samples: 30 native frames) has 15 frames at 24 fps, each labelled
     // at the receptive-field centre of the native position it is interpolated from (both end
     // frames kept).
@@ -227,9 +236,6 @@ fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
     assert_eq!(centres[0], 200.0);
     assert_eq!(centres[14], 200.0 + 29.0 * 320.0);
     assert!((centres[7] - (200.0 + 14.5 * 320.0)).abs() < 1e-9);
-    while trainer.step < 80 {
-        trainer.train_step(&data).unwrap();
-    }
     let unseen = tone_corpus(6..10, &trainer.vocab);
     let held_out = trainer.accuracy(&unseen);
     let frames: usize = unseen
@@ -250,18 +256,11 @@ fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
 
 #[test]
 fn context_heads_learn_the_neighbouring_phonemes_and_stay_out_of_the_export() {
-    let device = Device::flex().autodiff();
-    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
-    let data = tone_corpus(0..6, &vocab);
-    let config = EncoderTrainingConfig {
+    let trainer = trained_on_tones(EncoderTrainingConfig {
         fps: Some(24.0),
         context_frames: 2,
         ..run_config(120)
-    };
-    let mut trainer = EncoderTrainer::new(small(), config, vocab, &device).unwrap();
-    while trainer.step < 120 {
-        trainer.train_step(&data).unwrap();
-    }
+    });
     let unseen = tone_corpus(6..10, &trainer.vocab);
     // What a head that copied the centre frame would score two frames away (tones last
     // 150-298 ms, about five frames at 24 fps).

@@ -120,23 +120,21 @@ impl EncoderTrainingConfig {
                  [{low}, {high}]"
             ));
         }
-        if let Some(fps) = self.fps
-            && !(fps.is_finite() && (1.0..=200.0).contains(&fps))
-        {
-            return Err(format!("fps must be between 1 and 200, found {fps}"));
+        if let Some(fps) = self.fps {
+            if !(fps.is_finite() && (1.0..=200.0).contains(&fps)) {
+                return Err(format!("fps must be between 1 and 200, found {fps}"));
+            }
+            if (self.clip_s * fps).round() < 2.0 {
+                return Err(format!(
+                    "clip_s = {} s at fps = {fps} gives fewer than two frames; raise clip_s",
+                    self.clip_s
+                ));
+            }
         }
         if !(self.context_weight.is_finite() && self.context_weight >= 0.0) {
             return Err(format!(
                 "context_weight must be finite and non-negative, found {}",
                 self.context_weight
-            ));
-        }
-        if let Some(fps) = self.fps
-            && (self.clip_s * fps).round() < 2.0
-        {
-            return Err(format!(
-                "clip_s = {} s at fps = {fps} gives fewer than two frames; raise clip_s",
-                self.clip_s
             ));
         }
         Ok(())
