@@ -125,6 +125,7 @@ fn small() -> Wav2Vec2Config {
 fn run_config(steps: usize) -> EncoderTrainingConfig {
     EncoderTrainingConfig {
         steps,
+        warm_restarts: Vec::new(),
         batch_size: 4,
         clip_s: 0.6,
         learning_rate: 3e-3,
@@ -323,6 +324,53 @@ fn resumed_training_is_the_uninterrupted_run() {
     let mut wrong = EncoderTrainer::new(small(), run_config(4), other, &device).unwrap();
     let err = wrong.resume(&ckpt).unwrap_err().to_string();
     assert!(err.contains("vocabulary"), "{err}");
+}
+
+#[test]
+fn a_warm_restart_is_the_run_continued_to_more_steps() {
+    // The schedule: the 8-step cosine up to the restart, the 12-step one after it.
+    let config = |steps, warm_restarts| EncoderTrainingConfig {
+        warmup_steps: 2,
+        warm_restarts,
+        ..run_config(steps)
+    };
+    let restarted = config(12, vec![8]);
+    restarted.validate().unwrap();
+    for step in 1..=12 {
+        let phase = config(if step <= 8 { 8 } else { 12 }, vec![]);
+        assert_eq!(
+            restarted.learning_rate_at(step),
+            phase.learning_rate_at(step),
+            "step {step}"
+        );
+    }
+    assert!(restarted.learning_rate_at(9) > 2.0 * restarted.learning_rate_at(8));
+    // Training: one run with the restart equals a run of 3 steps continued to 5.
+    let device = Device::flex().autodiff();
+    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
+    let data = tone_corpus(0..3, &vocab);
+    let mut whole =
+        EncoderTrainer::new(small(), config(5, vec![3]), vocab.clone(), &device).unwrap();
+    let losses: Vec<f64> = (0..5)
+        .map(|_| whole.train_step(&data).unwrap().loss)
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("checkpoint.safetensors");
+    let mut first =
+        EncoderTrainer::new(small(), config(3, vec![]), vocab.clone(), &device).unwrap();
+    let mut phases: Vec<f64> = (0..3)
+        .map(|_| first.train_step(&data).unwrap().loss)
+        .collect();
+    first.save_checkpoint(&ckpt).unwrap();
+    let mut continued = EncoderTrainer::new(small(), config(5, vec![]), vocab, &device).unwrap();
+    continued.resume(&ckpt).unwrap();
+    phases.extend((0..2).map(|_| continued.train_step(&data).unwrap().loss));
+    assert_eq!(losses, phases);
+    // Restarts out of order or outside (warmup_steps, steps) are refused, naming the field.
+    for bad in [vec![3, 3], vec![5], vec![2]] {
+        let err = config(5, bad).validate().unwrap_err();
+        assert!(err.contains("warm_restarts"), "{err}");
+    }
 }
 
 #[test]

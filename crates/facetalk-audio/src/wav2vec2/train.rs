@@ -38,10 +38,18 @@ use crate::error::{AudioError, Result};
 #[serde(default, deny_unknown_fields)]
 pub struct EncoderTrainingConfig {
     pub steps: usize,
+    /// Steps at which the half cosine restarts (SGDR's warm restarts, Loshchilov & Hutter
+    /// 2017): up to the first, the rate follows the schedule of a run of that many steps; after
+    /// each, that of a run ending at the next one (or at `steps`), so the rate jumps back up.
+    /// A run continued with a larger `--steps` follows exactly this schedule, with its old
+    /// `steps` as the restart. Empty: one cosine.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warm_restarts: Vec<usize>,
     /// Clips per batch, each `clip_s` seconds cut at random from a random utterance.
     pub batch_size: usize,
     pub clip_s: f64,
-    /// Adam step after a linear warm-up of `warmup_steps`, decayed by a half cosine to 10 %.
+    /// Adam step after a linear warm-up of `warmup_steps`, decayed by a half cosine to 10 %
+    /// (restarted at `warm_restarts`).
     pub learning_rate: f64,
     pub warmup_steps: usize,
     pub checkpoint_every: usize,
@@ -85,6 +93,7 @@ impl Default for EncoderTrainingConfig {
     fn default() -> Self {
         Self {
             steps: 1500,
+            warm_restarts: Vec::new(),
             batch_size: 8,
             clip_s: 1.5,
             learning_rate: 1e-3,
@@ -103,6 +112,17 @@ impl EncoderTrainingConfig {
     pub fn validate(&self) -> std::result::Result<(), String> {
         if self.steps == 0 || self.batch_size == 0 || self.checkpoint_every == 0 {
             return Err("steps, batch_size and checkpoint_every must be at least 1".into());
+        }
+        let mut previous = self.warmup_steps;
+        for &r in &self.warm_restarts {
+            if r <= previous || r >= self.steps {
+                return Err(format!(
+                    "warm_restarts must increase, each after warmup_steps = {} and before \
+                     steps = {}, found {:?}",
+                    self.warmup_steps, self.steps, self.warm_restarts
+                ));
+            }
+            previous = r;
         }
         if !(self.clip_s.is_finite() && self.clip_s > 0.1) {
             return Err(format!("clip_s must be above 0.1 s, found {}", self.clip_s));
@@ -145,7 +165,13 @@ impl EncoderTrainingConfig {
         if step <= self.warmup_steps {
             return self.learning_rate * step as f64 / self.warmup_steps.max(1) as f64;
         }
-        let span = self.steps.saturating_sub(self.warmup_steps).max(1) as f64;
+        let end = self
+            .warm_restarts
+            .iter()
+            .copied()
+            .find(|&r| step <= r)
+            .unwrap_or(self.steps);
+        let span = end.saturating_sub(self.warmup_steps).max(1) as f64;
         let progress = ((step - self.warmup_steps) as f64 / span).min(1.0);
         self.learning_rate * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()))
     }

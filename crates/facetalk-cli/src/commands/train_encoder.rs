@@ -143,8 +143,11 @@ pub fn run(args: Args) -> Result<()> {
         .iter()
         .flat_map(|d| [d.join("audio.wav"), d.join("phonemes.tsv")])
         .collect();
+    // The schedule's length may grow between runs: a larger --steps trains on, and adding the
+    // old length as a warm restart describes the continued run.
     let mut settings = run.clone();
     settings.training.steps = 0;
+    settings.training.warm_restarts.clear();
     Fingerprint::default()
         .inputs(
             "utterances",
