@@ -1,18 +1,19 @@
 //! The bundled demo on held-out speech (examples/heldout/: an accent and sentences outside its
 //! training corpus): the mouth opening follows the true motion and the lips close at most
-//! bilabials; seeds give different blinks and the same seed repeats exactly. The bounds are the
-//! measured level of today's bundle (docs/demo.md), below the targets it is meant to reach
-//! (correlation 0.7, closure 80 %).
+//! bilabials; seeds give different blinks and the same seed repeats exactly. The bounds sit below
+//! what today's bundle measures on these two clips: two clips are one draw, where docs/demo.md
+//! measures the targets (correlation 0.7, closure 80 %) over 24 clips a held-out set.
 
 mod common;
 
 /// Correlation of the mouth opening with the truth, the mean of clip1 and clip2 (measured
-/// 0.732 and 0.545 at 64^3: 0.639).
+/// 0.606 and 0.695 at 64^3: 0.650).
 const CORRELATION: f64 = 0.60;
-/// Bilabials of clip1 and clip2 at which the lips close (measured 9 of 11 and 8 of 10: 81 %).
+/// Bilabials of clip1 and clip2 at which the lips close (measured 11 of 11 and 8 of 10: 90 %).
 const CLOSURE: f64 = 0.70;
-/// How much more the blinks than the mouth differ between seeds 1 and 2 on clip2, each relative
-/// to its own motion (`relative_diversity`; measured 1.154 / 0.434 = 2.7).
+/// How much more the blinks than the mouth differ between seeds 1 to 4, each relative to its own
+/// motion (`relative_diversity`), the mean of clip1 and clip2 (measured 0.751 / 0.355 and
+/// 0.899 / 0.392: 2.2).
 const BLINKS_OVER_MOUTH: f32 = 1.4;
 
 use std::path::Path;
@@ -114,9 +115,9 @@ fn bundled_demo_lip_syncs_held_out_speech() {
 #[test]
 fn seeds_give_different_samples_and_repeat_exactly() {
     let dir = tempfile::tempdir().unwrap();
-    let wav = root().join("examples/heldout/clip2.wav");
-    let sample = |seed: &str, name: &str| {
-        let out = dir.path().join(name);
+    let sample = |clip: &str, seed: u64| {
+        let out = dir.path().join(format!("{clip}-{seed}.safetensors"));
+        let wav = root().join(format!("examples/heldout/{clip}.wav"));
         let model = root().join("assets/demo/diffusion.safetensors");
         ok(&facetalk(&[
             "sample",
@@ -124,23 +125,31 @@ fn seeds_give_different_samples_and_repeat_exactly() {
             "--model",
             s(&model),
             "--seed",
-            seed,
+            &seed.to_string(),
             "-o",
             s(&out),
         ]));
         TensorFile::open(&out).unwrap().tensors["expression"].clone()
     };
-    let (a, again, b) = (sample("1", "a"), sample("1", "again"), sample("2", "b"));
-    assert_eq!(a, again, "the same seed gives the same codes");
-    assert_eq!(a.shape, b.shape);
+    assert_eq!(
+        sample("clip2", 1),
+        sample("clip2", 1),
+        "the same seed gives the same codes"
+    );
     // The mouth follows the audio, so it agrees between the seeds far more than the blinks
     // (columns 5 and 6 of the parametric head's codes) do, each measured against its own motion.
-    let pair = [a, b];
-    let blinks = relative_diversity(&pair, BLINK_LEFT..BROW_RAISE).unwrap();
-    let mouth = relative_diversity(&pair, JAW_OPEN..BLINK_LEFT).unwrap();
-    eprintln!("relative diversity of seeds 1 and 2: blinks {blinks:.3}, mouth {mouth:.3}");
+    // Four seeds and two clips: a single pair of one clip varies too much to bound.
+    let mut ratio = 0.0;
+    for clip in ["clip1", "clip2"] {
+        let samples: Vec<_> = (1..=4).map(|seed| sample(clip, seed)).collect();
+        assert!(samples.iter().all(|x| x.shape == samples[0].shape));
+        let blinks = relative_diversity(&samples, BLINK_LEFT..BROW_RAISE).unwrap();
+        let mouth = relative_diversity(&samples, JAW_OPEN..BLINK_LEFT).unwrap();
+        eprintln!("{clip}, relative diversity of seeds 1-4: blinks {blinks:.3}, mouth {mouth:.3}");
+        ratio += blinks / mouth / 2.0;
+    }
     assert!(
-        blinks > BLINKS_OVER_MOUTH * mouth,
-        "blinks {blinks:.3} vs mouth {mouth:.3}: the seeds' blinks barely differ"
+        ratio > BLINKS_OVER_MOUTH,
+        "blinks differ {ratio:.2} times as much as the mouth between seeds: they barely differ"
     );
 }
