@@ -30,9 +30,9 @@ number_after() { grep -m1 -oP "$2\\K[0-9.]+" "$1" || echo "?"; }
 
 for round in $(seq 1 "$rounds"); do
   echo "round $round: wav2vec 2.0" >&2
-  bench wav2vec2 -- --seconds 10 --repeats 3 >"$log/w2v.rust.$round"
+  bench wav2vec2 -- --seconds 10 --repeats 3 --precision f32,bf16 >"$log/w2v.rust.$round"
   "$python" scripts/bench_wav2vec2_torch.py --seconds 10 --repeats 3 --threads "$threads" \
-    >"$log/w2v.torch.$round"
+    --bf16 >"$log/w2v.torch.$round"
   echo "round $round: diffusion" >&2
   bench diffusion -- --seconds 4 --train-steps 3 >"$log/diff.rust.$round"
   "$python" scripts/bench_diffusion_torch.py --seconds 4 --threads "$threads" >"$log/diff.torch.$round"
@@ -75,6 +75,11 @@ row "wav2vec 2.0 base, 10 s of audio" $(both w2v rust 'wav2vec2-base 10 s \([^)]
   $(both w2v torch 'threads: *') s
 row "wav2vec 2.0 base, 10 s at 24 fps (conv features interpolated, as FaceTalk runs it)" \
   $(both w2v rust 'at 24 fps \([^)]*\): *') $(both w2v torch 'at 24 fps \([^)]*\), [0-9]+ threads: *') s
+row "wav2vec 2.0 base, 10 s, bf16 (ours: --precision bf16; PyTorch: CPU autocast)" \
+  $(both w2v rust 'wav2vec2-base 10 s \([^)]*bf16 ops\): *') \
+  $(both w2v torch '10.0 s, bf16 autocast, [0-9]+ threads: *') s
+row "wav2vec 2.0 base, 10 s at 24 fps, bf16 (the same)" \
+  $(both w2v rust 'at 24 fps \([^)]*bf16 ops\): *') $(both w2v torch 'fps, bf16 autocast, [0-9]+ threads: *') s
 row "diffusion training step, paper size, 32 x 48 frames" $(both diff rust 'training \(host\): ') \
   $(both diff torch 'training: ') s
 row "DDIM-50, w = 2, per second of audio" $(both diff rust 'Ddim-50 \(host\) *') \

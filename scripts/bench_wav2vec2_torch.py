@@ -5,7 +5,8 @@ Random weights from the base config (facebook/wav2vec2-base shapes), the same te
 `cargo bench -p facetalk-audio --bench wav2vec2`, eval mode, no grad. Prints the median of
 `--repeats` runs after one warm-up, then the same at `--fps` as FaceFormer and FaceTalk run it
 (and our pipeline: docs/audio.md): the conv features interpolated linearly (align_corners) to
-round(seconds * fps) frames before the feature projection and the transformer encoder. Needs
+round(seconds * fps) frames before the feature projection and the transformer encoder. With
+--bf16, both again under CPU autocast to bfloat16 (what `--precision bf16` compares with). Needs
 torch and transformers (never needed by the tests).
 """
 import argparse
@@ -23,6 +24,7 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--fps", type=float, default=24.0)
+    p.add_argument("--bf16", action="store_true", help="also time under bf16 autocast")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -51,6 +53,19 @@ def main():
         f"pytorch wav2vec2-base {a.seconds} s at {a.fps:g} fps ({frames} frames, interpolated "
         f"conv features), {a.threads} threads: {interpolated[0]:8.3f} s"
     )
+    if a.bf16:
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            full_bf16 = median_seconds(a.repeats, lambda: model(x).last_hidden_state)
+            interpolated_bf16 = median_seconds(a.repeats, at_frame_rate)
+        error = (full_bf16[1].float() - full[1]).norm() / full[1].norm()
+        print(
+            f"pytorch wav2vec2-base {a.seconds} s, bf16 autocast, {a.threads} threads: "
+            f"{full_bf16[0]:8.3f} s (relative RMS difference from f32 {error:.2e})"
+        )
+        print(
+            f"pytorch wav2vec2-base {a.seconds} s at {a.fps:g} fps, bf16 autocast, "
+            f"{a.threads} threads: {interpolated_bf16[0]:8.3f} s"
+        )
 
 
 def median_seconds(repeats, run):

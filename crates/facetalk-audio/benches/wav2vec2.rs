@@ -1,7 +1,8 @@
 //! CPU cost of the audio encoder and of the dense layers the other stages are made of.
 //!
 //!   cargo bench -p facetalk-audio --bench wav2vec2 [-- --seconds 10 --repeats 3 --device flex
-//!                                                     --window-check 60 --ops host,burn]
+//!                                                     --window-check 60 --ops host,burn
+//!                                                     --precision f32,bf16]
 //!
 //! Reports seconds and achieved GFLOP/s for: a 1024^2 matmul (the machine's practical ceiling
 //! through Burn), a wav2vec2-base forward pass (random weights, base config) over a test signal,
@@ -17,8 +18,8 @@ use facetalk_audio::wav2vec2::{
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use std::time::Instant;
 
-use facetalk_core::timing::{bench_arg, median_seconds};
-use facetalk_core::{DeviceChoice, HostTensor};
+use facetalk_core::timing::{bench_arg, cpu_description, median_seconds};
+use facetalk_core::{DeviceChoice, HostTensor, Precision};
 
 struct Options {
     seconds: f64,
@@ -28,6 +29,8 @@ struct Options {
     device: DeviceChoice,
     /// The CPU's feature encoder: `host` (what encoding runs), `burn` (Burn ops), or both.
     ops: String,
+    /// The host path's products: `f32`, `bf16` or both (`f32,bf16`).
+    precision: String,
 }
 
 fn options() -> Options {
@@ -37,6 +40,7 @@ fn options() -> Options {
         repeats: bench_arg("--repeats", 3),
         device: bench_arg("--device", DeviceChoice::Flex),
         ops: bench_arg("--ops", "host".to_string()),
+        precision: bench_arg("--precision", "f32".to_string()),
     }
 }
 
@@ -57,14 +61,28 @@ fn matmul(dev: &Device, repeats: usize) {
     );
 }
 
-fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize, ops: &str) {
+/// Times the base model's passes; returns the native-rate output.
+fn wav2vec2_base(
+    dev: &Device,
+    seconds: f64,
+    repeats: usize,
+    ops: &str,
+    precision: Precision,
+) -> HostTensor {
     let config = Wav2Vec2Config::base();
     let (model, _) = loader::random(&config, 0, dev);
     let enc = Wav2Vec2::new(config.clone(), model, dev);
     let enc = match ops {
-        "host" => enc,
+        "host" => enc
+            .with_precision(precision)
+            .expect("the host path runs bf16"),
         "burn" => enc.with_burn_ops(),
         other => panic!("--ops takes host and / or burn, not {other:?}"),
+    };
+    let ops = if precision == Precision::F32 {
+        ops.to_string()
+    } else {
+        format!("{ops} {precision}")
     };
     let n = (seconds * 16_000.0) as usize;
     let wav = Waveform {
@@ -80,8 +98,10 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize, ops: &str) {
     let frames = config.num_frames(n);
     let flop = config.flops(n, frames);
     let single = WindowConfig::single_pass();
+    let mut output = HostTensor::new(vec![0], vec![]);
     let total = median_seconds(repeats, || {
-        enc.encode(&wav, FrameRate::Native, &single)
+        output = enc
+            .encode(&wav, FrameRate::Native, &single)
             .expect("encode");
     });
     let x = normalize_waveform(&wav.samples);
@@ -103,6 +123,17 @@ fn wav2vec2_base(dev: &Device, seconds: f64, repeats: usize, ops: &str) {
             .expect("encode");
     });
     println!("wav2vec2-base {seconds} s at 24 fps (interpolated path, {ops} ops): {fps24:8.3} s");
+    output
+}
+
+/// ||a - b|| / ||b||.
+fn relative_rms(a: &HostTensor, b: &HostTensor) -> f64 {
+    let (mut diff, mut norm) = (0.0, 0.0);
+    for (x, y) in a.data.iter().zip(&b.data) {
+        diff += (*x as f64 - *y as f64).powi(2);
+        norm += (*y as f64).powi(2);
+    }
+    (diff / norm).sqrt()
 }
 
 /// Windowed against single-pass encoding of a long clip: relative RMS difference on the frames
@@ -213,15 +244,26 @@ fn main() {
     facetalk_core::timing::bench_allocator();
     let o = options();
     let dev = o.device.device();
-    println!(
-        "device {:?}, {} threads available",
-        o.device,
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    );
+    println!("CPU: {}; device {:?}", cpu_description(), o.device);
     matmul(&dev, o.repeats);
     nphm_mlp(&dev, o.repeats);
     for ops in o.ops.split(',') {
-        wav2vec2_base(&dev, o.seconds, o.repeats, ops);
+        let mut f32_output = None;
+        for precision in o.precision.split(',') {
+            let precision: Precision = precision.parse().expect("--precision");
+            if ops == "burn" && precision != Precision::F32 {
+                continue;
+            }
+            let output = wav2vec2_base(&dev, o.seconds, o.repeats, ops, precision);
+            match (&f32_output, precision) {
+                (None, Precision::F32) => f32_output = Some(output),
+                (Some(reference), Precision::Bf16) => println!(
+                    "  {precision}: relative RMS difference from f32 {:.2e}",
+                    relative_rms(&output, reference)
+                ),
+                _ => {}
+            }
+        }
     }
     if o.window_check_s > 0.0 {
         window_difference(&dev, o.window_check_s);

@@ -6,9 +6,11 @@ use std::path::PathBuf;
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::{interpolate_frames, normalize_waveform};
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
-use facetalk_core::{HostTensor, TensorFile};
+use facetalk_core::{HostTensor, Precision, TensorFile};
 
 const TOL: f32 = 1e-4;
+/// Relative RMS error of the bf16 path against the f32 reference (measured: see the test).
+const BF16_TOL: f64 = 2e-2;
 
 fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/wav2vec2")
@@ -162,6 +164,68 @@ fn tiny_randomized_matches_transformers() {
             hidden_interp: "out.interp_hidden",
         },
     );
+}
+
+/// ||got - want|| / ||want|| over every value.
+fn relative_rms(got: &HostTensor, want: &HostTensor) -> f64 {
+    assert_eq!(got.shape, want.shape);
+    let (mut diff, mut norm) = (0.0f64, 0.0f64);
+    for (a, b) in got.data.iter().zip(&want.data) {
+        diff += (*a as f64 - *b as f64).powi(2);
+        norm += (*b as f64).powi(2);
+    }
+    (diff / norm).sqrt()
+}
+
+#[test]
+fn bf16_stays_near_transformers() {
+    // bf16 keeps 8 significant bits (a relative rounding error up to 2^-8 = 0.4 % per operand):
+    // the outputs move by about that, through every layer of the random fixture.
+    let dev = device();
+    let io = TensorFile::open(fixtures().join("tiny_randomized_io.safetensors")).unwrap();
+    let wav = Waveform {
+        samples: reference(&io, "in.raw_wav").data,
+        sample_rate: 16_000,
+    };
+    let enc = Wav2Vec2::load(fixtures().join("tiny_randomized"), &dev)
+        .unwrap()
+        .with_precision(Precision::Bf16)
+        .unwrap();
+    assert_eq!(enc.precision(), Precision::Bf16);
+    let window = WindowConfig::default();
+    let native = enc.encode(&wav, FrameRate::Native, &window).unwrap();
+    let want = reference(&io, "out.last_hidden_state");
+    let n = reference(&io, "out.interp_hidden").shape[0];
+    let interpolated = enc.encode(&wav, FrameRate::Frames(n), &window).unwrap();
+    for (what, got, want) in [
+        ("native", &native, &want),
+        (
+            "interpolated",
+            &interpolated,
+            &reference(&io, "out.interp_hidden"),
+        ),
+    ] {
+        let error = relative_rms(got, want);
+        eprintln!("bf16 {what}: relative RMS error {error:.2e}");
+        assert!(
+            error < BF16_TOL,
+            "bf16 {what}: relative RMS error {error:e}"
+        );
+        // Rounding happened: f32 is at 1e-6 of this fixture.
+        assert!(
+            error > 1e-4,
+            "bf16 {what}: relative RMS error {error:e}, as f32"
+        );
+    }
+    // The Burn path has no bf16: asking for it is an error.
+    let burn = Wav2Vec2::load(fixtures().join("tiny_randomized"), &dev)
+        .unwrap()
+        .with_burn_ops();
+    let err = burn
+        .with_precision(Precision::Bf16)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bf16"), "{err}");
 }
 
 #[test]

@@ -12,7 +12,10 @@ use burn::nn::{LayerNorm, Linear};
 /// How a host product splits over threads (gemm's).
 pub use gemm::Parallelism;
 
+use std::sync::Arc;
+
 use crate::activation::host_values;
+use crate::bf16::{Bf16Weight, Precision};
 
 /// A [`Linear`] layer's weight [in, out] (Burn's layout, row-major) and bias on the host.
 #[derive(Debug, Clone)]
@@ -21,6 +24,8 @@ pub struct HostLinear {
     outputs: usize,
     weight: Vec<f32>,
     bias: Vec<f32>,
+    /// The weight in bfloat16, when the forward pass runs in that precision (frozen layers).
+    bf16: Option<Arc<Bf16Weight>>,
 }
 
 impl HostLinear {
@@ -38,7 +43,22 @@ impl HostLinear {
             outputs,
             weight,
             bias,
+            bf16: None,
         }
+    }
+
+    /// This layer with its forward products in `precision` ([`crate::bf16`]); the backward
+    /// passes stay f32.
+    pub fn with_precision(mut self, precision: Precision) -> Self {
+        self.bf16 = match precision {
+            Precision::F32 => None,
+            Precision::Bf16 => Some(Arc::new(Bf16Weight::new(
+                self.inputs,
+                self.outputs,
+                &self.weight,
+            ))),
+        };
+        self
     }
 
     /// A copy of `linear`'s parameters.
@@ -61,12 +81,7 @@ impl HostLinear {
             }
         }
         let bias = parts.iter().flat_map(|p| p.bias.iter().copied()).collect();
-        Self {
-            inputs,
-            outputs,
-            weight,
-            bias,
-        }
+        Self::new(inputs, outputs, weight, Some(bias))
     }
 
     pub fn inputs(&self) -> usize {
@@ -111,6 +126,10 @@ impl HostLinear {
             row.copy_from_slice(&self.bias);
         }
         if rows == 0 {
+            return;
+        }
+        if let Some(packed) = &self.bf16 {
+            packed.accumulate(x, rows, stride, out, parallelism);
             return;
         }
         // SAFETY: every row of x lies inside it, W holds in x out values, out rows x out

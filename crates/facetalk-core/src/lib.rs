@@ -6,6 +6,7 @@
 pub mod activation;
 pub mod alloc;
 pub mod attention;
+pub mod bf16;
 pub mod codes;
 pub mod config;
 pub mod device;
@@ -23,6 +24,7 @@ pub mod timing;
 pub mod torch;
 pub mod windows;
 
+pub use bf16::Precision;
 pub use codes::{CodeKind, read_code};
 pub use config::load_toml;
 pub use device::DeviceChoice;

@@ -5,8 +5,8 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use burn::prelude::*;
-use facetalk_core::HostTensor;
 pub use facetalk_core::window_starts;
+use facetalk_core::{HostTensor, Precision};
 use serde::{Deserialize, Serialize};
 
 use super::config::Wav2Vec2Config;
@@ -95,6 +95,8 @@ pub struct Wav2Vec2 {
     pub device: Device,
     /// Whether the CPU runs the model on host slices ([`super::host`]).
     host_ops: bool,
+    /// The host path's matrix products.
+    precision: Precision,
     /// The host copies of the model, made on first use (wav2vec2-base: 360 MB).
     host: OnceLock<(HostFeatureEncoder, HostEncoder)>,
 }
@@ -112,6 +114,7 @@ impl Wav2Vec2 {
             model,
             device: device.clone(),
             host_ops: true,
+            precision: Precision::F32,
             host: OnceLock::new(),
         }
     }
@@ -126,17 +129,44 @@ impl Wav2Vec2 {
         (self.host_ops && facetalk_core::activation::is_flex(&self.device)).then(|| {
             self.host.get_or_init(|| {
                 (
-                    HostFeatureEncoder::new(&self.model.feature_extractor, &self.config),
-                    HostEncoder::new(&self.model, &self.config),
+                    HostFeatureEncoder::new(
+                        &self.model.feature_extractor,
+                        &self.config,
+                        self.precision,
+                    ),
+                    HostEncoder::new(&self.model, &self.config, self.precision),
                 )
             })
         })
     }
 
-    /// Runs every stage through Burn ops on the CPU too (the reference for the host path).
+    /// Runs every stage through Burn ops on the CPU too (the reference for the host path), in
+    /// f32.
     pub fn with_burn_ops(mut self) -> Self {
         self.host_ops = false;
+        self.precision = Precision::F32;
         self
+    }
+
+    /// The convolutions' and linear layers' products in `precision` (`bf16`: operands rounded
+    /// to bfloat16, sums in f32; [`facetalk_core::bf16`]). bf16 runs on the CPU's host path
+    /// only: on another device, or with Burn ops, it is an error.
+    pub fn with_precision(mut self, precision: Precision) -> Result<Self> {
+        if precision != Precision::F32
+            && !(self.host_ops && facetalk_core::activation::is_flex(&self.device))
+        {
+            return Err(AudioError::Invalid(format!(
+                "precision {precision} runs on the CPU (flex) device only, not {:?}",
+                self.device
+            )));
+        }
+        self.precision = precision;
+        self.host = OnceLock::new();
+        Ok(self)
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// Conv features of a normalised waveform, [T, C] at the native rate (after the last GELU,

@@ -13,6 +13,7 @@
 //! convolution (16 groups, kernel 128, padded) is one gemm per group over that group's channels
 //! copied out with their padding: flex ran it at about 9 GFLOP/s, a fifth of the encoder's time.
 
+use facetalk_core::Precision;
 use facetalk_core::host::{HostLayerNorm, HostLinear, Parallelism};
 use facetalk_core::simd_math;
 use rayon::prelude::*;
@@ -81,8 +82,8 @@ pub struct HostFeatureEncoder {
 }
 
 impl HostFeatureEncoder {
-    /// A copy of `encoder`'s parameters, laid out for channels-last products.
-    pub fn new(encoder: &FeatureEncoder, config: &Wav2Vec2Config) -> Self {
+    /// A copy of `encoder`'s parameters, laid out for channels-last products in `precision`.
+    pub fn new(encoder: &FeatureEncoder, config: &Wav2Vec2Config, precision: Precision) -> Self {
         let host = |t: Tensor<1>| facetalk_core::HostTensor::from_tensor(t).data;
         let convs = encoder
             .conv_layers
@@ -96,7 +97,8 @@ impl HostFeatureEncoder {
                     kernel: k,
                     stride: conv.stride,
                     channels_in: c_in,
-                    product: HostLinear::new(k * c_in, c_out, weight, bias),
+                    product: HostLinear::new(k * c_in, c_out, weight, bias)
+                        .with_precision(precision),
                 }
             })
             .collect();
@@ -198,7 +200,7 @@ struct HostPositionalConv {
 }
 
 impl HostPositionalConv {
-    fn new(conv: &burn::nn::conv::Conv1d) -> Self {
+    fn new(conv: &burn::nn::conv::Conv1d, precision: Precision) -> Self {
         let [channels, per_group, kernel] = conv.weight.dims();
         let w = facetalk_core::HostTensor::from_tensor(conv.weight.val()).data;
         let bias = conv
@@ -214,6 +216,7 @@ impl HostPositionalConv {
                     .as_ref()
                     .map(|b| b[g * per_group..(g + 1) * per_group].to_vec());
                 HostLinear::new(kernel * per_group, per_group, weight, bias)
+                    .with_precision(precision)
             })
             .collect();
         Self { kernel, groups }
@@ -275,16 +278,18 @@ struct Scratch {
 }
 
 impl HostEncoder {
-    /// A copy of `model`'s projection and encoder parameters.
-    pub fn new(model: &Wav2Vec2Model, config: &Wav2Vec2Config) -> Self {
+    /// A copy of `model`'s projection and encoder parameters, its products in `precision`
+    /// (attention itself stays f32).
+    pub fn new(model: &Wav2Vec2Model, config: &Wav2Vec2Config, precision: Precision) -> Self {
         let norm = |n: &LayerNorm| HostLayerNorm::from_layer_norm(n, config.layer_norm_eps);
-        let linear = HostLinear::from_linear;
+        let linear = |l: &burn::nn::Linear| HostLinear::from_linear(l).with_precision(precision);
         let layer = |l: &EncoderLayer| HostEncoderLayer {
             query_key_value: HostLinear::side_by_side(&[
-                linear(&l.attention.q_proj),
-                linear(&l.attention.k_proj),
-                linear(&l.attention.v_proj),
-            ]),
+                HostLinear::from_linear(&l.attention.q_proj),
+                HostLinear::from_linear(&l.attention.k_proj),
+                HostLinear::from_linear(&l.attention.v_proj),
+            ])
+            .with_precision(precision),
             attention_output: linear(&l.attention.out_proj),
             layer_norm: norm(&l.layer_norm),
             ff_inner: linear(&l.feed_forward.intermediate_dense),
@@ -295,7 +300,7 @@ impl HostEncoder {
         Self {
             projection_norm: norm(&model.feature_projection.layer_norm),
             projection: linear(&model.feature_projection.projection),
-            positional: HostPositionalConv::new(&encoder.pos_conv_embed.conv),
+            positional: HostPositionalConv::new(&encoder.pos_conv_embed.conv, precision),
             encoder_norm: norm(&encoder.layer_norm),
             layers: encoder.layers.iter().map(layer).collect(),
             stable_layer_norm: encoder.stable_layer_norm,
@@ -437,7 +442,7 @@ mod tests {
             };
             let (model, _) = loader::random(&config, 7, &device);
             let fe = &model.feature_extractor;
-            let host = HostFeatureEncoder::new(fe, &config);
+            let host = HostFeatureEncoder::new(fe, &config, Precision::F32);
             let tensor =
                 Tensor::<3>::from_data(TensorData::new(wave.clone(), [1, 1, 5_000]), &device);
             let stats = ChannelStats::of(&fe.first_conv(tensor.clone()));
@@ -484,7 +489,7 @@ mod tests {
                 Tensor::<3>::from_data(TensorData::new(features.clone(), [1, frames, 24]), &device);
             let (hidden, _) = model.feature_projection.forward(tensor);
             let expected = HostTensor::from_tensor(model.encoder.forward(hidden)).data;
-            let ours = HostEncoder::new(&model, &config).forward(&features);
+            let ours = HostEncoder::new(&model, &config, Precision::F32).forward(&features);
             assert_eq!(ours.len(), expected.len());
             let max = ours
                 .iter()

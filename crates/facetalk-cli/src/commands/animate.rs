@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use crate::demo;
 use crate::fingerprint::{self, Claim, Fingerprint};
-use crate::stages::encode::Encoder;
+use crate::stages::encode::{Encoder, PrecisionArgs};
 use crate::stages::mesh::{MeshArgs, MeshRun, mesh_frames};
 use crate::stages::preview::{PreviewArgs, write_preview};
 use crate::stages::sample::{
@@ -15,7 +15,7 @@ use crate::stages::sample::{
 };
 use crate::stages::{code_tensor, load_head_model, numbered, read_frames};
 use anyhow::{Context, Result, bail};
-use facetalk_core::{CodeKind, DeviceChoice};
+use facetalk_core::{CodeKind, DeviceChoice, Precision};
 use facetalk_nphm::HeadModel;
 
 /// Grid resolution for the demo head model when none is given: the parametric head is smooth,
@@ -39,6 +39,8 @@ pub struct Args {
     /// wav2vec 2.0 folder the diffusion model was trained with [default: the bundled demo].
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
+    #[command(flatten)]
+    pub precision: PrecisionArgs,
     #[command(flatten)]
     pub sampler: SamplerArgs,
     /// Output folder: codes.safetensors and frame_00000.obj, ... (per sample with --samples K:
@@ -106,7 +108,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let identity = head.identity(code_tensor(&args.id, CodeKind::Identity, &head, &device)?)?;
     // Before the output folder is claimed: another encoder than the model's is refused.
-    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
+    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device, args.precision.precision)?;
     check_encoder(&encoder, &diffusion)?;
     let format = args.mesh.format()?;
     let print = run_fingerprint(&args, &diffusion, &mesh_config, format)?;
@@ -236,6 +238,7 @@ pub fn run(args: Args) -> Result<()> {
         sampler: args.sampler.apply(&diffusion.config.sampling),
         mesh_resolution: mesh_config.grid.resolution,
         mesh_format: format.name().to_string(),
+        wav2vec2_precision: args.precision.precision,
         seconds,
         real_time_factor: total / audio_seconds.max(1e-9),
         resumed: codes_resumed || runs.iter().any(|r| r.meshed < r.frames),
@@ -260,7 +263,7 @@ fn run_fingerprint(
     mesh: &facetalk_mesh::HeadMeshConfig,
     format: facetalk_mesh::SequenceFormat,
 ) -> Result<Fingerprint> {
-    Fingerprint::default()
+    let print = Fingerprint::default()
         .input("audio", &args.audio)?
         .input("identity", &args.id)?
         .model("head model", args.nphm.as_deref(), demo::HEAD_MODEL)?
@@ -269,7 +272,12 @@ fn run_fingerprint(
         .setting("sampler", &args.sampler.apply(&diffusion.config.sampling))?
         .setting("samples", &args.sampler.samples.max(1))?
         .setting("mesh settings", mesh)?
-        .setting("mesh format", &format.name())
+        .setting("mesh format", &format.name())?;
+    // Left out at f32, so that folders made before the option still resume.
+    match args.precision.precision {
+        Precision::F32 => Ok(print),
+        other => print.setting("wav2vec2 precision", &other),
+    }
 }
 
 /// Whether `dir` holds any output of an animation.
@@ -310,6 +318,7 @@ pub struct Report {
     pub sampler: facetalk_diffusion::config::SampleConfig,
     pub mesh_resolution: usize,
     pub mesh_format: String,
+    pub wav2vec2_precision: Precision,
     /// Per stage (features, sample, mesh, write, preview; a resumed run lacks the skipped ones)
     /// and in total.
     pub seconds: BTreeMap<String, f64>,

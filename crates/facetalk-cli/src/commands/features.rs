@@ -8,7 +8,7 @@ use anyhow::Result;
 use facetalk_audio::{AudioConfig, FrameRate};
 use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
 
-use crate::stages::encode::Encoder;
+use crate::stages::encode::{Encoder, PrecisionArgs};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -18,6 +18,8 @@ pub struct Args {
     /// facebook/wav2vec2-base-960h. Default: the bundled demo encoder (trained on synthetic speech, docs/demo.md).
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
+    #[command(flatten)]
+    pub precision: PrecisionArgs,
     /// Audio settings (TOML, see configs/audio.toml); the flags below override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -74,7 +76,7 @@ fn settings(args: &Args) -> Result<AudioConfig> {
 pub fn run(args: Args) -> Result<()> {
     let config = settings(&args)?;
     let device = args.device.device();
-    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
+    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device, args.precision.precision)?;
     let rate = match (args.native, args.frames) {
         (true, _) => FrameRate::Native,
         (false, Some(n)) => FrameRate::Frames(n),
@@ -94,6 +96,7 @@ pub fn run(args: Args) -> Result<()> {
         ("source".into(), args.input.display().to_string()),
         ("model".into(), encoder.name.clone()),
         ("hidden_size".into(), features.shape[1].to_string()),
+        ("precision".into(), args.precision.precision.to_string()),
         (
             "producer".into(),
             format!("facetalk {} features", env!("CARGO_PKG_VERSION")),

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use facetalk_core::DeviceChoice;
 
-use crate::stages::encode::Encoder;
+use crate::stages::encode::{Encoder, PrecisionArgs};
 use crate::stages::read_frames;
 use crate::stages::sample::{
     SamplerArgs, audio_features, check_encoder, load_model, output_paths, sample_codes, write_codes,
@@ -24,6 +24,8 @@ pub struct Args {
     /// bundled demo].
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
+    #[command(flatten)]
+    pub precision: PrecisionArgs,
     /// Precomputed features (`facetalk features`, tensor `features` [N, hidden]) instead of audio.
     #[arg(long, conflicts_with_all = ["audio", "wav2vec2"])]
     pub features: Option<PathBuf>,
@@ -43,7 +45,8 @@ pub fn run(args: Args) -> Result<()> {
     let features = match (&args.features, &args.audio) {
         (Some(path), _) => read_frames(path, "features")?,
         (None, Some(wav)) => {
-            let encoder = Encoder::load(args.wav2vec2.as_deref(), &device)?;
+            let encoder =
+                Encoder::load(args.wav2vec2.as_deref(), &device, args.precision.precision)?;
             check_encoder(&encoder, &model)?;
             audio_features(&encoder, &model, wav)?
         }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use facetalk_audio::{FrameRate, WindowConfig};
 use facetalk_core::{
-    DeviceChoice, HostTensor, TensorFile, atomic_write, load_toml, write_safetensors,
+    DeviceChoice, HostTensor, Precision, TensorFile, atomic_write, load_toml, write_safetensors,
 };
 use facetalk_diffusion::{
     DiffusionConfig, DiffusionError, Manifest, TrainData, TrainEvent, train_run,
@@ -79,7 +79,7 @@ pub fn run(args: Args) -> Result<()> {
     std::fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
     let needs_audio = manifest.sequences.iter().any(|e| e.audio.is_some());
     let encoder = needs_audio
-        .then(|| Encoder::load(args.wav2vec2.as_deref(), &device))
+        .then(|| Encoder::load(args.wav2vec2.as_deref(), &device, Precision::F32))
         .transpose()?;
     let mut features = |wav: &Path, frames: usize| -> facetalk_diffusion::Result<HostTensor> {
         let encoder = encoder

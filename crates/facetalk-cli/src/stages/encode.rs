@@ -5,11 +5,20 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use burn::prelude::Device;
 use facetalk_audio::{FrameRate, Wav2Vec2, WindowConfig, load_wav_16k};
-use facetalk_core::HostTensor;
+use facetalk_core::{HostTensor, Precision};
 use facetalk_diffusion::AudioEncoderId;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::demo;
+
+/// `--precision`: the number format of the encoder's products on the CPU.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct PrecisionArgs {
+    /// wav2vec 2.0's matrix products: f32, or bf16 (operands rounded to bfloat16, sums in f32:
+    /// about 1 % off f32 and faster on CPUs with AVX512-BF16; docs/benchmarks.md).
+    #[arg(long, default_value = "f32")]
+    pub precision: Precision,
+}
 
 /// An encoder, the name recorded in the files it helps write and the SHA-256 of its weights.
 pub struct Encoder {
@@ -19,9 +28,9 @@ pub struct Encoder {
 }
 
 impl Encoder {
-    /// The wav2vec 2.0 folder given, or the bundled demo encoder.
-    pub fn load(dir: Option<&Path>, device: &Device) -> Result<Self> {
-        Ok(match dir {
+    /// The wav2vec 2.0 folder given, or the bundled demo encoder, its products in `precision`.
+    pub fn load(dir: Option<&Path>, device: &Device, precision: Precision) -> Result<Self> {
+        let mut encoder = match dir {
             Some(dir) => Self {
                 model: Wav2Vec2::load(dir, device)
                     .with_context(|| format!("loading wav2vec 2.0 from {}", dir.display()))?,
@@ -36,7 +45,9 @@ impl Encoder {
                     sha256: crate::fingerprint::sha256_bytes(demo::WAV2VEC2_WEIGHTS),
                 }
             }
-        })
+        };
+        encoder.model = encoder.model.with_precision(precision)?;
+        Ok(encoder)
     }
 
     /// What a diffusion model trained on this encoder's features records of it.
