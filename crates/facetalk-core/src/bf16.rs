@@ -17,7 +17,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::host::{Parallelism, View, product};
+use crate::host::{Parallelism, View, check_strided, product};
 
 /// The number format of a frozen model's matrix products.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -167,13 +167,7 @@ impl Bf16Weight {
         out: &mut [f32],
         parallelism: Parallelism,
     ) {
-        assert!(rows == 0 || (rows - 1) * stride + self.inputs <= x.len());
-        assert_eq!(
-            out.len(),
-            rows * self.outputs,
-            "[{rows}, {}] out",
-            self.outputs
-        );
+        check_strided((rows, stride), (self.inputs, self.outputs), x, out);
         if rows == 0 {
             return;
         }

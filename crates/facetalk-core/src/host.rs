@@ -115,13 +115,7 @@ impl HostLinear {
         out: &mut [f32],
         parallelism: Parallelism,
     ) {
-        assert!(rows == 0 || (rows - 1) * stride + self.inputs <= x.len());
-        assert_eq!(
-            out.len(),
-            rows * self.outputs,
-            "[{rows}, {}] out",
-            self.outputs
-        );
+        check_strided((rows, stride), (self.inputs, self.outputs), x, out);
         for row in out.chunks_exact_mut(self.outputs) {
             row.copy_from_slice(&self.bias);
         }
@@ -279,6 +273,18 @@ impl HostLinear {
             );
         }
     }
+}
+
+/// Panics unless `x` holds `rows` rows of `inputs` values starting `stride` apart and `out`
+/// holds `rows` rows of `outputs`: what the unsafe products below rely on.
+pub(crate) fn check_strided(
+    (rows, stride): (usize, usize),
+    (inputs, outputs): (usize, usize),
+    x: &[f32],
+    out: &[f32],
+) {
+    assert!(rows == 0 || (rows - 1) * stride + inputs <= x.len());
+    assert_eq!(out.len(), rows * outputs, "[{rows}, {outputs}] out");
 }
 
 /// A matrix operand of [`product`] in memory: element (r, c) at `ptr + r * row_stride +
