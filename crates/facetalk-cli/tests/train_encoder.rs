@@ -25,6 +25,8 @@ num_conv_pos_embedding_groups = 4
 
 [training]
 steps = 6
+# Past the first run's --steps 3: dropped there, kept by the run that resumes to 6.
+warm_restarts = [4]
 batch_size = 2
 clip_s = 0.5
 warmup_steps = 2

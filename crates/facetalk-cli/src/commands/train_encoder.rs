@@ -36,7 +36,8 @@ pub struct Args {
     /// Replace another run in the output folder.
     #[arg(long)]
     pub overwrite: bool,
-    /// Train until this many steps in all [config: training.steps].
+    /// Train until this many steps in all [config: training.steps]; warm restarts at or past
+    /// it are dropped.
     #[arg(long)]
     pub steps: Option<usize>,
     #[arg(long, default_value = "flex")]
@@ -111,6 +112,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut run: EncoderRunConfig = load_toml(&args.config)?;
     if let Some(steps) = args.steps {
         run.training.steps = steps;
+        // A shorter run never reaches the later restarts (the ablations' one-step encoder).
+        run.training.warm_restarts.retain(|&r| r < steps);
     }
     run.model
         .validate()
