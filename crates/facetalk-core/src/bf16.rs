@@ -168,7 +168,7 @@ impl Bf16Weight {
         parallelism: Parallelism,
     ) {
         check_strided((rows, stride), (self.inputs, self.outputs), x, out);
-        if rows == 0 {
+        if rows == 0 || self.inputs == 0 {
             return;
         }
         match &self.packed {

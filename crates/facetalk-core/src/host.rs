@@ -8,11 +8,11 @@
 //! a linear layer is one gemm accumulated onto its bias, in a buffer the caller reuses, and the
 //! caller decides which thread runs what.
 
+use std::sync::Arc;
+
 use burn::nn::{LayerNorm, Linear};
 /// How a host product splits over threads (gemm's).
 pub use gemm::Parallelism;
-
-use std::sync::Arc;
 
 use crate::activation::host_values;
 use crate::bf16::{Bf16Weight, Precision};
