@@ -126,16 +126,6 @@ fn wav2vec2_base(
     output
 }
 
-/// ||a - b|| / ||b||.
-fn relative_rms(a: &HostTensor, b: &HostTensor) -> f64 {
-    let (mut diff, mut norm) = (0.0, 0.0);
-    for (x, y) in a.data.iter().zip(&b.data) {
-        diff += (*x as f64 - *y as f64).powi(2);
-        norm += (*y as f64).powi(2);
-    }
-    (diff / norm).sqrt()
-}
-
 /// Windowed against single-pass encoding of a long clip: relative RMS difference on the frames
 /// where windows overlap and on the rest.
 fn window_difference(dev: &Device, seconds: f64) {
@@ -259,7 +249,7 @@ fn main() {
                 (None, Precision::F32) => f32_output = Some(output),
                 (Some(reference), Precision::Bf16) => println!(
                     "  {precision}: relative RMS difference from f32 {:.2e}",
-                    relative_rms(&output, reference)
+                    output.relative_rms(reference)
                 ),
                 _ => {}
             }

@@ -166,17 +166,6 @@ fn tiny_randomized_matches_transformers() {
     );
 }
 
-/// ||got - want|| / ||want|| over every value.
-fn relative_rms(got: &HostTensor, want: &HostTensor) -> f64 {
-    assert_eq!(got.shape, want.shape);
-    let (mut diff, mut norm) = (0.0f64, 0.0f64);
-    for (a, b) in got.data.iter().zip(&want.data) {
-        diff += (*a as f64 - *b as f64).powi(2);
-        norm += (*b as f64).powi(2);
-    }
-    (diff / norm).sqrt()
-}
-
 #[test]
 fn bf16_stays_near_transformers() {
     // bf16 keeps 8 significant bits (a relative rounding error up to 2^-8 = 0.4 % per operand):
@@ -205,7 +194,7 @@ fn bf16_stays_near_transformers() {
             &reference(&io, "out.interp_hidden"),
         ),
     ] {
-        let error = relative_rms(got, want);
+        let error = got.relative_rms(want);
         eprintln!("bf16 {what}: relative RMS error {error:.2e}");
         assert!(
             error < BF16_TOL,

@@ -23,6 +23,17 @@ impl HostTensor {
         Self { shape, data }
     }
 
+    /// ||self - reference|| / ||reference|| over every value (same shape), in f64.
+    pub fn relative_rms(&self, reference: &HostTensor) -> f64 {
+        assert_eq!(self.shape, reference.shape, "relative_rms: shapes");
+        let (mut diff, mut norm) = (0.0f64, 0.0f64);
+        for (a, b) in self.data.iter().zip(&reference.data) {
+            diff += (*a as f64 - *b as f64).powi(2);
+            norm += (*b as f64).powi(2);
+        }
+        (diff / norm).sqrt()
+    }
+
     /// Copies a Burn tensor to the host.
     pub fn from_tensor<const D: usize>(t: Tensor<D>) -> Self {
         let shape = t.dims().to_vec();

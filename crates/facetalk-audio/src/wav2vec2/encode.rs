@@ -124,9 +124,14 @@ impl Wav2Vec2 {
         &self.model
     }
 
+    /// Whether encoding runs on the host copies (the CPU, unless Burn ops were asked for).
+    fn runs_on_host(&self) -> bool {
+        self.host_ops && facetalk_core::activation::is_flex(&self.device)
+    }
+
     /// The host copies, where the model runs on the CPU.
     fn host(&self) -> Option<&(HostFeatureEncoder, HostEncoder)> {
-        (self.host_ops && facetalk_core::activation::is_flex(&self.device)).then(|| {
+        self.runs_on_host().then(|| {
             self.host.get_or_init(|| {
                 (
                     HostFeatureEncoder::new(
@@ -152,9 +157,7 @@ impl Wav2Vec2 {
     /// to bfloat16, sums in f32; [`facetalk_core::bf16`]). bf16 runs on the CPU's host path
     /// only: on another device, or with Burn ops, it is an error.
     pub fn with_precision(mut self, precision: Precision) -> Result<Self> {
-        if precision != Precision::F32
-            && !(self.host_ops && facetalk_core::activation::is_flex(&self.device))
-        {
+        if precision != Precision::F32 && !self.runs_on_host() {
             return Err(AudioError::Invalid(format!(
                 "precision {precision} runs on the CPU (flex) device only, not {:?}",
                 self.device
