@@ -37,21 +37,34 @@ pub enum Class {
     Consonant,
 }
 
+/// The class of an espeak-ng mnemonic; one it does not know moves the mouth as a weak consonant.
 pub fn classify(phoneme: &str) -> Class {
+    known_class(phoneme).unwrap_or(Class::Consonant)
+}
+
+/// The class of every mnemonic the English voices speak (stress marks ignored). Variants
+/// (`#`, `-`, `[`, a digit, `R` for the rhotic accents, a schwa offglide `@`) follow their base
+/// phoneme: `aI2` is `aI`, `i@3` is `i@`, `t#` is `t`.
+pub fn known_class(phoneme: &str) -> Option<Class> {
     let p = phoneme.trim_start_matches(['\'', ',', '%', '=']);
-    match p {
+    Some(match p {
         "" | "_" | "_:" | "_!" | "_|" | "_^_" => Class::Pause,
         _ if p.starts_with('_') => Class::Pause,
         "p" | "b" | "m" => Class::Bilabial,
         "f" | "v" => Class::Labiodental,
-        "w" | "u:" | "U" | "o:" | "O:" | "oU" | "O" | "0" | "OI" | "U@" | "u" | "O@" | "aU"
-        | "S" | "Z" | "tS" | "dZ" | "r" => Class::Rounded,
-        "a" | "A:" | "aa" | "a#" | "aI" | "A@" | "a@" | "A" => Class::OpenVowel,
-        "E" | "e" | "e@" | "3:" | "3" | "@" | "V" | "@L" | "@2" | "@5" | "eI" => Class::MidVowel,
-        "i:" | "i" | "I" | "I2" | "I@" | "i@" | "j" => Class::CloseVowel,
-        "s" | "z" | "t" | "d" | "n" | "l" | "T" | "D" => Class::Spread,
-        _ => Class::Consonant,
-    }
+        "w" | "w#" | "u:" | "U" | "o:" | "O:" | "oU" | "O" | "0" | "O2" | "OI" | "U@" | "u"
+        | "O@" | "o@" | "aU" | "S" | "Z" | "tS" | "dZ" | "r" | "r-" => Class::Rounded,
+        "a" | "A:" | "aa" | "a#" | "aI" | "aI2" | "aI3" | "aI@" | "A@" | "a@" | "A" => {
+            Class::OpenVowel
+        }
+        "E" | "e" | "e@" | "3:" | "3" | "@" | "@-" | "V" | "VR" | "@L" | "@2" | "@5" | "eI" => {
+            Class::MidVowel
+        }
+        "i:" | "i" | "I" | "I#" | "I2" | "IR" | "I@" | "i@" | "i@3" | "j" => Class::CloseVowel,
+        "s" | "z" | "t" | "t#" | "t[" | "t2" | "d" | "n" | "n-" | "l" | "T" | "D" => Class::Spread,
+        "k" | "g" | "h" | "N" | "x" | "?" | ";" => Class::Consonant,
+        _ => return None,
+    })
 }
 
 pub fn target(class: Class) -> Target {

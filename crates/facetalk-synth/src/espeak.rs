@@ -6,9 +6,15 @@
 //! receives 16-bit mono samples and an event array ended by type 0; type 7 events are phonemes,
 //! `audio_position` their start in ms and `id.string` the mnemonic. The library is global and
 //! not thread-safe: one mutex guards every call.
+//!
+//! Each utterance is spoken by a freshly loaded library with libc's `rand` reseeded: libespeak-ng
+//! keeps state from one utterance to the next, in its own statics and in `rand` (pitch and
+//! voicing jitter), and `espeak_Terminate` then `espeak_Initialize` hangs the next synth. Loaded
+//! afresh (about 10 ms), the same sentence and voice give the same samples whatever was spoken
+//! before, so a resumed `synth` writes what an uninterrupted one does.
 
 use std::ffi::{CString, c_char, c_int, c_uint, c_void};
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 
 use crate::error::{Result, SynthError};
 
@@ -38,7 +44,7 @@ struct Event {
 type Callback = unsafe extern "C" fn(*mut i16, c_int, *mut Event) -> c_int;
 
 struct Api {
-    _lib: libloading::Library,
+    lib: libloading::Library,
     set_voice: unsafe extern "C" fn(*const c_char) -> c_int,
     set_parameter: unsafe extern "C" fn(c_int, c_int, c_int) -> c_int,
     synth: unsafe extern "C" fn(
@@ -52,11 +58,17 @@ struct Api {
         *mut c_void,
     ) -> c_int,
     synchronize: unsafe extern "C" fn() -> c_int,
+    terminate: unsafe extern "C" fn() -> c_int,
     sample_rate: u32,
 }
 
-// The library is only touched under `ENGINE`'s lock.
-unsafe impl Send for Api {}
+unsafe extern "C" {
+    /// libc's; libespeak-ng draws its jitter from `rand`.
+    fn srand(seed: c_uint);
+}
+
+/// glibc's seed before any `srand`: what the first utterance of a process always got.
+const RAND_SEED: c_uint = 1;
 
 /// What the callback collects during one `espeak_Synth`.
 #[derive(Default)]
@@ -65,7 +77,8 @@ struct Collected {
     phonemes: Vec<(u32, String)>,
 }
 
-static ENGINE: OnceLock<Result<Mutex<Api>, String>> = OnceLock::new();
+/// Held for a whole utterance: load, synth and unload.
+static ENGINE: Mutex<()> = Mutex::new(());
 static COLLECTED: Mutex<Collected> = Mutex::new(Collected {
     samples: Vec::new(),
     phonemes: Vec::new(),
@@ -94,40 +107,59 @@ unsafe extern "C" fn collect(wav: *mut i16, n: c_int, events: *mut Event) -> c_i
     0
 }
 
-fn load() -> Result<Mutex<Api>, String> {
-    // SAFETY: loading a C library and resolving symbols of the documented signatures.
-    unsafe {
-        let lib = libloading::Library::new(LIBRARY).map_err(|e| e.to_string())?;
-        fn get<T: Copy>(lib: &libloading::Library, name: &str) -> Result<T, String> {
-            // SAFETY: the caller names the symbol's C signature as T.
-            unsafe { lib.get::<T>(name.as_bytes()) }
-                .map(|s| *s)
-                .map_err(|e| format!("{name}: {e}"))
+impl Api {
+    /// Loads and initialises the library. Call only under `ENGINE`'s lock.
+    fn load() -> std::result::Result<Self, String> {
+        // SAFETY: loading a C library and resolving symbols of the documented signatures.
+        unsafe {
+            let lib = libloading::Library::new(LIBRARY).map_err(|e| e.to_string())?;
+            fn get<T: Copy>(lib: &libloading::Library, name: &str) -> Result<T, String> {
+                // SAFETY: the caller names the symbol's C signature as T.
+                unsafe { lib.get::<T>(name.as_bytes()) }
+                    .map(|s| *s)
+                    .map_err(|e| format!("{name}: {e}"))
+            }
+            let initialize: unsafe extern "C" fn(c_int, c_int, *const c_char, c_int) -> c_int =
+                get(&lib, "espeak_Initialize")?;
+            let set_callback: unsafe extern "C" fn(Option<Callback>) =
+                get(&lib, "espeak_SetSynthCallback")?;
+            let api = Api {
+                set_voice: get(&lib, "espeak_SetVoiceByName")?,
+                set_parameter: get(&lib, "espeak_SetParameter")?,
+                synth: get(&lib, "espeak_Synth")?,
+                synchronize: get(&lib, "espeak_Synchronize")?,
+                terminate: get(&lib, "espeak_Terminate")?,
+                sample_rate: 0,
+                lib,
+            };
+            srand(RAND_SEED);
+            let rate = initialize(
+                AUDIO_OUTPUT_SYNCHRONOUS,
+                0,
+                std::ptr::null(),
+                INITIALIZE_PHONEME_EVENTS,
+            );
+            if rate <= 0 {
+                return Err(format!(
+                    "espeak_Initialize returned {rate} (no espeak-ng-data?)"
+                ));
+            }
+            set_callback(Some(collect));
+            Ok(Api {
+                sample_rate: rate as u32,
+                ..api
+            })
         }
-        let initialize: unsafe extern "C" fn(c_int, c_int, *const c_char, c_int) -> c_int =
-            get(&lib, "espeak_Initialize")?;
-        let set_callback: unsafe extern "C" fn(Option<Callback>) =
-            get(&lib, "espeak_SetSynthCallback")?;
-        let rate = initialize(
-            AUDIO_OUTPUT_SYNCHRONOUS,
-            0,
-            std::ptr::null(),
-            INITIALIZE_PHONEME_EVENTS,
-        );
-        if rate <= 0 {
-            return Err(format!(
-                "espeak_Initialize returned {rate} (no espeak-ng-data?)"
-            ));
+    }
+
+    /// Frees the library's buffers and unloads it, so the next `load` starts from its initial
+    /// state.
+    fn unload(self) {
+        // SAFETY: initialised by `load`; nothing of the library is used after this.
+        unsafe {
+            (self.terminate)();
         }
-        set_callback(Some(collect));
-        Ok(Mutex::new(Api {
-            set_voice: get(&lib, "espeak_SetVoiceByName")?,
-            set_parameter: get(&lib, "espeak_SetParameter")?,
-            synth: get(&lib, "espeak_Synth")?,
-            synchronize: get(&lib, "espeak_Synchronize")?,
-            sample_rate: rate as u32,
-            _lib: lib,
-        }))
+        drop(self.lib);
     }
 }
 
@@ -156,29 +188,62 @@ impl Utterance {
     }
 }
 
-/// Speaks `text` with `voice`.
+/// Speaks `text` with `voice`: the same samples for the same arguments, whatever was spoken
+/// before in the process.
 pub fn speak(text: &str, voice: &Voice) -> Result<Utterance> {
-    let engine = ENGINE
-        .get_or_init(load)
-        .as_ref()
-        .map_err(|e| SynthError::EspeakMissing(e.clone()))?;
-    let api = engine
-        .lock()
-        .map_err(|_| SynthError::Espeak("a previous call panicked".into()))?;
     let name = CString::new(voice.name.as_str())
         .map_err(|_| SynthError::UnknownVoice(voice.name.clone()))?;
     let text_c = CString::new(text).map_err(|_| SynthError::Unspeakable(text.into()))?;
+    let _engine = ENGINE
+        .lock()
+        .map_err(|_| SynthError::Espeak("a previous call panicked".into()))?;
+    let api = Api::load().map_err(SynthError::EspeakMissing)?;
+    let sample_rate = api.sample_rate;
+    let spoken = synthesize(&api, &text_c, &name, voice);
+    api.unload();
+    spoken.map_err(|status| match status {
+        Status::UnknownVoice => SynthError::UnknownVoice(voice.name.clone()),
+        Status::Failed(code) => SynthError::Espeak(format!("espeak_Synth returned {code}")),
+    })?;
+    let collected = std::mem::take(
+        &mut *COLLECTED
+            .lock()
+            .map_err(|_| SynthError::Espeak("callback panicked".into()))?,
+    );
+    let speech = collected.phonemes.iter().any(|(_, p)| !p.starts_with('_'));
+    if collected.samples.is_empty() || !speech {
+        return Err(SynthError::Unspeakable(text.into()));
+    }
+    Ok(Utterance {
+        sample_rate,
+        samples: collected.samples,
+        phonemes: collected.phonemes,
+    })
+}
+
+enum Status {
+    UnknownVoice,
+    Failed(c_int),
+}
+
+/// One `espeak_Synth` into `COLLECTED`.
+fn synthesize(
+    api: &Api,
+    text: &CString,
+    name: &CString,
+    voice: &Voice,
+) -> std::result::Result<(), Status> {
     // SAFETY: valid C strings; the callback only touches COLLECTED.
     unsafe {
         if (api.set_voice)(name.as_ptr()) != 0 {
-            return Err(SynthError::UnknownVoice(voice.name.clone()));
+            return Err(Status::UnknownVoice);
         }
         (api.set_parameter)(PARAMETER_RATE, voice.rate as c_int, 0);
         (api.set_parameter)(PARAMETER_PITCH, voice.pitch as c_int, 0);
         if let Ok(mut c) = COLLECTED.lock() {
             *c = Collected::default();
         }
-        let bytes = text_c.as_bytes_with_nul();
+        let bytes = text.as_bytes_with_nul();
         let status = (api.synth)(
             bytes.as_ptr().cast(),
             bytes.len(),
@@ -191,23 +256,8 @@ pub fn speak(text: &str, voice: &Voice) -> Result<Utterance> {
         );
         (api.synchronize)();
         if status != 0 {
-            return Err(SynthError::Espeak(format!(
-                "espeak_Synth returned {status}"
-            )));
+            return Err(Status::Failed(status));
         }
     }
-    let collected = std::mem::take(
-        &mut *COLLECTED
-            .lock()
-            .map_err(|_| SynthError::Espeak("callback panicked".into()))?,
-    );
-    let speech = collected.phonemes.iter().any(|(_, p)| !p.starts_with('_'));
-    if collected.samples.is_empty() || !speech {
-        return Err(SynthError::Unspeakable(text.into()));
-    }
-    Ok(Utterance {
-        sample_rate: api.sample_rate,
-        samples: collected.samples,
-        phonemes: collected.phonemes,
-    })
+    Ok(())
 }

@@ -1,7 +1,7 @@
 //! The synthetic world's parts: espeak-ng timings, the articulation rule, the corpus.
 
 use facetalk_nphm::parametric::{BLINK_LEFT, BROW_RAISE, JAW_OPEN, LIP_PRESS, LIP_ROUND, LIP_TUCK};
-use facetalk_synth::articulation::{Class, articulate, classify, frame_count};
+use facetalk_synth::articulation::{Class, articulate, classify, frame_count, known_class};
 use facetalk_synth::espeak::{Voice, speak};
 use facetalk_synth::lexicon::{WORDS_PER_SENTENCE, free_sentences, words};
 use facetalk_synth::{CorpusSpec, SynthError, corpus::generate_sentences};
@@ -40,6 +40,55 @@ fn bad_voices_and_sentences_are_named() {
     match speak("?!", &voice("en-us")) {
         Err(SynthError::Unspeakable(s)) => assert_eq!(s, "?!"),
         other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn the_same_sentence_and_voice_give_the_same_samples_whatever_came_before() {
+    let text = "Maybe Bob will paint a map of the harbour.";
+    let first = speak(text, &voice("en-us+f2")).unwrap();
+    // libespeak-ng's state would carry over from these into the repeat.
+    speak(
+        "The quick brown fox jumps over the lazy dog.",
+        &voice("en-gb-scotland+m3"),
+    )
+    .unwrap();
+    speak(text, &voice("en-us+f2")).unwrap();
+    let again = speak(text, &voice("en-us+f2")).unwrap();
+    assert_eq!(first.phonemes, again.phonemes);
+    assert_eq!(first.samples.len(), again.samples.len());
+    assert!(first.samples == again.samples, "samples differ");
+}
+
+#[test]
+fn every_mnemonic_the_english_accents_speak_has_a_class() {
+    // The seven accents of espeak-ng's gmw/en family, grammar and free text.
+    let accents = [
+        "en-us",
+        "en",
+        "en-gb-scotland",
+        "en-gb-x-rp",
+        "en-gb-x-gbclan",
+        "en-gb-x-gbcwmd",
+        "en-029",
+        "en-us-nyc",
+    ];
+    let mut texts = generate_sentences(12, 5);
+    texts.extend(free_sentences(24, 5));
+    let mut unknown = std::collections::BTreeSet::new();
+    for accent in accents {
+        for text in &texts {
+            for (_, p) in speak(text, &voice(accent)).unwrap().phonemes {
+                if known_class(&p).is_none() {
+                    unknown.insert(format!("{p} ({accent})"));
+                }
+            }
+        }
+    }
+    assert!(unknown.is_empty(), "no class for {unknown:?}");
+    // Variants follow their base phoneme.
+    for (variant, base) in [("aI2", "aI"), ("i@3", "i@"), ("t#", "t")] {
+        assert_eq!(classify(variant), classify(base), "{variant}");
     }
 }
 
