@@ -136,6 +136,43 @@ fn trains_resumes_and_samples() {
     assert!(!refused.status.success());
     assert!(err.contains("another run (different settings)"), "{err}");
 
+    // Features in bf16: another run for the folder; in a fresh one, cached features near f32's.
+    let train_bf16 = |run: &Path| {
+        facetalk(&[
+            "train",
+            "--data",
+            s(&data),
+            "--config",
+            s(&cfg),
+            "-o",
+            s(run),
+            "--steps",
+            "1",
+            "--precision",
+            "bf16",
+        ])
+    };
+    let refused = train_bf16(&run);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(err.contains("different wav2vec2 precision"), "{err}");
+    let run_bf16 = dir.path().join("run-bf16");
+    ok(&train_bf16(&run_bf16));
+    let only_features = |run: &Path| {
+        let entry = std::fs::read_dir(run.join("features"))
+            .unwrap()
+            .next()
+            .unwrap();
+        TensorFile::open(entry.unwrap().path()).unwrap().tensors["features"].clone()
+    };
+    let (f32_features, bf16_features) = (only_features(&run), only_features(&run_bf16));
+    assert_eq!(f32_features.shape, bf16_features.shape);
+    let off = bf16_features.relative_rms(&f32_features);
+    assert!(
+        off > 0.0 && off < 0.03,
+        "bf16 features {off} off f32 (relative RMS)"
+    );
+
     // Sampling: K samples, reproducible with --seed, any length (here 120 frames).
     let out = dir.path().join("codes.safetensors");
     let model = run.join("model.safetensors");

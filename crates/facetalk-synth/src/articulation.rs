@@ -14,6 +14,10 @@ use facetalk_nphm::parametric::{
     LIP_SPREAD, LIP_TUCK,
 };
 
+/// Raised whenever the rule's output changes, so that `synth` refuses to extend a dataset
+/// articulated by an older rule (2: every English mnemonic classified, 2026-12-20).
+pub const RULE_VERSION: u32 = 2;
+
 /// Mouth target of a phoneme and its dominance (strength, time constant in ms).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Target {

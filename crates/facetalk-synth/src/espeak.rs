@@ -8,8 +8,9 @@
 //! not thread-safe: one mutex guards every call.
 //!
 //! Each utterance is spoken by a freshly loaded library with libc's `rand` reseeded: libespeak-ng
-//! keeps state from one utterance to the next, in its own statics and in `rand` (pitch and
-//! voicing jitter), and `espeak_Terminate` then `espeak_Initialize` hangs the next synth. Loaded
+//! keeps state from one utterance to the next, in its own statics and in `rand` (srand alone or a
+//! reload alone leaves the next utterance different), and `espeak_Terminate` then
+//! `espeak_Initialize` hangs the next synth. Loaded
 //! afresh (about 10 ms), the same sentence and voice give the same samples whatever was spoken
 //! before, so a resumed `synth` writes what an uninterrupted one does.
 
@@ -63,7 +64,7 @@ struct Api {
 }
 
 unsafe extern "C" {
-    /// libc's; libespeak-ng draws its jitter from `rand`.
+    /// libc's; libespeak-ng draws from `rand`.
     fn srand(seed: c_uint);
 }
 
@@ -221,6 +222,7 @@ pub fn speak(text: &str, voice: &Voice) -> Result<Utterance> {
     })
 }
 
+/// How an `espeak_Synth` failed.
 enum Status {
     UnknownVoice,
     Failed(c_int),

@@ -73,6 +73,10 @@ pub fn run(args: Args) -> Result<()> {
         .setting("seed", &args.seed)?
         .setting("sentences per subject", &spec.per_subject)?
         .setting("capture", &capture)?
+        .setting(
+            "articulation rule",
+            &facetalk_synth::articulation::RULE_VERSION,
+        )?
         .claim_dir(
             &args.output,
             args.overwrite,

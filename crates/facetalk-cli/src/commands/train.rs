@@ -14,7 +14,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::demo;
 use crate::fingerprint::{self, Fingerprint};
-use crate::stages::encode::Encoder;
+use crate::stages::encode::{Encoder, PrecisionArgs};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -39,6 +39,8 @@ pub struct Args {
     /// wav2vec 2.0 folder for manifest entries given as audio [default: the bundled demo].
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
+    #[command(flatten)]
+    pub precision: PrecisionArgs,
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
 }
@@ -58,7 +60,8 @@ pub fn run(args: Args) -> Result<()> {
         args.wav2vec2.as_deref(),
         demo::WAV2VEC2_WEIGHTS,
     )?;
-    train_fingerprint(&config, &manifest, wav2vec2.clone())?.claim_dir(
+    let precision = args.precision.precision;
+    train_fingerprint(&config, &manifest, wav2vec2.clone(), precision)?.claim_dir(
         &args.output,
         args.overwrite,
         |dir| dir.join("checkpoint.safetensors").exists(),
@@ -74,12 +77,16 @@ pub fn run(args: Args) -> Result<()> {
             .try_for_each(|name| fingerprint::remove(&dir.join(name)))
         },
     )?;
-    let encoder_id = serde_json::to_string(&wav2vec2)?;
+    // Features of other precisions are cached apart; f32's keys are those of earlier runs.
+    let encoder_id = match precision {
+        Precision::F32 => serde_json::to_string(&wav2vec2)?,
+        other => format!("{}|{other}", serde_json::to_string(&wav2vec2)?),
+    };
     let cache = args.output.join("features");
     std::fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
     let needs_audio = manifest.sequences.iter().any(|e| e.audio.is_some());
     let encoder = needs_audio
-        .then(|| Encoder::load(args.wav2vec2.as_deref(), &device, Precision::F32))
+        .then(|| Encoder::load(args.wav2vec2.as_deref(), &device, precision))
         .transpose()?;
     let mut features = |wav: &Path, frames: usize| -> facetalk_diffusion::Result<HostTensor> {
         let encoder = encoder
@@ -147,11 +154,13 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 /// Everything that determines a training run but its length: the sequences by content, the
-/// encoder, the settings without `training.steps` (a rerun with more steps trains on).
+/// encoder and its precision, the settings without `training.steps` (a rerun with more steps
+/// trains on).
 fn train_fingerprint(
     config: &DiffusionConfig,
     manifest: &Manifest,
     wav2vec2: Fingerprint,
+    precision: Precision,
 ) -> Result<Fingerprint> {
     let files: Vec<&Path> = manifest
         .sequences
@@ -168,10 +177,15 @@ fn train_fingerprint(
     let validation: Vec<bool> = manifest.sequences.iter().map(|e| e.validation).collect();
     let mut settings = config.clone();
     settings.training.steps = 0;
-    wav2vec2
+    let print = wav2vec2
         .inputs("sequences", &files)?
         .setting("validation sequences", &validation)?
-        .setting("settings", &settings)
+        .setting("settings", &settings)?;
+    // Left out at f32, so that runs made before the option still resume.
+    match precision {
+        Precision::F32 => Ok(print),
+        other => print.setting("wav2vec2 precision", &other),
+    }
 }
 
 /// Features of `wav` at exactly `frames` frames, from the run's cache when there (keyed by the
