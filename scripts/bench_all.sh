@@ -34,7 +34,7 @@ for round in $(seq 1 "$rounds"); do
   "$python" scripts/bench_wav2vec2_torch.py --seconds 10 --repeats 3 --threads "$threads" \
     --bf16 >"$log/w2v.torch.$round"
   echo "round $round: diffusion" >&2
-  bench diffusion -- --seconds 4 --train-steps 3 >"$log/diff.rust.$round"
+  bench diffusion -- --seconds 4 --train-steps 3 --forward host,bf16 >"$log/diff.rust.$round"
   "$python" scripts/bench_diffusion_torch.py --seconds 4 --threads "$threads" >"$log/diff.torch.$round"
   echo "round $round: head models and fitting" >&2
   bench nphm -- --points 25000 --repeats 3 >"$log/nphm.rust.$round"
@@ -84,6 +84,8 @@ row "diffusion training step, paper size, 32 x 48 frames" $(both diff rust 'trai
   $(both diff torch 'training: ') s
 row "DDIM-50, w = 2, per second of audio" $(both diff rust 'Ddim-50 \(host\) *') \
   $(both diff torch '50 guided network calls: ') s
+row "DDIM-50, w = 2, bf16 (ours: --precision bf16; PyTorch: CPU autocast)" \
+  $(both diff rust 'Ddim-50 \(bf16\) *') $(both diff torch '50 guided network calls, bf16 autocast: ') s
 row "backward NPHM posed SDF, full size, per query" \
   $(both nphm rust 'backward posed SDF \(deformation \+ kNN identity\) *') \
   $(both nphm torch 'pytorch backward posed SDF *') us

@@ -112,6 +112,15 @@ def main():
                 model(x, torch.full((2,), 999 - s * 20), ctx, bn)
             elapsed = time.perf_counter() - start
             print(f"{steps} guided network calls: {elapsed / args.seconds:.3f} s per second of audio")
+        # CPU autocast: linear layers in bfloat16, as `--precision bf16` runs ours.
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            ctx = model.context(audio)
+            model(x, torch.full((2,), 999), ctx, bn)
+            start = time.perf_counter()
+            for s in range(50):
+                model(x, torch.full((2,), 999 - s * 20), ctx, bn)
+            elapsed = time.perf_counter() - start
+        print(f"50 guided network calls, bf16 autocast: {elapsed / args.seconds:.3f} s per second of audio")
 
 
 if __name__ == "__main__":

@@ -363,7 +363,7 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
     assert!((rtf - report["seconds"]["total"].as_f64().unwrap()).abs() < 1e-9);
     assert_eq!(report["meshing"][0]["meshed"], 24);
     assert_eq!(report["resumed"], false);
-    assert_eq!(report["wav2vec2_precision"], "f32");
+    assert_eq!(report["precision"], "f32");
     assert!(report["peak_memory_mb"].as_f64().unwrap() > 10.0);
     let info = facetalk(&["info", s(&out.join("report.json"))]);
     let printed = String::from_utf8_lossy(&info.stdout);
@@ -405,11 +405,14 @@ fn animate_runs_end_to_end_on_the_bundled_demo_and_resumes() {
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success());
     assert!(err.contains("another run (different sampler)"), "{err}");
-    // Features in another precision are another run as well.
+    // Products in another precision are another run as well.
     let refused = animate(&["--precision", "bf16"]);
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success());
-    assert!(err.contains("different wav2vec2 precision"), "{err}");
+    assert!(
+        err.contains("another run (different") && err.contains("precision"),
+        "{err}"
+    );
     ok(&again(&["--overwrite"]));
     let reseeded = TensorFile::open(out.join("codes.safetensors")).unwrap();
     assert_ne!(reseeded.tensors, codes.tensors);

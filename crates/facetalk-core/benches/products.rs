@@ -29,6 +29,10 @@ fn main() {
         ("feed-forward out 3072 -> 768", 499, 3072, 768),
         ("conv layer 2, 3 x 512 -> 512", 15_999, 1536, 512),
         ("conv layer 6, 2 x 512 -> 512", 999, 1024, 512),
+        // The paper-size denoiser: 4 s of audio, the guided and the null pass (192 rows).
+        ("denoiser query/key/value 256 -> 768", 192, 256, 768),
+        ("denoiser feed-forward in 256 -> 1024", 192, 256, 1024),
+        ("denoiser feed-forward out 1024 -> 256", 192, 1024, 256),
     ];
     for (what, rows, inputs, outputs) in shapes {
         let weight = rng.normal_vec(inputs * outputs, 0.03);

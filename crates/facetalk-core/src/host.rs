@@ -50,6 +50,12 @@ impl HostLinear {
     /// This layer with its forward products in `precision` ([`crate::bf16`]); the backward
     /// passes stay f32.
     pub fn with_precision(mut self, precision: Precision) -> Self {
+        self.set_precision(precision);
+        self
+    }
+
+    /// [`Self::with_precision`] in place.
+    pub fn set_precision(&mut self, precision: Precision) {
         self.bf16 = match precision {
             Precision::F32 => None,
             Precision::Bf16 => Some(Arc::new(Bf16Weight::new(
@@ -58,7 +64,6 @@ impl HostLinear {
                 &self.weight,
             ))),
         };
-        self
     }
 
     /// A copy of `linear`'s parameters.

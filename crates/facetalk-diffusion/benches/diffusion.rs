@@ -3,20 +3,21 @@
 //!   cargo bench -p facetalk-diffusion --bench diffusion [-- --seconds 4 --train-steps 3
 //!                                                        --train host,burn
 //!                                                        --samplers ddim-50,dpm-10
-//!                                                        --forward host,burn]
+//!                                                        --forward host,bf16,burn]
 //!
 //! Training steps per second (batch 32 x 48 frames, forward + backward + Adam + EMA) and
 //! sampling seconds per second of audio for DDPM-1000, DDIM-50 / 20 and DPM-Solver++-20 / 10,
 //! with guidance w = 2 (conditional and null passes batched), plus the achieved GFLOP/s from an
 //! analytic FLOP count of the network. `--train` picks how a training step gets its loss and
 //! gradients, `--forward` the network's forward pass while sampling: `host` (what the CPU
-//! runs, the default) and / or `burn` (Burn ops and autodiff), in the order given.
+//! runs, the default), `bf16` (the host pass with its products in bf16, `--precision bf16`) and
+//! / or `burn` (Burn ops and autodiff), in the order given.
 
 use std::time::Instant;
 
 use burn::prelude::*;
 use facetalk_core::timing::bench_arg;
-use facetalk_core::{HostTensor, SeededRng};
+use facetalk_core::{HostTensor, Precision, SeededRng};
 use facetalk_diffusion::sample::{GuidedDenoiser, run_sampler};
 use facetalk_diffusion::{
     DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig, SamplerKind, Sequence,
@@ -124,6 +125,13 @@ fn main() {
             ..SampleConfig::default()
         };
         for forward in forwards.split(',') {
+            let sampling = SampleConfig {
+                precision: match forward {
+                    "bf16" => Precision::Bf16,
+                    _ => Precision::F32,
+                },
+                ..sampling.clone()
+            };
             let t = Instant::now();
             let guided = GuidedDenoiser::new(
                 &model.denoiser,
@@ -135,9 +143,9 @@ fn main() {
             )
             .unwrap();
             let guided = match forward {
-                "host" => guided,
+                "host" | "bf16" => guided,
                 "burn" => guided.with_burn_ops(),
-                other => panic!("--forward takes host and / or burn, not {other:?}"),
+                other => panic!("--forward takes host, bf16 and / or burn, not {other:?}"),
             };
             run_sampler(&guided, &model.schedule, &sampling, &mut |_, _| {}).unwrap();
             let elapsed = t.elapsed().as_secs_f64();

@@ -1,6 +1,7 @@
 //! Every number of the diffusion stage (`configs/diffusion.toml`); defaults from the paper, and
 //! where it is silent, the choice recorded next to the field.
 
+use facetalk_core::Precision;
 use serde::{Deserialize, Serialize};
 
 /// The denoiser G (paper Sec. 4, suppl. B).
@@ -173,6 +174,14 @@ pub struct SampleConfig {
     /// Windows per network call (bounds memory on long audio).
     pub windows_per_batch: usize,
     pub seed: u64,
+    /// The denoiser's matrix products (the CPU's host path only): bf16 rounds their operands,
+    /// as PyTorch's CPU autocast does. Left out of files at f32, as before it existed.
+    #[serde(skip_serializing_if = "is_f32")]
+    pub precision: Precision,
+}
+
+fn is_f32(precision: &Precision) -> bool {
+    *precision == Precision::F32
 }
 
 impl Default for SampleConfig {
@@ -186,6 +195,7 @@ impl Default for SampleConfig {
             overlap_frames: 48,
             windows_per_batch: 8,
             seed: 0,
+            precision: Precision::F32,
         }
     }
 }

@@ -12,10 +12,10 @@
 
 use std::collections::BTreeMap;
 
-use facetalk_core::HostTensor;
 use facetalk_core::attention::{Rows, RowsMut, head_attention};
 use facetalk_core::host::{HostLayerNorm, HostLinear, Parallelism};
 use facetalk_core::simd_math;
+use facetalk_core::{HostTensor, Precision};
 use rayon::prelude::*;
 
 use crate::DiffusionError;
@@ -256,6 +256,14 @@ impl HostDenoiser {
             n_heads,
             alibi_period,
         })
+    }
+
+    /// Runs every linear layer's forward products in `precision` (sampling; the backward
+    /// passes of training stay f32).
+    pub fn set_precision(&mut self, precision: Precision) {
+        for linear in self.layers_mut().0 {
+            linear.set_precision(precision);
+        }
     }
 
     /// The parameters by their path in [`Denoiser`] and Burn's shapes (a gradient's: what

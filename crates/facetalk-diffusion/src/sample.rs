@@ -9,7 +9,7 @@
 //! memory is bounded by `windows_per_batch` windows whatever the length.
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng};
+use facetalk_core::{HostTensor, Precision, SeededRng};
 
 use crate::config::{SampleConfig, SamplerKind};
 use crate::host::{HostContext, HostDenoiser};
@@ -138,9 +138,19 @@ impl<'a> GuidedDenoiser<'a> {
             * passes.copies()
             * model.context_width()
             * std::mem::size_of::<f32>();
-        let host = facetalk_core::activation::is_flex(device)
+        let mut host = facetalk_core::activation::is_flex(device)
             .then(|| HostDenoiser::new(model))
             .flatten();
+        match (&mut host, config.precision) {
+            (_, Precision::F32) => {}
+            (Some(host), precision) => host.set_precision(precision),
+            (None, precision) => {
+                return Err(DiffusionError::Config(format!(
+                    "sampling.precision = {precision} runs on the CPU's host path only \
+                     (device flex); other devices sample in f32"
+                )));
+            }
+        }
         let mut this = Self {
             model,
             host,

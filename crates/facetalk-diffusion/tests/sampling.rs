@@ -1,7 +1,7 @@
 //! Sampler and training-state invariants on small random models (no training needed).
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng};
+use facetalk_core::{HostTensor, Precision, SeededRng};
 use facetalk_diffusion::sample::{GuidedDenoiser, run_sampler};
 use facetalk_diffusion::{
     Checkpoint, CosineSchedule, DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig,
@@ -327,4 +327,34 @@ fn bad_inputs_are_clear_errors() {
         err.contains("not-a-checkpoint.safetensors") && err.contains("facetalk train"),
         "{err}"
     );
+}
+
+/// Relative RMS of ten guided DDIM steps of the small random model with the denoiser's products
+/// in bf16 against f32 (measured: 0.005).
+const BF16_SAMPLE_BOUND: f64 = 0.02;
+
+#[test]
+fn bf16_sampling_stays_near_f32() {
+    let m = model();
+    let a = audio(1, 30);
+    let f32_config = SampleConfig {
+        steps: 10,
+        guidance: 2.0,
+        ..SampleConfig::default()
+    };
+    let bf16_config = SampleConfig {
+        precision: Precision::Bf16,
+        ..f32_config.clone()
+    };
+    let (exact, rounded) = (sample(&m, &a, &f32_config), sample(&m, &a, &bf16_config));
+    for (e, r) in exact.iter().zip(&rounded) {
+        let off = r.relative_rms(e);
+        println!("bf16 sample {off:.5} off f32 (relative RMS)");
+        assert!(off > 0.0 && off < BF16_SAMPLE_BOUND, "{off}");
+    }
+    // Files made before the option read as f32 and are written as they were.
+    let text = toml::to_string(&f32_config).unwrap();
+    assert!(!text.contains("precision"), "{text}");
+    let parsed: SampleConfig = toml::from_str("precision = \"bf16\"").unwrap();
+    assert_eq!(parsed.precision, Precision::Bf16);
 }

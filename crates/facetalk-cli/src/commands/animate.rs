@@ -138,12 +138,27 @@ pub fn run(args: Args) -> Result<()> {
         let features = audio_features(&encoder, &diffusion, &args.audio)?;
         seconds.insert("features".into(), t.elapsed().as_secs_f64());
         let t = Instant::now();
-        codes = sample_codes(&diffusion, &model_path, &features, &args.sampler, &device)?;
+        codes = sample_codes(
+            &diffusion,
+            &model_path,
+            &features,
+            &args.sampler,
+            args.precision.precision,
+            &device,
+        )?;
         seconds.insert("sample".into(), t.elapsed().as_secs_f64());
         for (folder, (path, c)) in folders.iter().zip(code_paths.iter().zip(&codes)) {
             std::fs::create_dir_all(folder)
                 .with_context(|| format!("creating {}", folder.display()))?;
-            write_codes(path, c, &diffusion, &model_path, &args.audio, &args.sampler)?;
+            write_codes(
+                path,
+                c,
+                &diffusion,
+                &model_path,
+                &args.audio,
+                &args.sampler,
+                args.precision.precision,
+            )?;
         }
     }
     let preview_options = match &args.preview {
@@ -235,10 +250,12 @@ pub fn run(args: Args) -> Result<()> {
         fps: diffusion.fps,
         audio_seconds,
         samples,
-        sampler: args.sampler.apply(&diffusion.config.sampling),
+        sampler: args
+            .sampler
+            .apply(&diffusion.config.sampling, args.precision.precision),
         mesh_resolution: mesh_config.grid.resolution,
         mesh_format: format.name().to_string(),
-        wav2vec2_precision: args.precision.precision,
+        precision: args.precision.precision,
         seconds,
         real_time_factor: total / audio_seconds.max(1e-9),
         resumed: codes_resumed || runs.iter().any(|r| r.meshed < r.frames),
@@ -269,14 +286,19 @@ fn run_fingerprint(
         .model("head model", args.nphm.as_deref(), demo::HEAD_MODEL)?
         .model("diffusion model", args.model.as_deref(), demo::DIFFUSION)?
         .model("wav2vec2", args.wav2vec2.as_deref(), demo::WAV2VEC2_WEIGHTS)?
-        .setting("sampler", &args.sampler.apply(&diffusion.config.sampling))?
+        .setting(
+            "sampler",
+            &args
+                .sampler
+                .apply(&diffusion.config.sampling, args.precision.precision),
+        )?
         .setting("samples", &args.sampler.samples.max(1))?
         .setting("mesh settings", mesh)?
         .setting("mesh format", &format.name())?;
     // Left out at f32, so that folders made before the option still resume.
     match args.precision.precision {
         Precision::F32 => Ok(print),
-        other => print.setting("wav2vec2 precision", &other),
+        other => print.setting("precision", &other),
     }
 }
 
@@ -318,7 +340,8 @@ pub struct Report {
     pub sampler: facetalk_diffusion::config::SampleConfig,
     pub mesh_resolution: usize,
     pub mesh_format: String,
-    pub wav2vec2_precision: Precision,
+    /// Of wav2vec 2.0's and the denoiser's products.
+    pub precision: Precision,
     /// Per stage (features, sample, mesh, write, preview; a resumed run lacks the skipped ones)
     /// and in total.
     pub seconds: BTreeMap<String, f64>,

@@ -58,9 +58,25 @@ pub fn run(args: Args) -> Result<()> {
         .or(args.audio.as_ref())
         .expect("one of them");
     let outputs = output_paths(&args.output, args.sampler.samples);
-    let codes = sample_codes(&model, &args.model, &features, &args.sampler, &device)?;
+    let precision = args.precision.precision;
+    let codes = sample_codes(
+        &model,
+        &args.model,
+        &features,
+        &args.sampler,
+        precision,
+        &device,
+    )?;
     for (path, sample) in outputs.iter().zip(codes) {
-        write_codes(path, &sample, &model, &args.model, source, &args.sampler)?;
+        write_codes(
+            path,
+            &sample,
+            &model,
+            &args.model,
+            source,
+            &args.sampler,
+            precision,
+        )?;
     }
     tracing::info!(samples = outputs.len(), output = %outputs[0].display(), "expression codes written");
     Ok(())

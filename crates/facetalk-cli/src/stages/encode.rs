@@ -11,11 +11,12 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::demo;
 
-/// `--precision`: the number format of the encoder's products on the CPU.
+/// `--precision`: the number format of the frozen networks' products on the CPU.
 #[derive(clap::Args, Debug, Clone, Copy)]
 pub struct PrecisionArgs {
-    /// wav2vec 2.0's matrix products: f32, or bf16 (operands rounded to bfloat16, sums in f32:
-    /// about 1 % off f32 and faster on CPUs with AVX512-BF16; docs/benchmarks.md).
+    /// The matrix products of wav2vec 2.0 and, where the command samples, of the denoiser: f32,
+    /// or bf16 (operands rounded to bfloat16, sums in f32: about 1 % off f32 and faster on
+    /// CPUs with AVX512-BF16; docs/benchmarks.md).
     #[arg(long, default_value = "f32")]
     pub precision: Precision,
 }

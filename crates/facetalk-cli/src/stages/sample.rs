@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use burn::prelude::Device;
 use facetalk_audio::{FrameRate, WindowConfig};
-use facetalk_core::{HostTensor, write_safetensors};
+use facetalk_core::{HostTensor, Precision, write_safetensors};
 use facetalk_diffusion::{DiffusionModel, SampleConfig, SamplerKind};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -61,9 +61,11 @@ impl SamplerArgs {
         Ok(())
     }
 
-    /// The model's sampling config with these flags applied.
-    pub fn apply(&self, base: &SampleConfig) -> SampleConfig {
+    /// The model's sampling config with these flags applied, the denoiser's products in
+    /// `precision` (`--precision`, shared with the encoder).
+    pub fn apply(&self, base: &SampleConfig, precision: Precision) -> SampleConfig {
         let mut c = base.clone();
+        c.precision = precision;
         c.sampler = self.sampler.unwrap_or(c.sampler);
         c.steps = self.steps.unwrap_or(c.steps);
         c.eta = self.eta.unwrap_or(c.eta);
@@ -131,9 +133,10 @@ pub fn sample_codes(
     model_path: &Path,
     features: &HostTensor,
     args: &SamplerArgs,
+    precision: Precision,
     device: &Device,
 ) -> Result<Vec<HostTensor>> {
-    let config = args.apply(&model.config.sampling);
+    let config = args.apply(&model.config.sampling, precision);
     let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template(
             "sampling [{bar:40}] {pos}/{len} steps, {elapsed} (eta {eta})",
@@ -172,8 +175,9 @@ pub fn write_codes(
     model_path: &Path,
     source: &Path,
     args: &SamplerArgs,
+    precision: Precision,
 ) -> Result<()> {
-    let config = args.apply(&model.config.sampling);
+    let config = args.apply(&model.config.sampling, precision);
     let mut metadata = BTreeMap::from([
         ("fps".to_string(), model.fps.to_string()),
         ("frames".into(), codes.shape[0].to_string()),
@@ -187,6 +191,7 @@ pub fn write_codes(
         ("eta".into(), config.eta.to_string()),
         ("guidance".into(), config.guidance.to_string()),
         ("seed".into(), config.seed.to_string()),
+        ("precision".into(), config.precision.to_string()),
         (
             "producer".into(),
             format!("facetalk {} sample", env!("CARGO_PKG_VERSION")),
