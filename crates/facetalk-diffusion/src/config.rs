@@ -175,13 +175,10 @@ pub struct SampleConfig {
     pub windows_per_batch: usize,
     pub seed: u64,
     /// The denoiser's matrix products (the CPU's host path only): bf16 rounds their operands,
-    /// as PyTorch's CPU autocast does. Left out of files at f32, as before it existed.
-    #[serde(skip_serializing_if = "is_f32")]
+    /// as PyTorch's CPU autocast does. A choice of the run (`--precision`), like the device,
+    /// not of the model: never in config files or checkpoints.
+    #[serde(skip)]
     pub precision: Precision,
-}
-
-fn is_f32(precision: &Precision) -> bool {
-    *precision == Precision::F32
 }
 
 impl Default for SampleConfig {

@@ -352,9 +352,8 @@ fn bf16_sampling_stays_near_f32() {
         println!("bf16 sample {off:.5} off f32 (relative RMS)");
         assert!(off > 0.0 && off < BF16_SAMPLE_BOUND, "{off}");
     }
-    // Files made before the option read as f32 and are written as they were.
-    let text = toml::to_string(&f32_config).unwrap();
+    // A choice of the run, not of the model: config files and checkpoints never hold it.
+    let text = toml::to_string(&bf16_config).unwrap();
     assert!(!text.contains("precision"), "{text}");
-    let parsed: SampleConfig = toml::from_str("precision = \"bf16\"").unwrap();
-    assert_eq!(parsed.precision, Precision::Bf16);
+    assert!(toml::from_str::<SampleConfig>("precision = \"bf16\"").is_err());
 }
