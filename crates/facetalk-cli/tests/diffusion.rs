@@ -88,19 +88,22 @@ fn trains_resumes_and_samples() {
         config(dir.path()),
         dir.path().join("run"),
     );
-    let train = |steps: &str| {
-        facetalk(&[
+    let train_into = |run: &Path, steps: &str, extra: &[&str]| {
+        let mut args = vec![
             "train",
             "--data",
             s(&data),
             "--config",
             s(&cfg),
             "-o",
-            s(&run),
+            s(run),
             "--steps",
             steps,
-        ])
+        ];
+        args.extend(extra);
+        facetalk(&args)
     };
+    let train = |steps: &str| train_into(&run, steps, &[]);
     ok(&train("20"));
     for f in [
         "checkpoint.safetensors",
@@ -137,21 +140,7 @@ fn trains_resumes_and_samples() {
     assert!(err.contains("another run (different settings)"), "{err}");
 
     // Features in bf16: another run for the folder; in a fresh one, cached features near f32's.
-    let train_bf16 = |run: &Path| {
-        facetalk(&[
-            "train",
-            "--data",
-            s(&data),
-            "--config",
-            s(&cfg),
-            "-o",
-            s(run),
-            "--steps",
-            "1",
-            "--precision",
-            "bf16",
-        ])
-    };
+    let train_bf16 = |run: &Path| train_into(run, "1", &["--precision", "bf16"]);
     let refused = train_bf16(&run);
     let err = String::from_utf8_lossy(&refused.stderr);
     assert!(!refused.status.success());

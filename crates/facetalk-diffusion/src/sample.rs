@@ -146,7 +146,7 @@ impl<'a> GuidedDenoiser<'a> {
             (Some(host), precision) => host.set_precision(precision),
             (None, precision) => {
                 return Err(DiffusionError::Config(format!(
-                    "sampling.precision = {precision} runs on the CPU's host path only \
+                    "sampling in {precision} (--precision) runs on the CPU's host path only \
                      (device flex); other devices sample in f32"
                 )));
             }
