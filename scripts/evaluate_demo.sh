@@ -12,6 +12,8 @@
 #   MEASURED: how many of the five samples are meshed and measured (1 is the fast check).
 #   FEATURES: sample from DIR/subject_XXX-seq_YYY.safetensors (`facetalk sample --features`)
 #   instead of encoding each clip's audio (scripts/probe_condition.py writes such folders).
+#   KEEP_MESHES=0: drop each clip's meshes once measured (codes and metrics stay): 24 clips
+#   keep about 2.3 GB of meshes otherwise.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=$1
@@ -42,7 +44,9 @@ for seq in "$data"/subject_*/seq_*; do
       --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/mesh.$k"
     "$ft" evaluate "$dir/mesh.$k" --phonemes "$seq/phonemes.tsv" --truth "$dir/truth" \
       "${diversity[@]}" -o "$dir/metrics.$k.json"
+    if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/mesh.$k"; fi
   done
+  if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/truth"; fi
 done
 # One line per clip and the mean: correlation, closure, LVE and jitter over the measured samples,
 # diversity (Eq. 20 and relative: 0 = the samples agree, 1.41 = independent) over all five.
