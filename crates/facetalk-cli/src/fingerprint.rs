@@ -89,6 +89,20 @@ impl Fingerprint {
         Ok(self)
     }
 
+    /// [`Self::setting`], left out at its default: an option added later keeps the folders made
+    /// before it resumable.
+    pub fn setting_unless_default<T: Serialize + Default + PartialEq>(
+        self,
+        name: &str,
+        value: &T,
+    ) -> Result<Self> {
+        if *value == T::default() {
+            Ok(self)
+        } else {
+            self.setting(name, value)
+        }
+    }
+
     /// The SHA-256 (hex) of input part `name`, if it is one.
     pub fn sha256_of(&self, name: &str) -> Option<&str> {
         self.0.get(name)?.strip_prefix("sha256:")

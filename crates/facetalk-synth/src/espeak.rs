@@ -124,15 +124,13 @@ impl Api {
                 get(&lib, "espeak_Initialize")?;
             let set_callback: unsafe extern "C" fn(Option<Callback>) =
                 get(&lib, "espeak_SetSynthCallback")?;
-            let api = Api {
-                set_voice: get(&lib, "espeak_SetVoiceByName")?,
-                set_parameter: get(&lib, "espeak_SetParameter")?,
-                synth: get(&lib, "espeak_Synth")?,
-                synchronize: get(&lib, "espeak_Synchronize")?,
-                terminate: get(&lib, "espeak_Terminate")?,
-                sample_rate: 0,
-                lib,
-            };
+            let (set_voice, set_parameter, synth, synchronize, terminate) = (
+                get(&lib, "espeak_SetVoiceByName")?,
+                get(&lib, "espeak_SetParameter")?,
+                get(&lib, "espeak_Synth")?,
+                get(&lib, "espeak_Synchronize")?,
+                get(&lib, "espeak_Terminate")?,
+            );
             srand(RAND_SEED);
             let rate = initialize(
                 AUDIO_OUTPUT_SYNCHRONOUS,
@@ -147,8 +145,13 @@ impl Api {
             }
             set_callback(Some(collect));
             Ok(Api {
+                lib,
+                set_voice,
+                set_parameter,
+                synth,
+                synchronize,
+                terminate,
                 sample_rate: rate as u32,
-                ..api
             })
         }
     }

@@ -280,7 +280,7 @@ fn run_fingerprint(
     mesh: &facetalk_mesh::HeadMeshConfig,
     format: facetalk_mesh::SequenceFormat,
 ) -> Result<Fingerprint> {
-    let print = Fingerprint::default()
+    Fingerprint::default()
         .input("audio", &args.audio)?
         .input("identity", &args.id)?
         .model("head model", args.nphm.as_deref(), demo::HEAD_MODEL)?
@@ -294,12 +294,8 @@ fn run_fingerprint(
         )?
         .setting("samples", &args.sampler.samples.max(1))?
         .setting("mesh settings", mesh)?
-        .setting("mesh format", &format.name())?;
-    // Left out at f32, so that folders made before the option still resume.
-    match args.precision.precision {
-        Precision::F32 => Ok(print),
-        other => print.setting("precision", &other),
-    }
+        .setting("mesh format", &format.name())?
+        .setting_unless_default("precision", &args.precision.precision)
 }
 
 /// Whether `dir` holds any output of an animation.
