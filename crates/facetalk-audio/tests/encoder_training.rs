@@ -136,6 +136,7 @@ fn run_config(steps: usize) -> EncoderTrainingConfig {
         fps: None,
         context_frames: 0,
         context_weight: 1.0,
+        ema_decay: 0.0,
     }
 }
 
@@ -324,6 +325,85 @@ fn resumed_training_is_the_uninterrupted_run() {
     let mut wrong = EncoderTrainer::new(small(), run_config(4), other, &device).unwrap();
     let err = wrong.resume(&ckpt).unwrap_err().to_string();
     assert!(err.contains("vocabulary"), "{err}");
+}
+
+/// The tensors `trainer` exports.
+fn exported(trainer: &EncoderTrainer) -> std::collections::HashMap<String, HostTensor> {
+    let dir = tempfile::tempdir().unwrap();
+    trainer.export(dir.path()).unwrap();
+    TensorFile::open(dir.path().join("model.safetensors"))
+        .unwrap()
+        .tensors
+}
+
+#[test]
+fn the_moving_average_is_exported_and_resumed() {
+    let device = Device::flex().autodiff();
+    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
+    let data = tone_corpus(0..3, &vocab);
+    let averaged = EncoderTrainingConfig {
+        ema_decay: 0.5,
+        ..run_config(4)
+    };
+    // The reference: the last weights after each step of a run without the average, averaged
+    // here as e_k = d_k e_(k-1) + (1 - d_k) w_k, d_k = min(0.5, (1 + k) / (10 + k)).
+    let mut plain = EncoderTrainer::new(small(), run_config(4), vocab.clone(), &device).unwrap();
+    let mut average = exported(&plain);
+    let mut plain_losses = Vec::new();
+    for k in 1..=4 {
+        plain_losses.push(plain.train_step(&data).unwrap().loss);
+        let d = 0.5f32.min((1.0 + k as f32) / (10.0 + k as f32));
+        for (key, w) in exported(&plain) {
+            let e = average.get_mut(&key).unwrap();
+            for (e, w) in e.data.iter_mut().zip(&w.data) {
+                *e = d * *e + (1.0 - d) * w;
+            }
+        }
+    }
+    let mut whole = EncoderTrainer::new(small(), averaged.clone(), vocab.clone(), &device).unwrap();
+    let losses: Vec<f64> = (0..4)
+        .map(|_| whole.train_step(&data).unwrap().loss)
+        .collect();
+    assert_eq!(
+        losses, plain_losses,
+        "the average does not change the training"
+    );
+    let (ours, last) = (exported(&whole), exported(&plain));
+    let key = "encoder.layers.0.feed_forward.intermediate_dense.weight";
+    assert!(
+        max_diff(&ours[key], &last[key]) > 1e-4,
+        "the average is not the last weights"
+    );
+    for (key, want) in &average {
+        // The pos conv's weight_g is recomputed from the averaged kernel, not averaged.
+        if !key.ends_with("weight_g") {
+            assert!(max_diff(&ours[key], want) <= 1e-6, "{key}");
+        }
+    }
+    // Two steps, a checkpoint, two more: the uninterrupted run's average.
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("checkpoint.safetensors");
+    let mut first = EncoderTrainer::new(small(), averaged.clone(), vocab.clone(), &device).unwrap();
+    for _ in 0..2 {
+        first.train_step(&data).unwrap();
+    }
+    first.save_checkpoint(&ckpt).unwrap();
+    let mut resumed = EncoderTrainer::new(small(), averaged, vocab.clone(), &device).unwrap();
+    resumed.resume(&ckpt).unwrap();
+    for _ in 0..2 {
+        resumed.train_step(&data).unwrap();
+    }
+    let continued = exported(&resumed);
+    for (key, want) in &ours {
+        assert!(max_diff(&continued[key], want) == 0.0, "{key}");
+    }
+    let err = EncoderTrainingConfig {
+        ema_decay: 1.0,
+        ..run_config(4)
+    }
+    .validate()
+    .unwrap_err();
+    assert!(err.contains("ema_decay"), "{err}");
 }
 
 #[test]

@@ -79,6 +79,13 @@ pub struct EncoderTrainingConfig {
     /// The context heads' mean cross-entropy counts this much against the centre frame's.
     #[serde(skip_serializing_if = "is_one")]
     pub context_weight: f64,
+    /// Decay of an exponential moving average of the weights (Polyak averaging, warmed up as
+    /// `(1 + step) / (10 + step)` like the diffusion model's), which is what the validation
+    /// scores and the export writes. Even at the schedule's lowest rate the last weights
+    /// wander: the validation accuracy of consecutive checkpoints 250 steps apart differs by up
+    /// to 0.06. 0: off, the last weights.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub ema_decay: f64,
 }
 
 fn is_zero(k: &usize) -> bool {
@@ -87,6 +94,10 @@ fn is_zero(k: &usize) -> bool {
 
 fn is_one(w: &f64) -> bool {
     *w == 1.0
+}
+
+fn is_zero_f64(w: &f64) -> bool {
+    *w == 0.0
 }
 
 impl Default for EncoderTrainingConfig {
@@ -104,6 +115,7 @@ impl Default for EncoderTrainingConfig {
             fps: None,
             context_frames: 0,
             context_weight: 1.0,
+            ema_decay: 0.0,
         }
     }
 }
@@ -150,6 +162,12 @@ impl EncoderTrainingConfig {
                     self.clip_s
                 ));
             }
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            return Err(format!(
+                "ema_decay must be in [0, 1) (0: off), found {}",
+                self.ema_decay
+            ));
         }
         if !(self.context_weight.is_finite() && self.context_weight >= 0.0) {
             return Err(format!(
@@ -354,6 +372,8 @@ pub struct EncoderTrainer {
     weights: BTreeMap<String, HostTensor>,
     adam_m: BTreeMap<String, HostTensor>,
     adam_v: BTreeMap<String, HostTensor>,
+    /// The moving average of `weights` (`ema_decay`); None when it is off.
+    ema: Option<BTreeMap<String, HostTensor>>,
 }
 
 /// Loss and frame accuracy of one batch.
@@ -397,6 +417,7 @@ impl EncoderTrainer {
         Ok(Self {
             adam_m: zeros_like(&weights),
             adam_v: zeros_like(&weights),
+            ema: (config.ema_decay > 0.0).then(|| weights.clone()),
             weights,
             model,
             step: 0,
@@ -533,6 +554,7 @@ impl EncoderTrainer {
         );
         self.model =
             assign_params(self.model.clone(), &self.weights).expect("same structure as before");
+        self.ema_update();
         let correct = predicted
             .data
             .iter()
@@ -543,6 +565,28 @@ impl EncoderTrainer {
             loss: value,
             accuracy: correct as f64 / labels.len() as f64,
         })
+    }
+
+    fn ema_update(&mut self) {
+        let Some(ema) = &mut self.ema else { return };
+        let s = self.step as f64;
+        let decay = self.config.ema_decay.min((1.0 + s) / (10.0 + s)) as f32;
+        for (name, e) in ema.iter_mut() {
+            for (ei, &wi) in e.data.iter_mut().zip(&self.weights[name].data) {
+                *ei = decay * *ei + (1.0 - decay) * wi;
+            }
+        }
+    }
+
+    /// The model that is validated and exported: the moving average where there is one, else
+    /// the last weights.
+    pub fn exported_model(&self) -> PhonemeClassifier {
+        match &self.ema {
+            Some(ema) => {
+                assign_params(self.model.clone(), ema).expect("same structure as the weights")
+            }
+            None => self.model.clone(),
+        }
     }
 
     /// Frame accuracy on whole utterances (held-out speech), no speed perturbation, at the
@@ -560,7 +604,7 @@ impl EncoderTrainer {
         utterances: &[LabelledUtterance],
         offset: i64,
     ) -> Result<HeldOutAccuracy> {
-        let model = self.model.valid();
+        let model = self.exported_model().valid();
         let head = if offset == 0 {
             &model.lm_head
         } else {
@@ -598,14 +642,17 @@ impl EncoderTrainer {
         Ok(HeldOutAccuracy { correct, frames })
     }
 
-    /// Writes weights, Adam moments and the step (safetensors; metadata `step`).
+    /// Writes weights, Adam moments, the moving average and the step (safetensors; metadata
+    /// `step`).
     pub fn save_checkpoint(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, &HostTensor)> = Vec::new();
-        for (group, map) in [
-            ("weights", &self.weights),
-            ("adam.m", &self.adam_m),
-            ("adam.v", &self.adam_v),
-        ] {
+        let groups = [
+            ("weights", Some(&self.weights)),
+            ("adam.m", Some(&self.adam_m)),
+            ("adam.v", Some(&self.adam_v)),
+            ("ema", self.ema.as_ref()),
+        ];
+        for (group, map) in groups.iter().filter_map(|(g, m)| m.map(|m| (g, m))) {
             named.extend(map.iter().map(|(k, t)| (format!("{group}/{k}"), t)));
         }
         let named: Vec<(&str, &HostTensor)> = named.iter().map(|(k, t)| (k.as_str(), *t)).collect();
@@ -637,33 +684,39 @@ impl EncoderTrainer {
             .get("step")
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| problem("no `step` in the metadata".into()))?;
-        let mut groups: [BTreeMap<String, HostTensor>; 3] = Default::default();
-        for (g, prefix) in ["weights/", "adam.m/", "adam.v/"].iter().enumerate() {
+        let read = |prefix: &str| -> Result<BTreeMap<String, HostTensor>> {
+            let mut group = BTreeMap::new();
             for (key, like) in &self.weights {
-                let t = file.get(&format!("{prefix}{key}"), &like.shape)?;
-                groups[g].insert(key.clone(), t.clone());
+                let t = file.get(&format!("{prefix}/{key}"), &like.shape)?;
+                group.insert(key.clone(), t.clone());
             }
-        }
-        let [weights, m, v] = groups;
+            Ok(group)
+        };
+        let (weights, m, v) = (read("weights")?, read("adam.m")?, read("adam.v")?);
+        // The run's fingerprint holds ema_decay, so a checkpoint of this run has the average
+        // exactly when the configuration asks for it.
+        let ema = self.ema.as_ref().map(|_| read("ema")).transpose()?;
         self.model = assign_params(self.model.clone(), &weights).map_err(|problems| {
             AudioError::from(CoreError::Weights {
                 path: path.into(),
                 problems,
             })
         })?;
-        (self.weights, self.adam_m, self.adam_v, self.step) = (weights, m, v, step);
+        (self.weights, self.adam_m, self.adam_v, self.ema, self.step) = (weights, m, v, ema, step);
         Ok(())
     }
 
     /// Writes `config.json`, `model.safetensors` (Hugging Face keys, `lm_head.*` included) and
-    /// `vocab.json` into `dir`: a folder every `--wav2vec2` flag reads.
+    /// `vocab.json` into `dir`: a folder every `--wav2vec2` flag reads. With `ema_decay` the
+    /// weights are the moving average.
     pub fn export(&self, dir: &Path) -> Result<()> {
-        let mut tensors = hf_tensors(&self.model.wav2vec2, &self.model_config);
+        let model = self.exported_model();
+        let mut tensors = hf_tensors(&model.wav2vec2, &self.model_config);
         tensors.insert(
             "lm_head.weight".into(),
-            HostTensor::from_tensor(self.model.lm_head.weight.val().transpose()),
+            HostTensor::from_tensor(model.lm_head.weight.val().transpose()),
         );
-        if let Some(bias) = &self.model.lm_head.bias {
+        if let Some(bias) = &model.lm_head.bias {
             tensors.insert("lm_head.bias".into(), HostTensor::from_tensor(bias.val()));
         }
         loader::save_hf(dir, &self.model_config, &tensors)?;
