@@ -94,6 +94,10 @@ pub struct TrainConfig {
     /// few voices it keeps the denoiser from leaning on feature detail that other voices do not
     /// reproduce.
     pub audio_noise: f64,
+    /// Weight of a velocity term beside Eq. 4: the mean squared error of x0_hat's
+    /// frame-to-frame differences against x0's, as MDM (Tevet et al. 2023) trains motion
+    /// diffusion and FaceFormer-style models train speech-driven faces. Not in the paper: 0.
+    pub velocity_weight: f64,
     /// EMA decay per step, with the usual warm-up min(decay, (1 + step) / (10 + step)) so early
     /// checkpoints are usable; sampling uses the EMA weights.
     pub ema_decay: f64,
@@ -122,6 +126,7 @@ impl Default for TrainConfig {
             augment_min: 0.8,
             augment_max: 1.2,
             audio_noise: 0.0,
+            velocity_weight: 0.0,
             ema_decay: 0.9999,
             checkpoint_every: 1000,
             log_every: 50,

@@ -31,6 +31,19 @@ use crate::{DiffusionError, Result};
 
 /// A generator for one purpose (`stream`) at one step: seeded by a SplitMix64 output of
 /// (seed, stream, step), so no two share a sequence and none depends on earlier steps.
+/// Eq. 4, the mean squared error of x0_hat [B, N, d], plus `velocity_weight` times that of its
+/// frame-to-frame differences (the differences of the error, Δx0_hat - Δx0 = Δ(x0_hat - x0)).
+pub(crate) fn x0_loss(x0_hat: Tensor<3>, x0: Tensor<3>, velocity_weight: f64) -> Tensor<1> {
+    let error = x0_hat - x0;
+    let frames = error.dims()[1];
+    let squared = error.clone().powf_scalar(2.0).mean();
+    if velocity_weight == 0.0 || frames < 2 {
+        return squared;
+    }
+    let velocity = error.clone().narrow(1, 1, frames - 1) - error.narrow(1, 0, frames - 1);
+    squared + velocity.powf_scalar(2.0).mean().mul_scalar(velocity_weight)
+}
+
 fn step_rng(seed: u64, step: usize, stream: u64) -> SeededRng {
     let key = seed
         ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -237,13 +250,15 @@ impl Trainer {
         batch.batch += 1;
     }
 
-    /// Mean squared error of x0_hat (Eq. 4) on `batch` with `model`.
+    /// The training loss on `batch` with `model`: Eq. 4, plus the velocity term at
+    /// `velocity_weight`.
     fn loss(
         &self,
         model: &Denoiser,
         batch: &Batch,
         device: &Device,
         dropout: Option<&Dropout>,
+        velocity_weight: f64,
     ) -> Result<Tensor<1>> {
         let tc = &self.config.training;
         let (len, d, a) = (
@@ -257,7 +272,7 @@ impl Trainer {
         let context = model.audio_context(tensor(&batch.audio, a), &batch.keep);
         let x0_hat =
             model.denoise_with_dropout(tensor(&batch.x_t, d), &batch.t, &context, dropout)?;
-        Ok((x0_hat - tensor(&batch.x0, d)).powf_scalar(2.0).mean())
+        Ok(x0_loss(x0_hat, tensor(&batch.x0, d), velocity_weight))
     }
 
     /// Computes the training step's loss and gradients through Burn's autodiff on the CPU too
@@ -277,7 +292,13 @@ impl Trainer {
             step_rng(self.config.training.seed, self.step, 2).next_u64(),
         );
         let (value, grads) = if self.burn_ops {
-            let loss = self.loss(&self.model, &batch, &self.device, Some(&dropout))?;
+            let loss = self.loss(
+                &self.model,
+                &batch,
+                &self.device,
+                Some(&dropout),
+                self.config.training.velocity_weight,
+            )?;
             let value = loss.clone().into_scalar::<f32>() as f64;
             (value, named_grads(&self.model, &loss.backward()))
         } else {
@@ -289,6 +310,7 @@ impl Trainer {
                 t: &batch.t,
                 keep: &batch.keep,
                 frames: self.config.training.clip_frames,
+                velocity_weight: self.config.training.velocity_weight,
             };
             let (value, grads) = host.loss_and_gradients(&batch, Some(&dropout))?;
             (value, grads.to_params())
@@ -339,7 +361,8 @@ impl Trainer {
     }
 
     /// Validation loss on held-out sequences: fixed clips, timesteps and noise (the same at
-    /// every evaluation), audio kept, no augmentation. `ema` selects the EMA weights.
+    /// every evaluation), audio kept, no augmentation; Eq. 4 alone, so that runs with another
+    /// `velocity_weight` compare. `ema` selects the EMA weights.
     pub fn validation_loss(&self, sequences: &[Sequence], ema: bool) -> Result<Option<f64>> {
         let tc = &self.config.training;
         let (len, d) = (tc.clip_frames, self.config.model.expression_dim);
@@ -371,7 +394,7 @@ impl Trainer {
                 self.push_clip(&mut batch, s, start, 1.0, t, &eps, true);
             }
             total += self
-                .loss(&model, &batch, &device, None)?
+                .loss(&model, &batch, &device, None, 0.0)?
                 .into_scalar::<f32>() as f64;
             count += 1;
         }

@@ -1,4 +1,5 @@
-//! The denoiser's training loss (Eq. 4: the mean squared error of x0_hat) and its gradient
+//! The denoiser's training loss (Eq. 4: the mean squared error of x0_hat, and the optional
+//! velocity term of `training.velocity_weight`) and its gradient
 //! with respect to every parameter, on host slices: the forward pass of [`HostDenoiser`]
 //! keeping what the backward pass reads, then that backward pass written out layer by layer.
 //!
@@ -37,6 +38,9 @@ pub struct TrainingBatch<'a> {
     /// false: the sequence's audio is replaced by the null condition.
     pub keep: &'a [bool],
     pub frames: usize,
+    /// Weight of the mean squared error of x0_hat's frame-to-frame differences beside Eq. 4
+    /// (0: Eq. 4 alone).
+    pub velocity_weight: f64,
 }
 
 /// A group's share of the batch.
@@ -48,6 +52,14 @@ struct Group<'a> {
     keep: &'a [bool],
     /// The batch row of the group's first frame.
     first_row: usize,
+}
+
+/// What each squared error counts in the batch loss: one over the element count of the whole
+/// batch, times the velocity weight for the velocity term.
+#[derive(Debug, Clone, Copy)]
+struct LossWeights {
+    squared: f64,
+    velocity: f64,
 }
 
 /// Buffers of a group's backward pass, reused across blocks.
@@ -62,8 +74,9 @@ struct BackwardScratch {
 }
 
 impl HostDenoiser {
-    /// The mean squared error of x0_hat against x0 over the batch, and its gradient with
-    /// respect to every parameter (in this shape; [`HostDenoiser::to_params`] names them).
+    /// The mean squared error of x0_hat against x0 over the batch (with the velocity term at
+    /// `batch.velocity_weight`), and its gradient with respect to every parameter (in this
+    /// shape; [`HostDenoiser::to_params`] names them).
     /// `dropout` draws its masks in the order the Burn path does.
     pub fn loss_and_gradients(
         &self,
@@ -99,7 +112,14 @@ impl HostDenoiser {
             .map(|_| widths.map(|w| dropout.and_then(|p| p.reserve(rows * w))))
             .collect();
         let bias = self_attention_bias_values(n, self.n_heads, self.alibi_period);
-        let total = (rows * width) as f64;
+        let weights = LossWeights {
+            squared: 1.0 / (rows * width) as f64,
+            velocity: if n > 1 {
+                batch.velocity_weight / (b * (n - 1) * width) as f64
+            } else {
+                0.0
+            },
+        };
         let groups: Vec<Group> = (0..b)
             .step_by(GROUP_SEQUENCES)
             .map(|first| {
@@ -117,26 +137,25 @@ impl HostDenoiser {
             .collect();
         let results: Vec<(f64, HostDenoiser)> = groups
             .par_iter()
-            .map(|group| self.group_gradients(group, &masks, &bias, n, total))
+            .map(|group| self.group_gradients(group, &masks, &bias, n, weights))
             .collect();
         let mut results = results.into_iter();
-        let (mut squared_error, mut gradients) = results.next().expect("at least one group");
-        for (e, g) in results {
-            squared_error += e;
+        let (mut loss, mut gradients) = results.next().expect("at least one group");
+        for (l, g) in results {
+            loss += l;
             gradients.add_assign(g);
         }
-        Ok((squared_error / total, gradients))
+        Ok((loss, gradients))
     }
 
-    /// One group's squared error and its share of the gradient (the loss divides by `total`
-    /// elements of the whole batch).
+    /// One group's share of the loss and of its gradient.
     fn group_gradients(
         &self,
         group: &Group,
         masks: &[[Option<MaskStream>; 4]],
         bias: &[f32],
         n: usize,
-        total: f64,
+        weights: LossWeights,
     ) -> (f64, HostDenoiser) {
         let par = Parallelism::None;
         let (d, count) = (self.d_model, group.t.len());
@@ -208,16 +227,31 @@ impl HostDenoiser {
             tapes.push(tape);
         }
         let x0_hat = self.expression_out.forward_vec(&h, par);
-        let mut squared_error = 0.0f64;
-        let d_x0_hat: Vec<f32> = x0_hat
+        let error: Vec<f32> = x0_hat.iter().zip(group.x0).map(|(a, b)| a - b).collect();
+        let squared: f64 = error.iter().map(|&e| (e * e) as f64).sum();
+        let mut loss = squared * weights.squared;
+        let mut d_x0_hat: Vec<f32> = error
             .iter()
-            .zip(group.x0)
-            .map(|(a, b)| {
-                let e = a - b;
-                squared_error += (e * e) as f64;
-                (2.0 / total) as f32 * e
-            })
+            .map(|&e| (2.0 * weights.squared) as f32 * e)
             .collect();
+        if weights.velocity > 0.0 {
+            // Frame f's velocity error Δe_f = e_f - e_(f-1) within each sequence.
+            let width = self.expression_in.inputs();
+            let g = (2.0 * weights.velocity) as f32;
+            let mut squared_velocity = 0.0f64;
+            for seq in 0..count {
+                for f in (seq * n + 1)..(seq + 1) * n {
+                    for c in 0..width {
+                        let (i, j) = (f * width + c, (f - 1) * width + c);
+                        let dv = error[i] - error[j];
+                        squared_velocity += (dv * dv) as f64;
+                        d_x0_hat[i] += g * dv;
+                        d_x0_hat[j] -= g * dv;
+                    }
+                }
+            }
+            loss += squared_velocity * weights.velocity;
+        }
 
         // Backward, from the output to the inputs.
         let mut dh = vec![0.0f32; rows * d];
@@ -326,7 +360,7 @@ impl HostDenoiser {
         }
         self.audio_in
             .backward(group.audio, &d_condition, &mut grad.audio_in, None, par);
-        (squared_error, grad)
+        (loss, grad)
     }
 
     /// One block's backward pass: `dh` holds the gradient at the block's output and leaves
@@ -516,9 +550,16 @@ mod tests {
 
     /// Loss and every gradient against Burn's autodiff of the same batch: dropout on (the
     /// same masks), some sequences on the null condition, ten sequences (groups of eight and
-    /// two); and the same bits on one, two and three threads.
+    /// two), Eq. 4 alone and with the velocity term; and the same bits on one, two and three
+    /// threads.
     #[test]
     fn host_gradients_equal_burns_autodiff() {
+        for velocity_weight in [0.0, 0.5] {
+            host_gradients_equal_burns_autodiff_at(velocity_weight);
+        }
+    }
+
+    fn host_gradients_equal_burns_autodiff_at(velocity_weight: f64) {
         let config = config();
         let params = random_params(&config, 9, 0.3);
         let device = Device::flex().autodiff();
@@ -539,7 +580,7 @@ mod tests {
         let x0_hat = model
             .denoise_with_dropout(tensor(&x_t, 7), &t, &context, Some(&dropout))
             .unwrap();
-        let loss = (x0_hat - tensor(&x0, 7)).powf_scalar(2.0).mean();
+        let loss = crate::train::x0_loss(x0_hat, tensor(&x0, 7), velocity_weight);
         let expected_loss = loss.clone().into_scalar::<f32>() as f64;
         let expected = named_grads(&model, &loss.backward());
 
@@ -551,6 +592,7 @@ mod tests {
             t: &t,
             keep: &keep,
             frames: n,
+            velocity_weight,
         };
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new()
@@ -568,7 +610,7 @@ mod tests {
         let (loss, ours) = run(1);
         assert!(
             (loss - expected_loss).abs() < 1e-5 * expected_loss,
-            "loss {loss} against {expected_loss}"
+            "loss {loss} against {expected_loss} (velocity weight {velocity_weight})"
         );
         assert_eq!(
             ours.keys().collect::<Vec<_>>(),
@@ -586,7 +628,8 @@ mod tests {
                 .fold(0.0f32, f32::max);
             assert!(
                 max <= 1e-4 * scale.max(1e-3),
-                "{name}: max difference {max:e} (gradient up to {scale:e})"
+                "{name}: max difference {max:e} (gradient up to {scale:e}, velocity weight \
+                 {velocity_weight})"
             );
         }
         for threads in [2, 3] {
