@@ -2,7 +2,9 @@
 facetalk-diffusion --bench diffusion` run on the same machine. Written from the paper's
 description (docs/diffusion.md), random weights; not needed by the tests.
 
-    python scripts/bench_diffusion_torch.py [--threads 2] [--seconds 4]
+    python scripts/bench_diffusion_torch.py [--threads 2] [--seconds 4] [--repeats 3]
+
+Sampling times are the median of --repeats runs after a warm-up run, as the Rust bench's.
 """
 import argparse
 import math
@@ -77,6 +79,7 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seconds", type=float, default=4.0)
+    p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -106,21 +109,30 @@ def main():
         ctx = model.context(audio)
         bn = bias(n)
         x = torch.randn(2, n, D_EXP)
-        for steps in (50, 20):
-            start = time.perf_counter()
+
+        def calls(steps, ctx):
             for s in range(steps):
                 model(x, torch.full((2,), 999 - s * 20), ctx, bn)
-            elapsed = time.perf_counter() - start
+
+        for steps in (50, 20):
+            elapsed = median_seconds(args.repeats, lambda: calls(steps, ctx))
             print(f"{steps} guided network calls: {elapsed / args.seconds:.3f} s per second of audio")
         # CPU autocast: linear layers in bfloat16, as `--precision bf16` runs ours.
         with torch.autocast("cpu", dtype=torch.bfloat16):
             ctx = model.context(audio)
-            model(x, torch.full((2,), 999), ctx, bn)
-            start = time.perf_counter()
-            for s in range(50):
-                model(x, torch.full((2,), 999 - s * 20), ctx, bn)
-            elapsed = time.perf_counter() - start
+            elapsed = median_seconds(args.repeats, lambda: calls(50, ctx))
         print(f"50 guided network calls, bf16 autocast: {elapsed / args.seconds:.3f} s per second of audio")
+
+
+def median_seconds(repeats, run):
+    """Median wall time of `repeats` calls after one warm-up (as the Rust benches time)."""
+    run()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return sorted(times)[len(times) // 2]
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 //!   cargo bench -p facetalk-diffusion --bench diffusion [-- --seconds 4 --train-steps 3
 //!                                                        --train host,burn
 //!                                                        --samplers ddim-50,dpm-10
-//!                                                        --forward host,bf16,burn]
+//!                                                        --forward host,bf16,burn
+//!                                                        --repeats 3]
 //!
 //! Training steps per second (batch 32 x 48 frames, forward + backward + Adam + EMA) and
 //! sampling seconds per second of audio for DDPM-1000, DDIM-50 / 20 and DPM-Solver++-20 / 10,
@@ -11,12 +12,14 @@
 //! analytic FLOP count of the network. `--train` picks how a training step gets its loss and
 //! gradients, `--forward` the network's forward pass while sampling: `host` (what the CPU
 //! runs, the default), `bf16` (the host pass with its products in bf16, `--precision bf16`) and
-//! / or `burn` (Burn ops and autodiff), in the order given.
+//! / or `burn` (Burn ops and autodiff), in the order given. Each sampling time is the median of
+//! `--repeats` runs after a warm-up run (the first run of a pass in a process pays for packing
+//! weights and first-touch pages: up to twice the time of the next).
 
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::timing::bench_arg;
+use facetalk_core::timing::{bench_arg, median_seconds};
 use facetalk_core::{HostTensor, Precision, SeededRng};
 use facetalk_diffusion::sample::{GuidedDenoiser, run_sampler};
 use facetalk_diffusion::{
@@ -47,6 +50,7 @@ fn main() {
     let samplers = bench_arg("--samplers", String::new());
     let wanted = |name: &str| samplers.is_empty() || samplers.split(',').any(|s| s == name);
     let forwards = bench_arg("--forward", "host".to_string());
+    let repeats = bench_arg("--repeats", 3usize);
     let trains = bench_arg("--train", "host".to_string());
     let config = DiffusionConfig::default();
     let m = &config.model;
@@ -132,23 +136,23 @@ fn main() {
                 },
                 ..sampling.clone()
             };
-            let t = Instant::now();
-            let guided = GuidedDenoiser::new(
-                &model.denoiser,
-                &audio,
-                m.expression_dim,
-                1,
-                &sampling,
-                &Device::flex(),
-            )
-            .unwrap();
-            let guided = match forward {
-                "host" | "bf16" => guided,
-                "burn" => guided.with_burn_ops(),
-                other => panic!("--forward takes host, bf16 and / or burn, not {other:?}"),
-            };
-            run_sampler(&guided, &model.schedule, &sampling, &mut |_, _| {}).unwrap();
-            let elapsed = t.elapsed().as_secs_f64();
+            let elapsed = median_seconds(repeats, || {
+                let guided = GuidedDenoiser::new(
+                    &model.denoiser,
+                    &audio,
+                    m.expression_dim,
+                    1,
+                    &sampling,
+                    &Device::flex(),
+                )
+                .unwrap();
+                let guided = match forward {
+                    "host" | "bf16" => guided,
+                    "burn" => guided.with_burn_ops(),
+                    other => panic!("--forward takes host, bf16 and / or burn, not {other:?}"),
+                };
+                run_sampler(&guided, &model.schedule, &sampling, &mut |_, _| {}).unwrap();
+            });
             let flop = calls as f64 * 2.0 * n as f64 * denoise_flop_per_frame(m, n);
             println!(
                 "{:<22} {:7.3} s per second of audio ({n} frames in {elapsed:.2} s), {:.1} GFLOP/s",
