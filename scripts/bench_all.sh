@@ -10,7 +10,7 @@
 #   scripts/bench_all.sh PYTHON [THREADS] [ROUNDS]
 #
 # PYTHON: an environment with torch and transformers (`pip install torch transformers`); never
-# needed by the tests. Takes 20-40 minutes on a 2-core machine.
+# needed by the tests. Takes 15-40 minutes on a 2-core machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python=${1:?usage: scripts/bench_all.sh PYTHON [THREADS] [ROUNDS]}

@@ -442,11 +442,15 @@ fn validate(config: &DiffusionConfig, data: &TrainData) -> Result<()> {
             tc.augment_min, tc.augment_max
         )));
     }
-    if !(tc.audio_noise.is_finite() && tc.audio_noise >= 0.0) {
-        return Err(DiffusionError::Config(format!(
-            "training.audio_noise must be finite and >= 0, got {}",
-            tc.audio_noise
-        )));
+    for (name, value) in [
+        ("audio_noise", tc.audio_noise),
+        ("velocity_weight", tc.velocity_weight),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(DiffusionError::Config(format!(
+                "training.{name} must be finite and >= 0, got {value}"
+            )));
+        }
     }
     if !(0.0..=1.0).contains(&tc.null_audio_probability) {
         return Err(DiffusionError::Config(
@@ -742,7 +746,8 @@ mod tests {
     }
 
     /// `training.audio_noise`: N(0, (s sigma_f)^2) on each audio feature f, none on a constant
-    /// one, and the same clips, times and null-audio draws as without it.
+    /// one, and the same clips, times and null-audio draws as without it; a negative or
+    /// non-finite noise or velocity weight is refused.
     #[test]
     fn audio_noise_is_scaled_per_feature_and_leaves_the_other_draws_alone() {
         let config = |audio_noise: f64| DiffusionConfig {
@@ -788,6 +793,30 @@ mod tests {
             (diff.iter().map(|d| (d[0] * d[0]) as f64).sum::<f64>() / diff.len() as f64).sqrt();
         // 256 draws of N(0, 0.5^2): the RMS is within 0.06 of 0.5 (three standard errors).
         assert!((rms - 0.5).abs() < 0.06, "noise RMS {rms}");
+        // Negative or non-finite weights of either are refused, naming the key.
+        for (bad, key) in [
+            (
+                TrainConfig {
+                    audio_noise: -0.1,
+                    ..config(0.0).training
+                },
+                "training.audio_noise",
+            ),
+            (
+                TrainConfig {
+                    velocity_weight: f64::NAN,
+                    ..config(0.0).training
+                },
+                "training.velocity_weight",
+            ),
+        ] {
+            let config = DiffusionConfig {
+                training: bad,
+                ..config(0.0)
+            };
+            let err = Trainer::new(config, &data, &device).err().expect("refused");
+            assert!(err.to_string().contains(key), "{err}");
+        }
     }
 
     /// The paper's training draws, counted: the audio is dropped to the null condition in 25 %
