@@ -80,8 +80,7 @@ rtf2=$(main_job "$threads")
 # One tracked 256^3 frame of a head with the full-size backward model at its queries (no PyTorch
 # side: the original code's 126 us a query put it at ~25 s on one thread).
 tracked_frame() {
-  RAYON_NUM_THREADS=$1 cargo bench -q -p facetalk-mesh --bench mesh -- --analytic-only \
-    2>/dev/null >"$log/mesh.$1"
+  RAYON_NUM_THREADS=$1 bench mesh -- --analytic-only >"$log/mesh.$1"
   number_after "$log/mesh.$1" 'tracked 256\^3 frame of a head, full-size backward model[^:]*: '
 }
 echo "one tracked 256^3 frame" >&2
