@@ -7,12 +7,12 @@ description (docs/diffusion.md), random weights; not needed by the tests.
 Sampling times are the median of --repeats runs after a warm-up run, as the Rust bench's.
 """
 import argparse
-import math
 import time
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from bench_timing import median_seconds
 
 D_EXP, D_AUDIO, D, LAYERS, HEADS, FF = 200, 768, 256, 4, 8, 1024
 
@@ -115,24 +115,13 @@ def main():
                 model(x, torch.full((2,), 999 - s * 20), ctx, bn)
 
         for steps in (50, 20):
-            elapsed = median_seconds(args.repeats, lambda: calls(steps, ctx))
+            elapsed, _ = median_seconds(args.repeats, lambda: calls(steps, ctx))
             print(f"{steps} guided network calls: {elapsed / args.seconds:.3f} s per second of audio")
         # CPU autocast: linear layers in bfloat16, as `--precision bf16` runs ours.
         with torch.autocast("cpu", dtype=torch.bfloat16):
             ctx = model.context(audio)
-            elapsed = median_seconds(args.repeats, lambda: calls(50, ctx))
+            elapsed, _ = median_seconds(args.repeats, lambda: calls(50, ctx))
         print(f"50 guided network calls, bf16 autocast: {elapsed / args.seconds:.3f} s per second of audio")
-
-
-def median_seconds(repeats, run):
-    """Median wall time of `repeats` calls after one warm-up (as the Rust benches time)."""
-    run()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return sorted(times)[len(times) // 2]
 
 
 if __name__ == "__main__":

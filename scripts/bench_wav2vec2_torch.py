@@ -11,10 +11,9 @@ torch and transformers (never needed by the tests).
 """
 import argparse
 import math
-import statistics
-import time
 
 import torch
+from bench_timing import median_seconds
 from transformers import Wav2Vec2Config, Wav2Vec2Model
 
 
@@ -66,17 +65,6 @@ def main():
             f"pytorch wav2vec2-base {a.seconds} s at {a.fps:g} fps, bf16 autocast, "
             f"{a.threads} threads: {interpolated_bf16[0]:8.3f} s"
         )
-
-
-def median_seconds(repeats, run):
-    """Median wall time of `repeats` calls after one warm-up, with the last output."""
-    out = run()
-    times = []
-    for _ in range(repeats):
-        s = time.perf_counter()
-        out = run()
-        times.append(time.perf_counter() - s)
-    return statistics.median(times), out
 
 
 if __name__ == "__main__":

@@ -13,8 +13,8 @@
 //! gradients, `--forward` the network's forward pass while sampling: `host` (what the CPU
 //! runs, the default), `bf16` (the host pass with its products in bf16, `--precision bf16`) and
 //! / or `burn` (Burn ops and autodiff), in the order given. Each sampling time is the median of
-//! `--repeats` runs after a warm-up run (the first run of a pass in a process pays for packing
-//! weights and first-touch pages: up to twice the time of the next).
+//! `--repeats` runs after a warm-up run (the first run of a pass in a process also packs its
+//! weights and touches fresh pages), as scripts/bench_diffusion_torch.py times PyTorch's.
 
 use std::time::Instant;
 

@@ -31,6 +31,13 @@ use crate::{DiffusionError, Result};
 
 /// A generator for one purpose (`stream`) at one step: seeded by a SplitMix64 output of
 /// (seed, stream, step), so no two share a sequence and none depends on earlier steps.
+fn step_rng(seed: u64, step: usize, stream: u64) -> SeededRng {
+    let key = seed
+        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (step as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+    SeededRng::new(SeededRng::new(key).next_u64())
+}
+
 /// Eq. 4, the mean squared error of x0_hat [B, N, d], plus `velocity_weight` times that of its
 /// frame-to-frame differences (the differences of the error, Δx0_hat - Δx0 = Δ(x0_hat - x0)).
 pub(crate) fn x0_loss(x0_hat: Tensor<3>, x0: Tensor<3>, velocity_weight: f64) -> Tensor<1> {
@@ -42,13 +49,6 @@ pub(crate) fn x0_loss(x0_hat: Tensor<3>, x0: Tensor<3>, velocity_weight: f64) ->
     }
     let velocity = error.clone().narrow(1, 1, frames - 1) - error.narrow(1, 0, frames - 1);
     squared + velocity.powf_scalar(2.0).mean().mul_scalar(velocity_weight)
-}
-
-fn step_rng(seed: u64, step: usize, stream: u64) -> SeededRng {
-    let key = seed
-        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (step as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
-    SeededRng::new(SeededRng::new(key).next_u64())
 }
 
 /// One batch: noisy clips, their clean targets, timesteps and which keep their audio.
