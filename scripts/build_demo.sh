@@ -3,12 +3,14 @@
 # pipeline on the synthetic world (docs/demo.md):
 #   corpus -> synth (speech, parametric-head motion, scans) -> train-encoder (wav2vec 2.0 as a
 #   phoneme classifier) -> fit (expression codes from the scans) -> train (diffusion on the
-#   fitted codes) -> bundle, then the held-out evaluation.
+#   fitted codes, a few training seeds, the best on validation speech) -> bundle, then the
+#   held-out evaluation.
 # Needs espeak-ng (Debian packages espeak-ng, libespeak-ng1). Fixed seeds throughout.
 #
-# Usage: [FACETALK=BINARY] scripts/build_demo.sh [WORK_DIR]   (default target/demo-build; a
-# rerun resumes every stage from what WORK_DIR holds). FACETALK: a facetalk binary to run
-# instead of building one (a copy keeps a long build independent of later rebuilds).
+# Usage: [FACETALK=BINARY SEEDS=3] scripts/build_demo.sh [WORK_DIR]   (default
+# target/demo-build; a rerun resumes every stage from what WORK_DIR holds). FACETALK: a facetalk
+# binary to run instead of building one (a copy keeps a long build independent of later
+# rebuilds). SEEDS: how many training seeds of the diffusion model to choose among.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-target/demo-build}
@@ -26,9 +28,10 @@ start=$(date +%s)
 #    hundred more speak eight sentences each (grammar and free text), scanned coarsely, only to
 #    give the audio encoder more speech (with an accent more, and half of it in 39 voice
 #    variants per accent instead of 9), and two speak its validation sentences in an accent of
-#    their own; the held-out sets have other sentences, spoken by the ten voices of an accent
-#    none of them uses and by ten voice variants none of them uses. The fitting set runs
-#    beside the others.
+#    their own; eight more speak free text of their own in that accent and in voice variants
+#    that no other set uses, to choose the diffusion model's training seed; the held-out sets
+#    have other sentences, spoken by the ten voices of an accent none of them uses and by ten
+#    voice variants none of them uses. The fitting set runs beside the others.
 log "synth"
 "$ft" synth configs/demo-corpus.toml -o "$work/fit" --subjects 10 --sentences 4 --seed 1 &
 fit_set=$!
@@ -46,6 +49,10 @@ fit_set=$!
   --sentences 8 --seed 6 --resolution 24 --points 64
 "$ft" synth configs/demo-validation.toml -o "$work/validation" --subjects 2 --seed 5 \
   --resolution 24 --points 64
+for part in accent speakers; do
+  "$ft" synth "configs/demo-validation-$part.toml" -o "$work/validation-$part" --subjects 4 \
+    --seed 7 --resolution 24 --points 64
+done
 "$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
 "$ft" synth configs/demo-heldout-speakers.toml -o "$work/heldout-speakers" --subjects 1 --seed 3
 wait "$fit_set"
@@ -93,8 +100,39 @@ manifest="$work/manifest.toml"
     done
   done
 } > "$manifest"
-"$ft" train --data "$manifest" --config configs/demo-diffusion.toml --wav2vec2 "$work/encoder" \
-  -o "$work/diffusion"
+# Training seeds 0 .. SEEDS-1, each measured on the validation speech (shaped like the two
+# held-out sets, 48 clips); the one with the highest mean correlation is bundled. The training
+# seed alone moves held-out lip sync by 0.03 (docs/demo.md, "Choosing the training seed").
+seeds=${SEEDS:-3}
+for ((seed = 0; seed < seeds; seed++)); do
+  run=$work/diffusion-$seed
+  "$ft" train --data "$manifest" --config configs/demo-diffusion.toml --wav2vec2 "$work/encoder" \
+    --seed "$seed" -o "$run"
+  for part in accent speakers; do
+    summary=$run/validation-$part.txt
+    [[ -f $summary ]] && continue
+    KEEP_MESHES=0 FACETALK=$ft MODEL=$run/model.safetensors WAV2VEC2=$work/encoder \
+      NPHM=$work/fit/head.safetensors IDENTITY=$work/fit/subject_000/identity.bin \
+      scripts/evaluate_demo.sh "$work/validation-$part" "$run/validation-$part" > "$summary.tmp"
+    mv "$summary.tmp" "$summary"
+  done
+done
+chosen=$(python3 - "$work" "$seeds" <<'PY'
+import sys
+work, seeds = sys.argv[1], int(sys.argv[2])
+def mean_correlation(seed):
+    rows = []
+    for part in ("accent", "speakers"):
+        lines = open(f"{work}/diffusion-{seed}/validation-{part}.txt").read().splitlines()
+        rows += [float(l.split(" | ")[1]) for l in lines if " | " in l and l.startswith("subject_")]
+    return sum(rows) / len(rows)
+scores = {seed: mean_correlation(seed) for seed in range(seeds)}
+for seed, score in scores.items():
+    print(f"seed {seed}: validation correlation {score:.3f}", file=sys.stderr)
+print(max(scores, key=scores.get))
+PY
+)
+log "diffusion seed $chosen chosen on the validation speech"
 
 # 5. The bundle: the parametric head, one fitting subject's identity, the encoder and the model.
 log "bundle"
@@ -102,7 +140,7 @@ mkdir -p assets/demo/wav2vec2 examples/heldout
 cp "$work/fit/head.safetensors" assets/demo/nphm.safetensors
 cp "$work/fit/subject_000/identity.bin" assets/demo/identity.bin
 cp "$work"/encoder/{config.json,model.safetensors,vocab.json} assets/demo/wav2vec2/
-cp "$work/diffusion/model.safetensors" assets/demo/diffusion.safetensors
+cp "$work/diffusion-$chosen/model.safetensors" assets/demo/diffusion.safetensors
 # The README's recording (held-out voice and sentence) and two held-out clips with their
 # phoneme timings and true motion, for the tests.
 held="$work/heldout/subject_000"

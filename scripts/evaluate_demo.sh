@@ -6,8 +6,9 @@
 # diversity over the five). The summary averages over samples and clips: one sample of six short
 # clips moves the correlation by +-0.04 from seed to seed.
 #
-# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR RESOLUTION=64 MEASURED=5 FACETALK=BINARY
-#         FEATURES=DIR] scripts/evaluate_demo.sh HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
+# Usage: [MODEL=diffusion.safetensors WAV2VEC2=DIR NPHM=head.safetensors IDENTITY=code.bin
+#         RESOLUTION=64 MEASURED=5 FACETALK=BINARY FEATURES=DIR]
+#         scripts/evaluate_demo.sh HELDOUT_DATASET OUT_DIR [SAMPLER FLAGS...]
 #   e.g. scripts/evaluate_demo.sh target/demo-build/heldout target/eval-ddpm --sampler ddpm
 #   MEASURED: how many of the five samples are meshed and measured (1 is the fast check).
 #   FEATURES: sample from DIR/subject_XXX-seq_YYY.safetensors (`facetalk sample --features`)
@@ -22,6 +23,7 @@ shift 2
 ft=${FACETALK:-${CARGO_TARGET_DIR:-target}/release/facetalk}
 res=${RESOLUTION:-64}
 model=${MODEL:-assets/demo/diffusion.safetensors}
+head=(--nphm "${NPHM:-assets/demo/nphm.safetensors}" --id "${IDENTITY:-assets/demo/identity.bin}")
 measured=${MEASURED:-5}
 encoder=()
 if [[ -n ${WAV2VEC2:-} ]]; then encoder=(--wav2vec2 "$WAV2VEC2"); fi
@@ -34,14 +36,14 @@ for seq in "$data"/subject_*/seq_*; do
   if [[ -n ${FEATURES:-} ]]; then input=(--features "$FEATURES/$name.safetensors"); fi
   "$ft" sample "${input[@]}" --model "$model" --samples 5 "$@" -o "$dir/codes.safetensors"
   # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes.
-  "$ft" mesh "$seq/truth.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
-    --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/truth"
+  "$ft" mesh "$seq/truth.safetensors" "${head[@]}" --overwrite --resolution "$res" \
+    --format pc2 -o "$dir/truth"
   rm -f "$dir"/metrics*.json
   for ((k = 0; k < measured; k++)); do
     diversity=()
     if ((k == 0)); then diversity=(--samples "$dir"/codes.?.safetensors); fi
-    "$ft" mesh "$dir/codes.$k.safetensors" --nphm assets/demo/nphm.safetensors --overwrite \
-      --id assets/demo/identity.bin --resolution "$res" --format pc2 -o "$dir/mesh.$k"
+    "$ft" mesh "$dir/codes.$k.safetensors" "${head[@]}" --overwrite --resolution "$res" \
+      --format pc2 -o "$dir/mesh.$k"
     "$ft" evaluate "$dir/mesh.$k" --phonemes "$seq/phonemes.tsv" --truth "$dir/truth" \
       "${diversity[@]}" -o "$dir/metrics.$k.json"
     if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/mesh.$k"; fi

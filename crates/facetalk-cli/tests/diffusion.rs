@@ -139,6 +139,29 @@ fn trains_resumes_and_samples() {
     assert!(!refused.status.success());
     assert!(err.contains("another run (different settings)"), "{err}");
 
+    // --seed stands for training.seed: the model of a config that says `seed = 7`, not the
+    // default seed's.
+    let model_of = |run: &Path| std::fs::read(run.join("model.safetensors")).unwrap();
+    let (by_flag, by_config) = (dir.path().join("seed-flag"), dir.path().join("seed-config"));
+    ok(&train_into(&by_flag, "2", &["--seed", "7"]));
+    let seeded = dir.path().join("seeded.toml");
+    std::fs::write(&seeded, text.replace("[training]\n", "[training]\nseed = 7\n")).unwrap();
+    ok(&facetalk(&[
+        "train",
+        "--data",
+        s(&data),
+        "--config",
+        s(&seeded),
+        "-o",
+        s(&by_config),
+        "--steps",
+        "2",
+    ]));
+    assert_eq!(model_of(&by_flag), model_of(&by_config));
+    let unseeded = dir.path().join("seed-default");
+    ok(&train_into(&unseeded, "2", &[]));
+    assert_ne!(model_of(&by_flag), model_of(&unseeded));
+
     // Features in bf16: another run for the folder; in a fresh one, cached features near f32's.
     let train_bf16 = |run: &Path| train_into(run, "1", &["--precision", "bf16"]);
     let refused = train_bf16(&run);

@@ -3,6 +3,8 @@
 
 mod common;
 
+use std::path::Path;
+
 use common::{facetalk, ok};
 use facetalk_core::TensorFile;
 
@@ -108,6 +110,24 @@ fn trains_a_loadable_encoder_and_resumes() {
         stderr.contains("another run (different settings)"),
         "{stderr}"
     );
+    // --seed stands for training.seed: one step gives the model of a config that says so, and
+    // not the default seed's.
+    std::fs::write(
+        p("seeded.toml"),
+        CONFIG.replace("[training]\n", "[training]\nseed = 5\n"),
+    )
+    .unwrap();
+    let data = p("data");
+    let one_step = |config: &str, out: &str, extra: &[&str]| {
+        let mut args = vec!["train-encoder", &data, "--config", config, "-o", out];
+        args.extend_from_slice(&["--steps", "1"]);
+        args.extend_from_slice(extra);
+        ok(&facetalk(&args));
+        std::fs::read(Path::new(out).join("model.safetensors")).unwrap()
+    };
+    let by_flag = one_step(&p("encoder.toml"), &p("seed-flag"), &["--seed", "5"]);
+    assert_eq!(by_flag, one_step(&p("seeded.toml"), &p("seed-config"), &[]));
+    assert_ne!(by_flag, one_step(&p("encoder.toml"), &p("seed-default"), &[]));
     let vocab: serde_json::Value =
         serde_json::from_slice(&std::fs::read(p("enc/vocab.json")).unwrap()).unwrap();
     assert!(

@@ -36,6 +36,9 @@ pub struct Args {
     /// Train until this many steps in all [config: training.steps].
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Training seed: initial weights, batches, noise and timesteps [config: training.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// wav2vec 2.0 folder for manifest entries given as audio [default: the bundled demo].
     #[arg(long)]
     pub wav2vec2: Option<PathBuf>,
@@ -52,6 +55,9 @@ pub fn run(args: Args) -> Result<()> {
     };
     if let Some(steps) = args.steps {
         config.training.steps = steps;
+    }
+    if let Some(seed) = args.seed {
+        config.training.seed = seed;
     }
     let device = args.device.device();
     let manifest = Manifest::load(&args.data)?;

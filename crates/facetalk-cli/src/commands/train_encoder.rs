@@ -40,6 +40,10 @@ pub struct Args {
     /// it are dropped.
     #[arg(long)]
     pub steps: Option<usize>,
+    /// Training seed: initial weights, clips, crops and speed perturbation [config:
+    /// training.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
 }
@@ -114,6 +118,9 @@ pub fn run(args: Args) -> Result<()> {
         run.training.steps = steps;
         // A shorter run never reaches the later restarts (the ablations' one-step encoder).
         run.training.warm_restarts.retain(|&r| r < steps);
+    }
+    if let Some(seed) = args.seed {
+        run.training.seed = seed;
     }
     run.model
         .validate()
