@@ -7,13 +7,13 @@
 mod common;
 
 /// Correlation of the mouth opening with the truth, the mean of clip1 and clip2 (measured
-/// 0.640 and 0.809 at 64^3: 0.725).
+/// 0.651 and 0.747 at 64^3: 0.699).
 const CORRELATION: f64 = 0.60;
-/// Bilabials of clip1 and clip2 at which the lips close (measured 9 of 11 and 10 of 10: 90 %).
+/// Bilabials of clip1 and clip2 at which the lips close (measured 10 of 11 and 9 of 10: 90 %).
 const CLOSURE: f64 = 0.70;
 /// How much more the blinks than the mouth differ between seeds 1 to 4, each relative to its own
-/// motion (`relative_diversity`), the mean of clip1 and clip2 (measured 0.766 / 0.306 and
-/// 0.952 / 0.384: 2.5).
+/// motion (`relative_diversity`), the mean of clip1 and clip2 (measured 0.783 / 0.336 and
+/// 0.507 / 0.324: 1.9).
 const BLINKS_OVER_MOUTH: f32 = 1.4;
 
 use std::path::Path;

@@ -145,7 +145,11 @@ fn trains_resumes_and_samples() {
     let (by_flag, by_config) = (dir.path().join("seed-flag"), dir.path().join("seed-config"));
     ok(&train_into(&by_flag, "2", &["--seed", "7"]));
     let seeded = dir.path().join("seeded.toml");
-    std::fs::write(&seeded, text.replace("[training]\n", "[training]\nseed = 7\n")).unwrap();
+    std::fs::write(
+        &seeded,
+        text.replace("[training]\n", "[training]\nseed = 7\n"),
+    )
+    .unwrap();
     ok(&facetalk(&[
         "train",
         "--data",

@@ -127,7 +127,10 @@ fn trains_a_loadable_encoder_and_resumes() {
     };
     let by_flag = one_step(&p("encoder.toml"), &p("seed-flag"), &["--seed", "5"]);
     assert_eq!(by_flag, one_step(&p("seeded.toml"), &p("seed-config"), &[]));
-    assert_ne!(by_flag, one_step(&p("encoder.toml"), &p("seed-default"), &[]));
+    assert_ne!(
+        by_flag,
+        one_step(&p("encoder.toml"), &p("seed-default"), &[])
+    );
     let vocab: serde_json::Value =
         serde_json::from_slice(&std::fs::read(p("enc/vocab.json")).unwrap()).unwrap();
     assert!(
