@@ -10,7 +10,8 @@
 #                    Burn ops, several times slower than the host pass).
 # Needs a finished scripts/build_demo.sh work folder (its fitted codes, manifest and held-out set).
 #
-# Usage: scripts/ablate_demo.sh [WORK_DIR]   (default target/demo-build)
+# Usage: [SEED=N] scripts/ablate_demo.sh [WORK_DIR]   (default target/demo-build; SEED: the
+# training seed, that of the bundled model to compare with it, the one build_demo.sh chose)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-target/demo-build}
@@ -21,7 +22,8 @@ mkdir -p "$out"
 # ablate NAME CONFIG ENCODER: the diffusion model trained with CONFIG on ENCODER's features,
 # measured on the held-out sentences.
 ablate() {
-  "$ft" train --data "$work/manifest.toml" --config "$2" --wav2vec2 "$3" -o "$out/$1"
+  "$ft" train --data "$work/manifest.toml" --config "$2" --wav2vec2 "$3" --seed "${SEED:-0}" \
+    -o "$out/$1"
   MODEL="$out/$1/model.safetensors" WAV2VEC2="$3" \
     scripts/evaluate_demo.sh "$work/heldout" "$out/eval-$1"
 }

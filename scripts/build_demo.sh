@@ -113,7 +113,8 @@ for ((seed = 0; seed < seeds; seed++)); do
     [[ -f $summary ]] && continue
     KEEP_MESHES=0 FACETALK=$ft MODEL=$run/model.safetensors WAV2VEC2=$work/encoder \
       NPHM=$work/fit/head.safetensors IDENTITY=$work/fit/subject_000/identity.bin \
-      scripts/evaluate_demo.sh "$work/validation-$part" "$run/validation-$part" > "$summary.tmp"
+      scripts/evaluate_demo.sh "$work/validation-$part" "$run/validation-$part" \
+      > "$summary.tmp" 2> "$run/validation-$part.log"
     mv "$summary.tmp" "$summary"
   done
 done
