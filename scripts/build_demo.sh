@@ -109,24 +109,20 @@ for ((seed = 0; seed < seeds; seed++)); do
   "$ft" train --data "$manifest" --config configs/demo-diffusion.toml --wav2vec2 "$work/encoder" \
     --seed "$seed" -o "$run"
   for part in accent speakers; do
-    summary=$run/validation-$part.txt
-    [[ -f $summary ]] && continue
+    [[ -f $run/validation-$part/summary.json ]] && continue
     KEEP_MESHES=0 FACETALK=$ft MODEL=$run/model.safetensors WAV2VEC2=$work/encoder \
       NPHM=$work/fit/head.safetensors IDENTITY=$work/fit/subject_000/identity.bin \
       scripts/evaluate_demo.sh "$work/validation-$part" "$run/validation-$part" \
-      > "$summary.tmp" 2> "$run/validation-$part.log"
-    mv "$summary.tmp" "$summary"
+      > "$run/validation-$part.log" 2>&1
   done
 done
 chosen=$(python3 - "$work" "$seeds" <<'PY'
-import sys
+import json, sys
 work, seeds = sys.argv[1], int(sys.argv[2])
 def mean_correlation(seed):
-    rows = []
-    for part in ("accent", "speakers"):
-        lines = open(f"{work}/diffusion-{seed}/validation-{part}.txt").read().splitlines()
-        rows += [float(l.split(" | ")[1]) for l in lines if " | " in l and l.startswith("subject_")]
-    return sum(rows) / len(rows)
+    parts = [json.load(open(f"{work}/diffusion-{seed}/validation-{part}/summary.json"))
+             for part in ("accent", "speakers")]
+    return sum(p["correlation"] * p["clips"] for p in parts) / sum(p["clips"] for p in parts)
 scores = {seed: mean_correlation(seed) for seed in range(seeds)}
 for seed, score in scores.items():
     print(f"seed {seed}: validation correlation {score:.3f}", file=sys.stderr)

@@ -28,6 +28,7 @@ measured=${MEASURED:-5}
 encoder=()
 if [[ -n ${WAV2VEC2:-} ]]; then encoder=(--wav2vec2 "$WAV2VEC2"); fi
 mkdir -p "$out"
+rm -f "$out/summary.json"
 for seq in "$data"/subject_*/seq_*; do
   name=$(basename "$(dirname "$seq")")-$(basename "$seq")
   dir="$out/$name"
@@ -51,30 +52,46 @@ for seq in "$data"/subject_*/seq_*; do
   if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/truth"; fi
 done
 # One line per clip and the mean: correlation, closure, LVE and jitter over the measured samples,
-# diversity (Eq. 20 and relative: 0 = the samples agree, 1.41 = independent) over all five.
+# diversity (Eq. 20 and relative: 0 = the samples agree, 1.41 = independent) over all five. The
+# same figures go to OUT_DIR/summary.json (written last: its presence means the set is done).
 python3 - "$out" "$measured" <<'PY'
-import json, pathlib, sys
+import json, os, pathlib, sys
 out, measured = pathlib.Path(sys.argv[1]), int(sys.argv[2])
-rows = []
+keys = ["correlation", "lip_vertex_error_mm", "diversity_mouth", "diversity_upper_face",
+        "jitter_mm", "relative_diversity_mouth", "relative_diversity_upper_face"]
+clips = []
 for clip in sorted(p for p in out.iterdir() if (p / "metrics.0.json").exists()):
     ms = [json.loads((clip / f"metrics.{k}.json").read_text()) for k in range(measured)]
     mean = lambda f: sum(f(m) for m in ms) / len(ms)
     d = ms[0]["diversity"]
-    rows.append((clip.name, mean(lambda m: m["truth"]["correlation"]),
-                 sum(m["bilabial_closure"]["closed"] for m in ms),
-                 sum(m["bilabial_closure"]["bilabials"] for m in ms),
-                 mean(lambda m: m["truth"]["lip_vertex_error_mm"]), d.get("mouth", 0.0),
-                 d.get("upper_face", 0.0), mean(lambda m: m["jitter_mm"][0]),
-                 d.get("mouth_relative", 0.0), d.get("upper_face_relative", 0.0)))
+    clips.append({
+        "clip": clip.name,
+        "correlation": mean(lambda m: m["truth"]["correlation"]),
+        "closed": sum(m["bilabial_closure"]["closed"] for m in ms),
+        "bilabials": sum(m["bilabial_closure"]["bilabials"] for m in ms),
+        "lip_vertex_error_mm": mean(lambda m: m["truth"]["lip_vertex_error_mm"]),
+        "diversity_mouth": d.get("mouth", 0.0),
+        "diversity_upper_face": d.get("upper_face", 0.0),
+        "jitter_mm": mean(lambda m: m["jitter_mm"][0]),
+        "relative_diversity_mouth": d.get("mouth_relative", 0.0),
+        "relative_diversity_upper_face": d.get("upper_face_relative", 0.0),
+    })
+n = len(clips)
+summary = {k: sum(c[k] for c in clips) / max(n, 1) for k in keys}
+summary.update(clips=n, samples_measured=measured, closed=sum(c["closed"] for c in clips),
+               bilabials=sum(c["bilabials"] for c in clips))
+row = lambda c, name, closure: (
+    f"{name} | {c['correlation']:.3f} | {closure} | {c['lip_vertex_error_mm']:.2f} | "
+    f"{c['diversity_mouth']:.3f} | {c['diversity_upper_face']:.3f} | {c['jitter_mm']:.2f} | "
+    f"{c['relative_diversity_mouth']:.2f} / {c['relative_diversity_upper_face']:.2f}")
 print(f"{measured} sample(s) measured per clip")
 print("clip | correlation | closure | LVE mm | diversity mouth | diversity upper face | jitter mm"
       " | relative diversity mouth / upper face")
-for r in rows:
-    print(f"{r[0]} | {r[1]:.3f} | {r[2]}/{r[3]} | {r[4]:.2f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.2f}"
-          f" | {r[8]:.2f} / {r[9]:.2f}")
-n = len(rows)
-closed, total = sum(r[2] for r in rows), sum(r[3] for r in rows)
-print(f"mean | {sum(r[1] for r in rows)/n:.3f} | {closed}/{total} ({100*closed/max(total,1):.0f} %) | "
-      f"{sum(r[4] for r in rows)/n:.2f} | {sum(r[5] for r in rows)/n:.3f} | {sum(r[6] for r in rows)/n:.3f} | "
-      f"{sum(r[7] for r in rows)/n:.2f} | {sum(r[8] for r in rows)/n:.2f} / {sum(r[9] for r in rows)/n:.2f}")
+for c in clips:
+    print(row(c, c["clip"], f"{c['closed']}/{c['bilabials']}"))
+closed, total = summary["closed"], summary["bilabials"]
+print(row(summary, "mean", f"{closed}/{total} ({100 * closed / max(total, 1):.0f} %)"))
+tmp = out / "summary.json.tmp"
+tmp.write_text(json.dumps(dict(summary, per_clip=clips), indent=1))
+os.replace(tmp, out / "summary.json")
 PY
