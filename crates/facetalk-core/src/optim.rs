@@ -30,6 +30,24 @@ pub fn zeros_like(like: &BTreeMap<String, HostTensor>) -> BTreeMap<String, HostT
         .collect()
 }
 
+/// One step of an exponential moving average of `weights` (Polyak averaging) in `ema`, which
+/// has their keys and shapes: decay min(`decay`, (1 + step) / (10 + step)), the usual warm-up,
+/// so that the average of an early checkpoint is already usable.
+pub fn ema_update(
+    step: usize,
+    decay: f64,
+    ema: &mut BTreeMap<String, HostTensor>,
+    weights: &BTreeMap<String, HostTensor>,
+) {
+    let s = step as f64;
+    let decay = decay.min((1.0 + s) / (10.0 + s)) as f32;
+    ema.par_iter_mut().for_each(|(name, e)| {
+        for (ei, &wi) in e.data.iter_mut().zip(&weights[name].data) {
+            *ei = decay * *ei + (1.0 - decay) * wi;
+        }
+    });
+}
+
 impl Adam {
     /// Step `step` (1-based) of every weight that has a gradient; `m` and `v` have the
     /// weights' keys and shapes.

@@ -15,11 +15,10 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use facetalk_core::activation::is_flex;
-use facetalk_core::optim::zeros_like;
+use facetalk_core::optim::{ema_update, zeros_like};
 use facetalk_core::{
     Adam, HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params,
 };
-use rayon::prelude::*;
 
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::DiffusionConfig;
@@ -350,14 +349,8 @@ impl Trainer {
     }
 
     fn ema_update(&mut self) {
-        let s = self.step as f64;
-        let decay = self.config.training.ema_decay.min((1.0 + s) / (10.0 + s)) as f32;
-        self.ema.par_iter_mut().for_each(|(name, e)| {
-            let w = &self.weights[name];
-            for (ei, &wi) in e.data.iter_mut().zip(&w.data) {
-                *ei = decay * *ei + (1.0 - decay) * wi;
-            }
-        });
+        let decay = self.config.training.ema_decay;
+        ema_update(self.step, decay, &mut self.ema, &self.weights);
     }
 
     /// Validation loss on held-out sequences: fixed clips, timesteps and noise (the same at

@@ -20,7 +20,7 @@ use std::path::Path;
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
-use facetalk_core::optim::zeros_like;
+use facetalk_core::optim::{ema_update, zeros_like};
 use facetalk_core::{
     Adam, CoreError, HostTensor, LinearRows, ParamSource, SeededRng, TensorFile, assign_params,
     named_grads, named_params, write_safetensors,
@@ -568,13 +568,8 @@ impl EncoderTrainer {
     }
 
     fn ema_update(&mut self) {
-        let Some(ema) = &mut self.ema else { return };
-        let s = self.step as f64;
-        let decay = self.config.ema_decay.min((1.0 + s) / (10.0 + s)) as f32;
-        for (name, e) in ema.iter_mut() {
-            for (ei, &wi) in e.data.iter_mut().zip(&self.weights[name].data) {
-                *ei = decay * *ei + (1.0 - decay) * wi;
-            }
+        if let Some(ema) = &mut self.ema {
+            ema_update(self.step, self.config.ema_decay, ema, &self.weights);
         }
     }
 
