@@ -1,9 +1,8 @@
 //! `facetalk`: audio-driven 3D head animation (FaceTalk), stage by stage or end to end.
 
+mod args;
+mod bars;
 mod commands;
-mod demo;
-mod fingerprint;
-mod stages;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

@@ -6,7 +6,8 @@
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
-use facetalk_core::{CodeKind, HostTensor, TensorFile, read_code, write_safetensors};
+use facetalk_core::{HostTensor, TensorFile, write_safetensors};
+use facetalk_pipeline::{CodeKind, read_code};
 use proptest::prelude::*;
 
 const CASES: u32 = 256;

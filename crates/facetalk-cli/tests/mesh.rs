@@ -149,3 +149,28 @@ fn tracked_frames_equal_keyframes_through_the_binary() {
         assert!(max <= 1e-5, "{name}: vertices differ by {max:e}");
     }
 }
+
+#[test]
+fn a_resumed_run_writes_the_bytes_of_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let files = sequence(dir.path(), &[1.0, 0.97, 0.94, 0.91, 0.88]);
+    let (whole, resumed) = (dir.path().join("whole"), dir.path().join("resumed"));
+    let extra = ["--keyframe-every", "3"];
+    mesh(&files, &whole, &extra);
+    mesh(&files, &resumed, &extra);
+    // What an interrupted run leaves: frames are renamed into place whole, so some are there
+    // and others are missing (writer threads finish out of order).
+    for f in [1, 4] {
+        std::fs::remove_file(resumed.join(format!("frame_{f:05}.obj"))).unwrap();
+    }
+    // Frame 1 follows keyframe 0's surface, frame 4 keyframe 3's: both are tracked again.
+    assert_eq!(mesh(&files, &resumed, &extra), 2);
+    for f in 0..5 {
+        let name = format!("frame_{f:05}.obj");
+        let (a, b) = (
+            std::fs::read(whole.join(&name)).unwrap(),
+            std::fs::read(resumed.join(&name)).unwrap(),
+        );
+        assert!(a == b, "{name} differs from the uninterrupted run's");
+    }
+}

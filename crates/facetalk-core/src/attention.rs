@@ -12,7 +12,7 @@ use burn::tensor::ops::AttentionModuleOptions;
 use rayon::prelude::*;
 
 use crate::activation::{host_evaluable, host_values};
-use crate::host::{Parallelism, View, product};
+use crate::product::{Parallelism, View, product};
 use crate::simd_math;
 
 /// `q` [B, H, Nq, dh], `k` [B, H, Nk, dh], `v` [B, H, Nk, dv]; `bias` [1 or B, H, Nq, Nk] added

@@ -17,7 +17,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::host::{Parallelism, View, check_strided, product};
+use crate::product::{Parallelism, View, check_strided, product};
 
 /// The number format of a frozen model's matrix products.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]

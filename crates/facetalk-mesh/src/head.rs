@@ -29,10 +29,22 @@ pub struct HeadMeshConfig {
     pub smoothing: Option<FacialSmoothing>,
     /// Backward models: below this smoothing weight the identity-only SDF is reused (0: never).
     pub reuse_below: f32,
-    /// Backward models: every this many frames a keyframe is meshed coarse to fine; the frames
-    /// between follow the previous frame's surface. 1: every frame coarse to fine; 0: only the
-    /// first frame (and frames where tracking loses the surface).
+    /// Backward models: frames 0, N, 2N, ... are keyframes, meshed coarse to fine; the frames
+    /// between follow the previous frame's surface (or are meshed coarse to fine where tracking
+    /// loses it). 1: every frame coarse to fine; 0: only the first frame. The schedule is by
+    /// frame index, so a run resumed from a keyframe meshes what an uninterrupted run does.
     pub keyframe_every: usize,
+}
+
+impl HeadMeshConfig {
+    /// The keyframe at or before `frame`: where meshing must start to mesh `frame` as an
+    /// uninterrupted run does.
+    pub fn keyframe_before(&self, frame: usize) -> usize {
+        match self.keyframe_every {
+            0 => 0,
+            every => frame - frame % every,
+        }
+    }
 }
 
 impl Default for HeadMeshConfig {
@@ -95,9 +107,10 @@ pub struct HeadMesher<'m, M: HeadModel> {
     identity_sdf: Vec<f32>,
     /// Forward models: the canonical mesh, extracted once.
     canonical: Option<Mesh>,
-    /// Backward models: the cells the last frame's surface crossed, and frames since a keyframe.
+    /// Backward models: the cells the last frame's surface crossed, and the index of the next
+    /// frame.
     crossing: Vec<usize>,
-    since_keyframe: usize,
+    next_frame: usize,
 }
 
 /// Per-frame cost.
@@ -140,7 +153,7 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
             identity_sdf: Vec::new(),
             canonical: None,
             crossing: Vec::new(),
-            since_keyframe: 0,
+            next_frame: 0,
         })
     }
 
@@ -160,8 +173,22 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
         }
     }
 
-    /// The mesh of one frame with expression code `code`.
+    /// Continues at frame `index`, as if the frames before it had been meshed: a keyframe, or
+    /// a frame whose predecessors since [`HeadMeshConfig::keyframe_before`] follow.
+    pub fn seek(&mut self, index: usize) {
+        self.next_frame = index;
+        self.crossing.clear();
+    }
+
+    /// The mesh of the next frame (frame 0 first, or where [`Self::seek`] put it), with
+    /// expression code `code`.
     pub fn frame(&mut self, code: Tensor<1>) -> Result<(Mesh, FrameStats), MeshError> {
+        let result = self.frame_at(code);
+        self.next_frame += 1;
+        result
+    }
+
+    fn frame_at(&mut self, code: Tensor<1>) -> Result<(Mesh, FrameStats), MeshError> {
         let code_values = host(code.clone());
         let expression = self.model.expression(&self.identity, code)?;
         if self.model.info().variant.constant_topology() {
@@ -279,9 +306,8 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 }
                 Ok(out)
             };
-            let every = this.config.keyframe_every;
-            let keyframe =
-                this.crossing.is_empty() || (every > 0 && this.since_keyframe + 1 >= every);
+            let keyframe = this.crossing.is_empty()
+                || this.config.keyframe_before(this.next_frame) == this.next_frame;
             let tracked = if keyframe {
                 None
             } else {
@@ -304,7 +330,6 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
         let (values, crossing): (Vec<f32>, Option<Vec<usize>>) = result?;
         let tracked = crossing.is_some();
         self.crossing = crossing.unwrap_or_else(|| crossing_cells(&grid, &values));
-        self.since_keyframe = if tracked { self.since_keyframe + 1 } else { 0 };
         let mesh = marching_cubes(&grid, &values)?;
         Ok((
             mesh,

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::model::Variant;
+use crate::head::Variant;
 
 /// Every size of a head model. Inferred from a file's shapes, or written down for a random one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -18,17 +18,19 @@ pub mod deep_sdf;
 pub mod deformation;
 pub mod ensemble;
 pub mod error;
+pub mod head;
 pub mod host;
 pub mod loader;
 pub mod model;
+pub mod open;
 pub mod parametric;
 
 pub use config::Architecture;
 pub use error::{NphmError, Result};
-pub use host::{HostPosedSdf, PosedSdfGradient, PosedSdfWithGradient};
-pub use loader::load;
-pub use model::{
-    BackwardNphm, Deformation, EvalOptions, ExpressionState, ForwardNphm, HeadModel, IdentityState,
-    ModelInfo, NphmModel, Variant,
+pub use head::{
+    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
 };
+pub use host::{HostPosedSdf, PosedSdfGradient, PosedSdfWithGradient};
+pub use model::{BackwardNphm, ForwardNphm, NphmModel};
+pub use open::load;
 pub use parametric::ParametricHead;

@@ -5,8 +5,6 @@
 //! (`nneigh`), `blend_std` and `n_hyper` come from the metadata (defaults 8, 4.0, 2). Keys
 //! outside `id.`, `ex.` and `mean_anchors` (inputs, reference outputs, code tables) are ignored.
 
-use std::path::Path;
-
 use burn::prelude::*;
 use facetalk_core::{CoreError, HostTensor, Init, ParamSource, TensorFile};
 use serde::Deserialize;
@@ -17,7 +15,8 @@ use crate::deep_sdf::DeepSdf;
 use crate::deformation::DeformationNetwork;
 use crate::ensemble::{DenseEnsemble, KnnEnsemble};
 use crate::error::{NphmError, Result};
-use crate::model::{BackwardNphm, EvalOptions, ForwardNphm, ModelInfo, NphmModel, Variant};
+use crate::head::{EvalOptions, ModelInfo, Variant};
+use crate::model::{BackwardNphm, ForwardNphm, NphmModel};
 
 /// `(in, out)` of each linear layer of a DeepSDF MLP with a skip before layer `skip`.
 fn layer_shapes(
@@ -358,18 +357,6 @@ fn build(params: &mut ParamSource, a: &Architecture, options: EvalOptions) -> Np
             })
         }
     }
-}
-
-/// Loads a head model: our layout (`facetalk convert-nphm`, the fixtures), or an original
-/// backward checkpoint with its `configs.yaml` and anchors beside it ([`crate::convert`]).
-pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<NphmModel> {
-    let path = path.as_ref();
-    let file = if facetalk_core::torch::is_torch_file(path) {
-        crate::convert::open_checkpoint(path)?
-    } else {
-        TensorFile::open(path)?
-    };
-    from_tensor_file(&file, device)
 }
 
 pub fn from_tensor_file(file: &TensorFile, device: &Device) -> Result<NphmModel> {

@@ -4,14 +4,14 @@
 pub mod config;
 pub mod encode;
 pub mod host;
+pub mod interpolate;
 pub mod loader;
 pub mod model;
 pub mod train;
 
 pub use config::{FeatExtractNorm, Wav2Vec2Config};
-pub use encode::{
-    AudioConfig, FrameRate, Wav2Vec2, WindowConfig, frames_in, interpolate_frames, window_starts,
-};
+pub use encode::{AudioConfig, FrameRate, Wav2Vec2, WindowConfig, frames_in, window_starts};
+pub use interpolate::interpolate_frames;
 pub use model::{Wav2Vec2Model, normalize_waveform};
 pub use train::{
     EncoderRunConfig, EncoderTrainer, EncoderTrainingConfig, HeldOutAccuracy, LabelledUtterance,

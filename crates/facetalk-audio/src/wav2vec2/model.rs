@@ -15,7 +15,7 @@ use facetalk_core::activation::gelu;
 use facetalk_core::attention::attention;
 
 use super::config::Wav2Vec2Config;
-use super::encode::interpolation_taps;
+use super::interpolate::interpolation_taps;
 
 /// Per-channel statistics of the first conv layer's output over the whole utterance: the
 /// GroupNorm(C, C) of wav2vec2-base normalises each channel over time, a global quantity that

@@ -28,7 +28,8 @@ use facetalk_core::{
 use serde::{Deserialize, Serialize};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
-use super::encode::{FrameRate, interpolated_position};
+use super::encode::FrameRate;
+use super::interpolate::interpolated_position;
 use super::loader;
 use super::model::{Wav2Vec2Model, normalize_waveform};
 use crate::error::{AudioError, Result};

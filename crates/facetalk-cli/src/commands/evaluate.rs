@@ -14,7 +14,7 @@ use facetalk_mesh::{Mesh, sequence_files};
 use facetalk_nphm::parametric::{BLINK_LEFT, EXPRESSION_PARAMETERS, JAW_OPEN};
 use serde::Serialize;
 
-use crate::stages::read_frames;
+use facetalk_pipeline::ExpressionSequence;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -47,7 +47,7 @@ pub struct Args {
 fn diversity(paths: &[PathBuf]) -> Result<BTreeMap<String, f32>> {
     let codes: Vec<HostTensor> = paths
         .iter()
-        .map(|p| read_frames(p, "expression"))
+        .map(|p| Ok(ExpressionSequence::read(p)?.codes))
         .collect::<Result<_>>()?;
     let d = codes[0].shape[1];
     let mut groups = vec![("all".to_string(), 0..d)];

@@ -8,7 +8,8 @@ use anyhow::Result;
 use facetalk_audio::{AudioConfig, FrameRate};
 use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
 
-use crate::stages::encode::{Encoder, PrecisionArgs};
+use crate::args::PrecisionArgs;
+use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -76,14 +77,16 @@ fn settings(args: &Args) -> Result<AudioConfig> {
 pub fn run(args: Args) -> Result<()> {
     let config = settings(&args)?;
     let device = args.device.device();
-    let encoder = Encoder::load(args.wav2vec2.as_deref(), &device, args.precision.precision)?;
+    let encoder = facetalk_pipeline::demo::encoder_or_bundled(args.wav2vec2.as_deref(), &device)?
+        .with_precision(args.precision.precision)?;
     let rate = match (args.native, args.frames) {
         (true, _) => FrameRate::Native,
         (false, Some(n)) => FrameRate::Frames(n),
         (false, None) => FrameRate::Fps(config.fps),
     };
     let started = Instant::now();
-    let (features, duration_s) = encoder.encode(&args.input, rate, &config.window)?;
+    let (features, duration_s) =
+        encoder.encode(&args.input, rate, &config.window, &Bars::default())?;
     let n = features.shape[0];
     let fps = match rate {
         FrameRate::Native => encoder.model.config.native_fps(),
@@ -94,7 +97,7 @@ pub fn run(args: Args) -> Result<()> {
         ("fps".into(), format!("{fps}")),
         ("frames".into(), n.to_string()),
         ("source".into(), args.input.display().to_string()),
-        ("model".into(), encoder.name.clone()),
+        ("model".into(), encoder.name()),
         ("hidden_size".into(), features.shape[1].to_string()),
         ("precision".into(), args.precision.precision.to_string()),
         (

@@ -5,14 +5,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
-use facetalk_core::{CodeKind, HostTensor, load_toml, write_safetensors};
+use facetalk_core::{HostTensor, load_toml, write_safetensors};
 use facetalk_fitting::{FitConfig, Frame, Landmarks, Similarity, fit_sequence, read_sequence};
 use facetalk_nphm::{HeadModel, NphmModel};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
-use crate::fingerprint::{self, Claim, Fingerprint};
-use crate::stages::{code_tensor, load_head_model};
+use facetalk_pipeline::fingerprint::{self, Claim, Fingerprint};
+use facetalk_pipeline::{CodeKind, Head};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -125,15 +125,16 @@ pub fn run(args: Args) -> Result<()> {
     };
     let plain_device = Device::flex();
     let device = plain_device.clone().autodiff();
-    let model = load_head_model(&args.nphm, &device)?.valid();
-    let plain = load_head_model(&args.nphm, &plain_device)?;
-    let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
-    let plain_identity = plain.identity(code_tensor(
-        &args.id,
-        CodeKind::Identity,
-        &plain,
-        &plain_device,
-    )?)?;
+    let loaded = Head::load(&args.nphm, &device)?;
+    let identity_code = loaded.code(&args.id, CodeKind::Identity, &device)?;
+    let model = loaded.model.valid();
+    let identity = model.identity(identity_code)?;
+    let plain = Head::load(&args.nphm, &plain_device)?;
+    let plain_identity =
+        plain
+            .model
+            .identity(plain.code(&args.id, CodeKind::Identity, &plain_device)?)?;
+    let plain = plain.model;
 
     for (dir, out) in jobs {
         let frames = read_sequence(&dir, transform.as_ref())?;
@@ -210,10 +211,10 @@ fn fit_fingerprint(
     if landmarks.exists() {
         print = print.input("landmarks", &landmarks)?;
     }
-    print
+    Ok(print
         .setting("fitting settings", config)?
         .setting("transform", &transform)?
-        .setting("fps", &args.fps)
+        .setting("fps", &args.fps)?)
 }
 
 fn write_outputs(

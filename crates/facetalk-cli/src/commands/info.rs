@@ -32,7 +32,7 @@ pub fn run(args: Args) -> Result<()> {
             }
         }
     } else {
-        crate::stages::load_head_model(&args.model, &Device::flex())?
+        facetalk_pipeline::Head::load(&args.model, &Device::flex())?.model
     };
     let i = model.info();
     if i.variant == Variant::Parametric {

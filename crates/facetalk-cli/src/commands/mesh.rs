@@ -3,12 +3,13 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use facetalk_core::{CodeKind, DeviceChoice};
+use facetalk_core::DeviceChoice;
+use facetalk_mesh::HeadMeshConfig;
 use facetalk_nphm::HeadModel;
+use facetalk_pipeline::{CodeKind, ExpressionSequence, Fingerprint, Head, mesh_frames};
 
-use crate::fingerprint::Fingerprint;
-use crate::stages::mesh::{MeshArgs, mesh_frames};
-use crate::stages::{code_tensor, load_head_model, read_frames};
+use crate::args::MeshArgs;
+use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -34,27 +35,21 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let config = args.mesh.settings(None)?;
+    let config = args.mesh.settings(HeadMeshConfig::default())?;
     let device = args.device.device();
-    let model = load_head_model(&args.nphm, &device)?;
-    let info = model.info().clone();
-    let codes = read_frames(&args.codes, "expression")?;
+    let head = Head::load(&args.nphm, &device)?;
     // `sample` and `animate` record the rate in the codes file; 24 fps otherwise.
-    let fps = facetalk_core::TensorFile::open(&args.codes)?
-        .metadata
-        .get("fps")
-        .and_then(|v| v.parse::<f64>().ok())
-        .filter(|f| f.is_finite() && *f > 0.0)
-        .unwrap_or(24.0);
-    let d = codes.shape[1];
-    if d != info.expression_dim {
+    let codes = ExpressionSequence::read(&args.codes)?;
+    let (d, expected) = (codes.codes.shape[1], head.model.info().expression_dim);
+    if d != expected {
         bail!(
-            "{}: expression codes have {d} values, the head model expects {}",
+            "{}: expression codes have {d} values, the head model expects {expected}",
             args.codes.display(),
-            info.expression_dim
         );
     }
-    let identity = model.identity(code_tensor(&args.id, CodeKind::Identity, &model, &device)?)?;
+    let identity = head
+        .model
+        .identity(head.code(&args.id, CodeKind::Identity, &device)?)?;
     let format = args.mesh.format()?;
     Fingerprint::default()
         .input("codes", &args.codes)?
@@ -66,18 +61,19 @@ pub fn run(args: Args) -> Result<()> {
             &args.output,
             args.overwrite,
             |dir| facetalk_mesh::sequence_files(dir).is_ok(),
-            |dir| Ok(facetalk_mesh::clear_sequence(dir)?),
+            facetalk_mesh::clear_sequence,
         )?;
+    let output = &args.output;
     mesh_frames(
-        &model,
+        &head.model,
         identity,
         &codes,
         config,
-        &args.output,
+        output,
         format,
         &device,
-        fps,
         &[],
+        &Bars::default(),
     )?;
     Ok(())
 }

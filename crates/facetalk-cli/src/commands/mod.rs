@@ -1,5 +1,5 @@
-//! One module per subcommand; what several of them run is in `crate::stages`, so no command
-//! imports another.
+//! One module per subcommand; what several of them run is in `facetalk_pipeline`, and the flags
+//! they share are in `crate::args`, so no command imports another.
 
 pub mod animate;
 pub mod convert_nphm;

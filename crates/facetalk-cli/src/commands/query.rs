@@ -4,10 +4,10 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use facetalk_core::{CodeKind, DeviceChoice, HostTensor, read_npy, write_safetensors};
+use facetalk_core::{DeviceChoice, HostTensor, read_npy, write_safetensors};
 use facetalk_nphm::{EvalOptions, HeadModel, Variant};
 
-use crate::stages::{code_tensor, load_head_model};
+use facetalk_pipeline::{CodeKind, Head};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -43,7 +43,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let device = args.device.device();
-    let mut model = load_head_model(&args.nphm, &device)?;
+    let head = Head::load(&args.nphm, &device)?;
+    let id_code = head.code(&args.id, CodeKind::Identity, &device)?;
+    let ex_code = head.code(&args.expression, CodeKind::Expression, &device)?;
+    let mut model = head.model;
     let mut options = model.options();
     options.chunk_points = args.chunk_points.max(1);
     options.forward_eval_quirk = args.eval_quirk;
@@ -52,8 +55,6 @@ pub fn run(args: Args) -> Result<()> {
     }
     model.set_options(options);
     let info = model.info().clone();
-    let id_code = code_tensor(&args.id, CodeKind::Identity, &model, &device)?;
-    let ex_code = code_tensor(&args.expression, CodeKind::Expression, &model, &device)?;
     let points = read_npy(&args.points)?;
     let [p, 3] = points.shape[..] else {
         bail!(

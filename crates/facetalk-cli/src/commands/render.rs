@@ -7,7 +7,10 @@ use anyhow::{Result, bail};
 use facetalk_mesh::{SequenceFiles, sequence_files};
 use facetalk_render::PreviewOptions;
 
-use crate::stages::preview::{PreviewArgs, write_preview};
+use facetalk_pipeline::write_preview;
+
+use crate::args::PreviewArgs;
+use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -58,6 +61,6 @@ pub fn run(args: Args) -> Result<()> {
         audio: args.audio.clone(),
         ..args.preview.options()?
     };
-    write_preview(&files.open()?, &args.output, &options)?;
+    write_preview(&files.open()?, &args.output, &options, &Bars::default())?;
     Ok(())
 }

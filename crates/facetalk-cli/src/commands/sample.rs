@@ -3,14 +3,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
-use facetalk_core::DeviceChoice;
+use anyhow::Result;
+use facetalk_core::{DeviceChoice, TensorFile};
+use facetalk_pipeline::job::numbered;
+use facetalk_pipeline::{Diffusion, demo};
 
-use crate::stages::encode::{Encoder, PrecisionArgs};
-use crate::stages::read_frames;
-use crate::stages::sample::{
-    SamplerArgs, audio_features, check_encoder, load_model, output_paths, sample_codes, write_codes,
-};
+use crate::args::{PrecisionArgs, SamplerArgs};
+use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -41,43 +40,37 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     args.sampler.validate()?;
     let device = args.device.device();
-    let model = load_model(&args.model, &device)?;
-    let features = match (&args.features, &args.audio) {
-        (Some(path), _) => read_frames(path, "features")?,
-        (None, Some(wav)) => {
-            let encoder =
-                Encoder::load(args.wav2vec2.as_deref(), &device, args.precision.precision)?;
-            check_encoder(&encoder, &model)?;
-            audio_features(&encoder, &model, wav)?
-        }
-        (None, None) => bail!("give an audio file or --features"),
-    };
-    let source = args
-        .features
-        .as_ref()
-        .or(args.audio.as_ref())
-        .expect("one of them");
-    let outputs = output_paths(&args.output, args.sampler.samples);
+    let model = Diffusion::load(&args.model, &device)?;
     let precision = args.precision.precision;
-    let codes = sample_codes(
-        &model,
-        &args.model,
-        &features,
-        &args.sampler,
-        precision,
-        &device,
+    let bars = Bars::default();
+    let (features, source) = match (&args.features, &args.audio) {
+        (Some(path), _) => (TensorFile::open(path)?.frames("features")?.clone(), path),
+        (None, Some(wav)) => {
+            let encoder = demo::encoder_or_bundled(args.wav2vec2.as_deref(), &device)?
+                .with_precision(precision)?;
+            encoder.check_serves(&model.model)?;
+            (encoder.features_for(&model.model, wav, &bars)?, wav)
+        }
+        (None, None) => anyhow::bail!("give an audio file or --features"),
+    };
+    let config = args
+        .sampler
+        .overrides()
+        .apply(&model.model.config.sampling, precision);
+    let samples = args.sampler.samples;
+    let producer = format!("facetalk {} sample", env!("CARGO_PKG_VERSION"));
+    let source = source.display().to_string();
+    let codes = model.sample(
+        &features, &source, &config, samples, &producer, &device, &bars,
     )?;
-    for (path, sample) in outputs.iter().zip(codes) {
-        write_codes(
-            path,
-            &sample,
-            &model,
-            &args.model,
-            source,
-            &args.sampler,
-            precision,
-        )?;
+    // OUT itself for one sample, OUT.0.safetensors ... for several.
+    for (k, sequence) in codes.iter().enumerate() {
+        let path = match samples {
+            1 => args.output.clone(),
+            _ => numbered(&args.output, k),
+        };
+        sequence.write(&path)?;
     }
-    tracing::info!(samples = outputs.len(), output = %outputs[0].display(), "expression codes written");
+    tracing::info!(samples, output = %args.output.display(), "expression codes written");
     Ok(())
 }

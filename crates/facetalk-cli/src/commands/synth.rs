@@ -10,7 +10,7 @@ use facetalk_nphm::{HeadModel, ParametricHead};
 use facetalk_synth::{CaptureConfig, CorpusSpec, capture, sequence_dir, subject_identity};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::fingerprint::{self, Fingerprint};
+use facetalk_pipeline::fingerprint::{self, Fingerprint};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

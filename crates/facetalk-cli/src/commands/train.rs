@@ -12,9 +12,11 @@ use facetalk_diffusion::{
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::demo;
-use crate::fingerprint::{self, Fingerprint};
-use crate::stages::encode::{Encoder, PrecisionArgs};
+use facetalk_pipeline::fingerprint::{self, Fingerprint};
+use facetalk_pipeline::{Encoder, Source, demo};
+
+use crate::args::PrecisionArgs;
+use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -61,11 +63,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     let device = args.device.device();
     let manifest = Manifest::load(&args.data)?;
-    let wav2vec2 = Fingerprint::default().model(
-        "wav2vec2",
-        args.wav2vec2.as_deref(),
-        demo::WAV2VEC2_WEIGHTS,
-    )?;
+    let encoder_source = match &args.wav2vec2 {
+        Some(dir) => Source::File(dir.clone()),
+        None => Source::Bundled {
+            name: demo::WAV2VEC2_NAME,
+            bytes: demo::WAV2VEC2_WEIGHTS,
+        },
+    };
+    let wav2vec2 = Fingerprint::default().source("wav2vec2", &encoder_source)?;
     let precision = args.precision.precision;
     train_fingerprint(&config, &manifest, wav2vec2.clone(), precision)?.claim_dir(
         &args.output,
@@ -92,7 +97,9 @@ pub fn run(args: Args) -> Result<()> {
     std::fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
     let needs_audio = manifest.sequences.iter().any(|e| e.audio.is_some());
     let encoder = needs_audio
-        .then(|| Encoder::load(args.wav2vec2.as_deref(), &device, precision))
+        .then(|| {
+            demo::encoder_or_bundled(args.wav2vec2.as_deref(), &device)?.with_precision(precision)
+        })
         .transpose()?;
     let mut features = |wav: &Path, frames: usize| -> facetalk_diffusion::Result<HostTensor> {
         let encoder = encoder
@@ -183,11 +190,11 @@ fn train_fingerprint(
     let validation: Vec<bool> = manifest.sequences.iter().map(|e| e.validation).collect();
     let mut settings = config.clone();
     settings.training.steps = 0;
-    wav2vec2
+    Ok(wav2vec2
         .inputs("sequences", &files)?
         .setting("validation sequences", &validation)?
         .setting("settings", &settings)?
-        .setting_unless_default("wav2vec2 precision", &precision)
+        .setting_unless_default("wav2vec2 precision", &precision)?)
 }
 
 /// Features of `wav` at exactly `frames` frames, from the run's cache when there (keyed by the
@@ -202,7 +209,7 @@ fn cached_features(
     use sha2::{Digest, Sha256};
     let key = Sha256::digest(format!(
         "{}|{frames}|{encoder_id}",
-        fingerprint::sha256(wav)?
+        facetalk_pipeline::source::sha256(wav)?
     ));
     let stem = wav
         .file_stem()
@@ -216,10 +223,15 @@ fn cached_features(
     {
         return Ok(t.clone());
     }
-    let (features, _) = encoder.encode(wav, FrameRate::Frames(frames), &WindowConfig::default())?;
+    let (features, _) = encoder.encode(
+        wav,
+        FrameRate::Frames(frames),
+        &WindowConfig::default(),
+        &Bars::default(),
+    )?;
     let metadata = [
         ("source".to_string(), wav.display().to_string()),
-        ("model".into(), encoder.name.clone()),
+        ("model".into(), encoder.name()),
         ("frames".into(), frames.to_string()),
     ]
     .into_iter()

@@ -11,7 +11,7 @@ use facetalk_audio::wav2vec2::{EncoderRunConfig, EncoderTrainer, LabelledUtteran
 use facetalk_core::{DeviceChoice, load_toml};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::fingerprint::{self, Fingerprint};
+use facetalk_pipeline::fingerprint::{self, Fingerprint};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

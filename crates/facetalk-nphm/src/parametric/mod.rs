@@ -29,11 +29,11 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{NphmError, Result};
-use crate::host::{PosedSdfGradient, PosedSdfWithGradient};
-use crate::model::{
+use crate::head::{
     Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
     check_code, check_code_rows, check_points, chunked,
 };
+use crate::host::{PosedSdfGradient, PosedSdfWithGradient};
 use sdf::{
     Dual, Lane, Points, capsule, ellipsoid, plane, ramp, smax, smin, smoothstep, sphere, subtract,
 };

@@ -3,11 +3,13 @@
 //! A folder holding another run's output is refused with what differs, unless `--overwrite`.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+
+use crate::error::{PipelineError, Result};
+use crate::source::{Source, sha256, sha256_bytes};
 
 pub const FILE: &str = "fingerprint.json";
 
@@ -22,31 +24,6 @@ pub enum Claim {
     Fresh,
     /// The folder holds this run's earlier, possibly partial, output.
     Resume,
-}
-
-/// SHA-256 of a file, or of a model folder's `config.json` and `model.safetensors`.
-pub fn sha256(path: &Path) -> Result<String> {
-    let files: Vec<PathBuf> = if path.is_dir() {
-        ["config.json", "model.safetensors"]
-            .iter()
-            .map(|f| path.join(f))
-            .collect()
-    } else {
-        vec![path.to_path_buf()]
-    };
-    let mut hasher = Sha256::new();
-    for f in &files {
-        let mut file =
-            std::fs::File::open(f).with_context(|| format!("hashing {}", f.display()))?;
-        std::io::copy(&mut file, &mut hasher)
-            .with_context(|| format!("hashing {}", f.display()))?;
-    }
-    Ok(format!("{:x}", hasher.finalize()))
-}
-
-/// SHA-256 (hex) of bytes in memory (a bundled model).
-pub fn sha256_bytes(bytes: &[u8]) -> String {
-    format!("{:x}", Sha256::digest(bytes))
 }
 
 impl Fingerprint {
@@ -75,17 +52,19 @@ impl Fingerprint {
         self
     }
 
-    /// A model given by path, or the bundled one's bytes when none is.
-    pub fn model(self, name: &str, path: Option<&Path>, bundled: &[u8]) -> Result<Self> {
-        match path {
-            Some(p) => self.input(name, p),
-            None => Ok(self.bytes(name, bundled)),
+    /// A model by where it came from: a file by content, a bundled model by its bytes.
+    pub fn source(self, name: &str, source: &Source) -> Result<Self> {
+        match source {
+            Source::File(p) => self.input(name, p),
+            Source::Bundled { bytes, .. } => Ok(self.bytes(name, bytes)),
         }
     }
 
     /// A setting, as its JSON.
     pub fn setting(mut self, name: &str, value: &impl Serialize) -> Result<Self> {
-        self.0.insert(name.into(), serde_json::to_string(value)?);
+        let json = serde_json::to_string(value)
+            .map_err(|e| PipelineError::Invalid(format!("setting {name}: {e}")))?;
+        self.0.insert(name.into(), json);
         Ok(self)
     }
 
@@ -122,12 +101,12 @@ impl Fingerprint {
 
     /// Claims the folder `dir` for this run before any work, keeping the fingerprint in
     /// `dir/fingerprint.json`: see [`Fingerprint::claim`].
-    pub fn claim_dir(
+    pub fn claim_dir<E: Into<Box<dyn std::error::Error + Send + Sync>>>(
         &self,
         dir: &Path,
         overwrite: bool,
         has_outputs: impl Fn(&Path) -> bool,
-        clear: impl Fn(&Path) -> Result<()>,
+        clear: impl Fn(&Path) -> Result<(), E>,
     ) -> Result<Claim> {
         self.claim(
             dir,
@@ -142,18 +121,22 @@ impl Fingerprint {
     /// `record`. An output with this fingerprint resumes; one with another fingerprint, or
     /// outputs (`has_outputs`) with none, are refused naming what differs, unless `overwrite`,
     /// which first removes the earlier outputs with `clear`.
-    pub fn claim(
+    pub fn claim<E: Into<Box<dyn std::error::Error + Send + Sync>>>(
         &self,
         output: &Path,
         record: &Path,
         overwrite: bool,
         has_outputs: impl Fn() -> bool,
-        clear: impl Fn() -> Result<()>,
+        clear: impl Fn() -> Result<(), E>,
     ) -> Result<Claim> {
         let earlier: Option<Fingerprint> = if record.exists() {
-            let text = std::fs::read_to_string(record)
-                .with_context(|| format!("reading {}", record.display()))?;
-            Some(serde_json::from_str(&text).with_context(|| format!("{}", record.display()))?)
+            let text = std::fs::read_to_string(record).map_err(|e| PipelineError::io(record, e))?;
+            Some(
+                serde_json::from_str(&text).map_err(|e| PipelineError::Fingerprint {
+                    path: record.into(),
+                    message: e.to_string(),
+                })?,
+            )
         } else {
             None
         };
@@ -173,19 +156,21 @@ impl Fingerprint {
         };
         if let Some(why) = conflict {
             if !overwrite {
-                bail!(
-                    "{} {why}: rerun with --overwrite to replace them, or choose another output",
-                    output.display()
-                );
+                return Err(PipelineError::Claimed {
+                    output: output.into(),
+                    why,
+                });
             }
             tracing::warn!(output = %output.display(), "--overwrite: removing the earlier outputs");
-            clear()?;
+            clear().map_err(|e| PipelineError::Clear {
+                path: output.into(),
+                source: e.into(),
+            })?;
         }
         if let Some(parent) = record.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
+            std::fs::create_dir_all(parent).map_err(|e| PipelineError::io(parent, e))?;
         }
-        let json = serde_json::to_vec_pretty(self)?;
+        let json = serde_json::to_vec_pretty(self).expect("string maps serialize");
         facetalk_core::atomic_write(record, |w| std::io::Write::write_all(w, &json))?;
         Ok(Claim::Fresh)
     }
@@ -199,9 +184,7 @@ pub fn remove(path: &Path) -> Result<()> {
         std::fs::remove_file(path)
     };
     match result {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            Err(e).with_context(|| format!("removing {}", path.display()))
-        }
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(PipelineError::io(path, e)),
         _ => Ok(()),
     }
 }

@@ -1,9 +1,13 @@
-//! Latent code files: identity and expression codes as `.bin` (raw little-endian f32), `.npy`
-//! or `.safetensors` (tensor `identity` / `expression`).
+//! Code files, read and written here alone:
+//! - one latent code (an identity, an expression) as `.bin` (raw little-endian f32), `.npy` or
+//!   `.safetensors` (tensor `identity` / `expression`): [`read_code`];
+//! - an expression sequence, `.safetensors` with tensor `expression` [frames, d_exp] and its
+//!   provenance as metadata (docs/formats.md): [`ExpressionSequence`].
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::{CoreError, HostTensor, TensorFile, npy::read_npy};
+use facetalk_core::{CoreError, HostTensor, TensorFile, read_npy, write_safetensors};
 
 /// Which code a file holds: names the safetensors tensor and the errors.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,11 +83,68 @@ pub fn read_code(
     Ok(t.data)
 }
 
+/// The codes file of an animation folder.
+pub const CODES_FILE: &str = "codes.safetensors";
+
+/// An expression-code sequence with the frame rate it plays at and its provenance.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExpressionSequence {
+    /// [frames, d_exp].
+    pub codes: HostTensor,
+    pub fps: f64,
+    /// Provenance (source, model, sampler settings, producer), as written.
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// The rate of a sequence whose file records none: the paper's 24 fps.
+pub const DEFAULT_FPS: f64 = 24.0;
+
+impl ExpressionSequence {
+    /// Reads tensor `expression` (at least one frame, every value finite) and its metadata;
+    /// `fps` from the metadata, [`DEFAULT_FPS`] where it is missing or not a positive number.
+    pub fn read(path: impl AsRef<Path>) -> Result<Self, CoreError> {
+        let file = TensorFile::open(path)?;
+        let codes = file.frames(CodeKind::Expression.tensor_name())?.clone();
+        let fps = file
+            .metadata
+            .get("fps")
+            .and_then(|v| v.parse::<f64>().ok())
+            .filter(|f| f.is_finite() && *f > 0.0)
+            .unwrap_or(DEFAULT_FPS);
+        Ok(Self {
+            codes,
+            fps,
+            metadata: file.metadata.into_iter().collect(),
+        })
+    }
+
+    /// Writes the sequence atomically; `fps` and `frames` are recorded beside `metadata`.
+    pub fn write(&self, path: impl AsRef<Path>) -> Result<(), CoreError> {
+        let mut metadata = self.metadata.clone();
+        metadata.insert("fps".into(), self.fps.to_string());
+        metadata.insert("frames".into(), self.frames().to_string());
+        write_safetensors(
+            path,
+            &[(CodeKind::Expression.tensor_name(), &self.codes)],
+            metadata,
+        )
+    }
+
+    pub fn frames(&self) -> usize {
+        self.codes.shape[0]
+    }
+
+    /// The code of frame `f`.
+    pub fn frame(&self, f: usize) -> &[f32] {
+        let d = self.codes.shape[1];
+        &self.codes.data[f * d..(f + 1) * d]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{npy::write_npy, write_safetensors};
-    use std::collections::BTreeMap;
+    use facetalk_core::write_npy;
 
     #[test]
     fn every_format_reads_and_wrong_lengths_name_both_numbers() {
@@ -122,5 +183,30 @@ mod tests {
         assert!(e.contains("no tensor `expression`"), "{e}");
         std::fs::write(&bin, [0u8; 5]).unwrap();
         assert!(read_code(&bin, CodeKind::Identity, 1).is_err());
+    }
+
+    #[test]
+    fn a_sequence_reads_back_as_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("codes.safetensors");
+        let seq = ExpressionSequence {
+            codes: HostTensor::new(vec![2, 3], vec![0.5, -1.0, 2.0, 0.0, 0.25, -0.125]),
+            fps: 25.0,
+            metadata: BTreeMap::from([("source".to_string(), "a.wav".to_string())]),
+        };
+        seq.write(&path).unwrap();
+        let read = ExpressionSequence::read(&path).unwrap();
+        assert_eq!(read.codes, seq.codes);
+        assert_eq!(read.fps, 25.0);
+        assert_eq!(read.frame(1), &[0.0, 0.25, -0.125]);
+        assert_eq!(read.metadata["source"], "a.wav");
+        assert_eq!(read.metadata["frames"], "2");
+
+        // A file without a usable rate plays at 24 fps.
+        let bare = dir.path().join("bare.safetensors");
+        write_safetensors(&bare, &[("expression", &seq.codes)], BTreeMap::new()).unwrap();
+        assert_eq!(ExpressionSequence::read(&bare).unwrap().fps, DEFAULT_FPS);
+        let e = ExpressionSequence::read(dir.path().join("missing.safetensors")).unwrap_err();
+        assert!(e.to_string().contains("missing.safetensors"), "{e}");
     }
 }

@@ -1,0 +1,158 @@
+//! Flag groups several commands share, each turned into the library's settings here.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use facetalk_core::{Precision, load_toml};
+use facetalk_diffusion::SamplerKind;
+use facetalk_mesh::{HeadMeshConfig, SequenceFormat};
+use facetalk_pipeline::SamplerOverrides;
+use facetalk_render::{PreviewOptions, View};
+
+/// `--precision`: the number format of the frozen networks' products on the CPU.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct PrecisionArgs {
+    /// The matrix products of wav2vec 2.0 and, where the command samples, of the denoiser: f32,
+    /// or bf16 (operands rounded to bfloat16, sums in f32: about 1 % off f32 and faster on
+    /// CPUs with AVX512-BF16; docs/benchmarks.md).
+    #[arg(long, default_value = "f32")]
+    pub precision: Precision,
+}
+
+/// The sampler flags of `sample` and `animate`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct SamplerArgs {
+    /// ddpm (the paper's 1000 steps), ddim or dpm (DPM-Solver++(2M)) [config: sampling.sampler].
+    #[arg(long)]
+    pub sampler: Option<SamplerKind>,
+    /// Network evaluations for ddim / dpm [config: sampling.steps].
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// DDIM noise, 0 (deterministic) to 1 [config: sampling.eta].
+    #[arg(long)]
+    pub eta: Option<f64>,
+    /// Classifier-free guidance weight w (paper Eq. 10): 1 conditional, > 1 stronger audio
+    /// [config: sampling.guidance].
+    #[arg(long)]
+    pub guidance: Option<f64>,
+    /// Seeds the noise: the same seed gives the same codes [config: sampling.seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Sequences to draw for the same audio (diversity).
+    #[arg(long, default_value_t = 1)]
+    pub samples: usize,
+}
+
+impl SamplerArgs {
+    /// Rejects flags no sampler can use, before any work.
+    pub fn validate(&self) -> Result<()> {
+        if self.samples == 0 {
+            bail!("--samples must be at least 1");
+        }
+        Ok(self.overrides().validate()?)
+    }
+
+    /// The flags as the library's overrides of a model's sampling config.
+    pub fn overrides(&self) -> SamplerOverrides {
+        SamplerOverrides {
+            sampler: self.sampler,
+            steps: self.steps,
+            eta: self.eta,
+            guidance: self.guidance,
+            seed: self.seed,
+        }
+    }
+}
+
+/// The meshing flags of `mesh` and `animate`.
+#[derive(clap::Args, Debug)]
+pub struct MeshArgs {
+    /// Mesh settings (TOML, see configs/mesh.toml); the flags below override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Grid points per axis [config default: 256].
+    #[arg(long)]
+    pub resolution: Option<usize>,
+    /// Backward models: a coarse-to-fine keyframe every N frames, the frames between follow
+    /// the previous frame's surface (1: every frame coarse to fine) [config default: 24].
+    #[arg(long, value_name = "N")]
+    pub keyframe_every: Option<usize>,
+    /// Output format: obj or ply (binary) per frame; pc2: one topology.obj and a point cache of
+    /// the vertex positions (constant-topology models; Blender's Mesh Cache modifier); gltf:
+    /// one animation.glb, the mesh with a morph target per frame keyed by an animation
+    /// (constant-topology models; Blender, three.js, Unreal).
+    #[arg(long, default_value = "obj")]
+    pub format: String,
+    /// Same as --format ply.
+    #[arg(long)]
+    pub ply: bool,
+}
+
+impl MeshArgs {
+    /// The config file (or `default` without one) and the flags.
+    pub fn settings(&self, default: HeadMeshConfig) -> Result<HeadMeshConfig> {
+        let mut config: HeadMeshConfig = match &self.config {
+            Some(path) => load_toml(path)?,
+            None => default,
+        };
+        if let Some(r) = self.resolution {
+            config.grid.resolution = r;
+        }
+        if let Some(n) = self.keyframe_every {
+            config.keyframe_every = n;
+        }
+        Ok(config)
+    }
+
+    pub fn format(&self) -> Result<SequenceFormat> {
+        if self.ply {
+            return Ok(SequenceFormat::Ply);
+        }
+        SequenceFormat::parse(&self.format)
+            .with_context(|| format!("--format {:?}: expected obj, ply, pc2 or gltf", self.format))
+    }
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct PreviewArgs {
+    /// front, three-quarter or side.
+    #[arg(long, default_value = "front")]
+    pub view: String,
+    /// Frame size, WIDTHxHEIGHT pixels (a contact sheet's tiles).
+    #[arg(long, default_value = "512x512")]
+    pub size: String,
+    /// Frame the face only (the front quarter of the head along +z), to judge the lips.
+    #[arg(long)]
+    pub face: bool,
+}
+
+impl PreviewArgs {
+    pub fn options(&self) -> Result<PreviewOptions> {
+        let view = View::parse(&self.view).with_context(|| {
+            format!(
+                "--view {:?}: expected front, three-quarter or side",
+                self.view
+            )
+        })?;
+        let (w, h) = self
+            .size
+            .split_once('x')
+            .with_context(|| format!("--size {:?}: expected WIDTHxHEIGHT", self.size))?;
+        let (width, height): (usize, usize) = (
+            w.parse()
+                .with_context(|| format!("--size {:?}", self.size))?,
+            h.parse()
+                .with_context(|| format!("--size {:?}", self.size))?,
+        );
+        if !(16..=8192).contains(&width) || !(16..=8192).contains(&height) {
+            bail!("--size {}: each side must be 16..=8192 pixels", self.size);
+        }
+        Ok(PreviewOptions {
+            view,
+            width,
+            height,
+            face: self.face,
+            ..PreviewOptions::default()
+        })
+    }
+}
