@@ -54,44 +54,4 @@ done
 # One line per clip and the mean: correlation, closure, LVE and jitter over the measured samples,
 # diversity (Eq. 20 and relative: 0 = the samples agree, 1.41 = independent) over all five. The
 # same figures go to OUT_DIR/summary.json (written last: its presence means the set is done).
-python3 - "$out" "$measured" <<'PY'
-import json, os, pathlib, sys
-out, measured = pathlib.Path(sys.argv[1]), int(sys.argv[2])
-keys = ["correlation", "lip_vertex_error_mm", "diversity_mouth", "diversity_upper_face",
-        "jitter_mm", "relative_diversity_mouth", "relative_diversity_upper_face"]
-clips = []
-for clip in sorted(p for p in out.iterdir() if (p / "metrics.0.json").exists()):
-    ms = [json.loads((clip / f"metrics.{k}.json").read_text()) for k in range(measured)]
-    mean = lambda f: sum(f(m) for m in ms) / len(ms)
-    d = ms[0]["diversity"]
-    clips.append({
-        "clip": clip.name,
-        "correlation": mean(lambda m: m["truth"]["correlation"]),
-        "closed": sum(m["bilabial_closure"]["closed"] for m in ms),
-        "bilabials": sum(m["bilabial_closure"]["bilabials"] for m in ms),
-        "lip_vertex_error_mm": mean(lambda m: m["truth"]["lip_vertex_error_mm"]),
-        "diversity_mouth": d.get("mouth", 0.0),
-        "diversity_upper_face": d.get("upper_face", 0.0),
-        "jitter_mm": mean(lambda m: m["jitter_mm"][0]),
-        "relative_diversity_mouth": d.get("mouth_relative", 0.0),
-        "relative_diversity_upper_face": d.get("upper_face_relative", 0.0),
-    })
-n = len(clips)
-summary = {k: sum(c[k] for c in clips) / max(n, 1) for k in keys}
-summary.update(clips=n, samples_measured=measured, closed=sum(c["closed"] for c in clips),
-               bilabials=sum(c["bilabials"] for c in clips))
-row = lambda c, name, closure: (
-    f"{name} | {c['correlation']:.3f} | {closure} | {c['lip_vertex_error_mm']:.2f} | "
-    f"{c['diversity_mouth']:.3f} | {c['diversity_upper_face']:.3f} | {c['jitter_mm']:.2f} | "
-    f"{c['relative_diversity_mouth']:.2f} / {c['relative_diversity_upper_face']:.2f}")
-print(f"{measured} sample(s) measured per clip")
-print("clip | correlation | closure | LVE mm | diversity mouth | diversity upper face | jitter mm"
-      " | relative diversity mouth / upper face")
-for c in clips:
-    print(row(c, c["clip"], f"{c['closed']}/{c['bilabials']}"))
-closed, total = summary["closed"], summary["bilabials"]
-print(row(summary, "mean", f"{closed}/{total} ({100 * closed / max(total, 1):.0f} %)"))
-tmp = out / "summary.json.tmp"
-tmp.write_text(json.dumps(dict(summary, per_clip=clips), indent=1))
-os.replace(tmp, out / "summary.json")
-PY
+"$ft" evaluate --dataset "$out" --measured "$measured" -o "$out/summary.json"

@@ -24,7 +24,7 @@ impl Progress for Bars {
             Some(i) => &bars[i].1,
             None => {
                 let template = format!(
-                    "{} [{{bar:40}}] {{pos}}/{{len}} {}, {{elapsed}} (eta {{eta}})",
+                    "{} [{{bar:40}}] {{pos}}/{{len}} {}, {{msg}} {{elapsed}} (eta {{eta}})",
                     stage.name(),
                     stage.unit()
                 );
@@ -35,6 +35,14 @@ impl Progress for Bars {
         };
         bar.set_length(total as u64);
         bar.set_position(done as u64);
+    }
+
+    fn message(&self, stage: Stage, text: &str) {
+        if let Ok(bars) = self.bars.lock()
+            && let Some((_, bar)) = bars.iter().find(|(s, _)| *s == stage)
+        {
+            bar.set_message(text.to_string());
+        }
     }
 
     fn finish(&self, stage: Stage) {

@@ -20,7 +20,7 @@ use std::path::Path;
 
 use common::{facetalk, ok, root};
 use facetalk_core::TensorFile;
-use facetalk_diffusion::relative_diversity;
+use facetalk_eval::relative_diversity;
 use facetalk_nphm::parametric::{BLINK_LEFT, BROW_RAISE, JAW_OPEN};
 
 fn s(p: &Path) -> &str {

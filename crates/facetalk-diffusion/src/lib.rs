@@ -5,7 +5,6 @@
 pub mod checkpoint;
 pub mod config;
 pub mod data;
-pub mod diversity;
 pub mod error;
 pub mod host;
 pub mod inference;
@@ -19,7 +18,6 @@ pub use config::{
     DenoiserConfig, DiffusionConfig, SampleConfig, SamplerKind, ScheduleConfig, TrainConfig,
 };
 pub use data::{AudioEncoderId, Manifest, ManifestEntry, Sequence, TrainData};
-pub use diversity::{diversity, relative_diversity};
 pub use error::DiffusionError;
 pub use inference::DiffusionModel;
 pub use model::{AudioContext, Denoiser};

@@ -11,7 +11,6 @@ pub mod gltf;
 pub mod grid;
 pub mod head;
 pub mod mesh;
-pub mod metrics;
 pub mod read;
 pub mod sampling;
 pub mod sequence;

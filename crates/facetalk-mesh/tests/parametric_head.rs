@@ -266,35 +266,6 @@ fn posed_sdf_is_differentiable_in_the_expression() {
     }
 }
 
-#[test]
-fn the_mouth_opening_measured_on_meshes_follows_the_landmark_gap() {
-    use facetalk_mesh::metrics::{MouthWindow, mouth_opening_mm};
-    use facetalk_mesh::{HeadMeshConfig, HeadMesher};
-    let dev = Device::flex();
-    let head = ParametricHead::new(&dev);
-    let id = identity(&head, &[0.0; 10], &dev);
-    let config = HeadMeshConfig {
-        grid: Grid {
-            resolution: 128,
-            ..Grid::default()
-        },
-        ..HeadMeshConfig::default()
-    };
-    let mut mesher = HeadMesher::new(&head, id.clone(), config, &dev).unwrap();
-    assert!(
-        mesher.smoothing().is_none(),
-        "the parametric head is not damped"
-    );
-    for (jaw, press) in [(0.0, 1.0), (0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (1.0, 0.0)] {
-        let c = code(&[(JAW_OPEN, jaw), (1, press)], &dev);
-        let exact = gap_mm(&head.landmarks(&id, c.clone()));
-        let (mesh, _) = mesher.frame(c).unwrap();
-        let measured = mouth_opening_mm(&mesh, &MouthWindow::default());
-        println!("jaw {jaw} press {press}: landmark gap {exact:.2} mm, measured {measured:.2} mm");
-        assert!((measured - exact).abs() < 1.0, "{measured} vs {exact}");
-    }
-}
-
 /// Untracked CPU inputs run point by point on the host (each point's Newton and fixed-point
 /// iterations stopping once converged); inputs recorded for autodiff run the batched tensor
 /// formulas. Both must give the same head.

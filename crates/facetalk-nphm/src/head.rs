@@ -2,6 +2,8 @@
 //! head): identity and expression states, deformation, canonical and posed SDF, what a model
 //! is ([`ModelInfo`]), and the input checks they share.
 
+use std::ops::Range;
+
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -113,10 +115,43 @@ pub struct ModelInfo {
     pub expression_macs: usize,
 }
 
+/// The mouth of a head model in its coordinates: what the mouth-opening metric casts its rays
+/// from and where the lip region is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MouthGeometry {
+    /// The jaw hinge axis (y, z), parallel to x (the face looks along +z).
+    pub hinge: [f32; 2],
+    /// The mouth centre, closed pose.
+    pub centre: [f32; 3],
+    /// One millimetre in model units.
+    pub mm: f32,
+}
+
 /// What fitting and meshing need of a head model, whatever its variant. Inputs may live on an
 /// autodiff device: every output is differentiable w.r.t. the codes (and the points).
 pub trait HeadModel {
     fn info(&self) -> &ModelInfo;
+
+    /// Where the mouth is, for lip-sync metrics measured on meshes (`None`: not stated).
+    fn mouth(&self) -> Option<MouthGeometry> {
+        None
+    }
+
+    /// What each entry of the expression code means, where the model names them.
+    fn expression_names(&self) -> Option<&'static [&'static str]> {
+        None
+    }
+
+    /// What each entry of the identity code means, where the model names them.
+    fn identity_names(&self) -> Option<&'static [&'static str]> {
+        None
+    }
+
+    /// Entries of the expression code that move one region of the face (`mouth`,
+    /// `upper_face`), for diversity by region; empty where the code is entangled.
+    fn expression_regions(&self) -> Vec<(&'static str, Range<usize>)> {
+        Vec::new()
+    }
 
     /// Whether meshing damps the deformation away from the face by default (Eq. 11-15): NPHM
     /// deformations leak over the whole head, the parametric head's are local by construction

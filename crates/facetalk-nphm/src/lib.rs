@@ -28,7 +28,8 @@ pub mod parametric;
 pub use config::Architecture;
 pub use error::{NphmError, Result};
 pub use head::{
-    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
+    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, MouthGeometry,
+    Variant,
 };
 pub use host::{HostPosedSdf, PosedSdfGradient, PosedSdfWithGradient};
 pub use model::{BackwardNphm, ForwardNphm, NphmModel};

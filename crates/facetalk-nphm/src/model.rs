@@ -18,8 +18,8 @@ use crate::deformation::DeformationNetwork;
 use crate::ensemble::{DenseEnsemble, KnnEnsemble};
 use crate::error::{NphmError, Result};
 use crate::head::{
-    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
-    check_code, check_code_rows, check_points, chunked,
+    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, MouthGeometry,
+    Variant, check_code, check_code_rows, check_points, chunked,
 };
 use crate::host::{HostPosedSdf, PosedSdfWithGradient};
 use crate::parametric::ParametricHead;
@@ -320,6 +320,18 @@ impl HeadModel for NphmModel {
     }
     fn wants_facial_smoothing(&self) -> bool {
         self.inner().wants_facial_smoothing()
+    }
+    fn mouth(&self) -> Option<MouthGeometry> {
+        self.inner().mouth()
+    }
+    fn expression_names(&self) -> Option<&'static [&'static str]> {
+        self.inner().expression_names()
+    }
+    fn identity_names(&self) -> Option<&'static [&'static str]> {
+        self.inner().identity_names()
+    }
+    fn expression_regions(&self) -> Vec<(&'static str, std::ops::Range<usize>)> {
+        self.inner().expression_regions()
     }
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {
         self.inner().identity(code)

@@ -16,6 +16,8 @@ pub enum PipelineError {
     Diffusion(#[from] facetalk_diffusion::DiffusionError),
     #[error(transparent)]
     Render(#[from] facetalk_render::RenderError),
+    #[error(transparent)]
+    Fit(#[from] facetalk_fitting::FitError),
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,

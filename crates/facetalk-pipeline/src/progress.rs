@@ -12,6 +12,8 @@ pub enum Stage {
     Mesh,
     /// Frames drawn for a preview.
     Preview,
+    /// Iterations of an expression fit, over a sequence's windows.
+    Fit,
 }
 
 impl Stage {
@@ -21,6 +23,7 @@ impl Stage {
             Self::Sample => "sampling",
             Self::Mesh => "meshing",
             Self::Preview => "preview",
+            Self::Fit => "fitting",
         }
     }
 
@@ -30,6 +33,7 @@ impl Stage {
             Self::Encode => "chunks",
             Self::Sample => "steps",
             Self::Mesh | Self::Preview => "frames",
+            Self::Fit => "iterations",
         }
     }
 }
@@ -38,6 +42,8 @@ impl Stage {
 pub trait Progress: Sync {
     /// `done` of `total` units of `stage` are finished.
     fn update(&self, stage: Stage, done: usize, total: usize);
+    /// What `stage` is working on now (a sequence, its loss).
+    fn message(&self, _stage: Stage, _text: &str) {}
     /// `stage` is over (its display can be cleared).
     fn finish(&self, _stage: Stage) {}
 }

@@ -4,8 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use burn::prelude::Device;
-use facetalk_nphm::parametric::{EXPRESSION_PARAMETERS, IDENTITY_PARAMETERS};
-use facetalk_nphm::{HeadModel, Variant};
+use facetalk_nphm::HeadModel;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -35,20 +34,21 @@ pub fn run(args: Args) -> Result<()> {
         facetalk_pipeline::Head::load(&args.model, &Device::flex())?.model
     };
     let i = model.info();
-    if i.variant == Variant::Parametric {
+    if let (Some(identity), Some(expression)) = (model.identity_names(), model.expression_names()) {
         println!(
-            "{}: parametric head model (analytic SDF)",
-            args.model.display()
+            "{}: {} head model (named parameters)",
+            args.model.display(),
+            i.variant.name()
         );
         println!(
             "  identity code      {} = {}",
             i.identity_dim,
-            IDENTITY_PARAMETERS.join(", ")
+            identity.join(", ")
         );
         println!(
             "  expression code    {} = {}",
             i.expression_dim,
-            EXPRESSION_PARAMETERS.join(", ")
+            expression.join(", ")
         );
         println!(
             "  landmarks          {} (lip midpoints, mouth corners, face and head points)",

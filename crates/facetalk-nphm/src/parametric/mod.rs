@@ -30,8 +30,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{NphmError, Result};
 use crate::head::{
-    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, Variant,
-    check_code, check_code_rows, check_points, chunked,
+    Deformation, EvalOptions, ExpressionState, HeadModel, IdentityState, ModelInfo, MouthGeometry,
+    Variant, check_code, check_code_rows, check_points, chunked,
 };
 use crate::host::{PosedSdfGradient, PosedSdfWithGradient};
 use sdf::{
@@ -80,6 +80,12 @@ pub const MM: f32 = 0.004;
 
 /// The jaw hinge axis (y, z), parallel to x.
 pub const HINGE: [f32; 2] = [-0.03, -0.02];
+/// The mouth as the lip-sync metrics see it: the hinge, and the mouth centre of the closed pose.
+pub const MOUTH: MouthGeometry = MouthGeometry {
+    hinge: HINGE,
+    centre: [0.0, -0.207, 0.233],
+    mm: MM,
+};
 /// Mouth line (upper lip's lower edge) at the front, closed pose.
 const MOUTH_Y: f32 = -0.21;
 const MOUTH_Z: f32 = 0.235;
@@ -812,6 +818,26 @@ impl HeadModel for ParametricHead {
 
     fn wants_facial_smoothing(&self) -> bool {
         false
+    }
+
+    fn mouth(&self) -> Option<MouthGeometry> {
+        Some(MOUTH)
+    }
+
+    fn expression_names(&self) -> Option<&'static [&'static str]> {
+        Some(&EXPRESSION_PARAMETERS)
+    }
+
+    fn identity_names(&self) -> Option<&'static [&'static str]> {
+        Some(&IDENTITY_PARAMETERS)
+    }
+
+    /// Jaw and lips, then lids and brows.
+    fn expression_regions(&self) -> Vec<(&'static str, std::ops::Range<usize>)> {
+        vec![
+            ("mouth", JAW_OPEN..BLINK_LEFT),
+            ("upper_face", BLINK_LEFT..EXPRESSION_PARAMETERS.len()),
+        ]
     }
 
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {

@@ -7,12 +7,10 @@
 //! opening is the longest run of rays that land more than 8 mm inside both the nearest lip
 //! above and the nearest lip below (the deepest-reaching outline within 25 mm either side), as
 //! an arc at the lips' radius. It needs no topology, so per-frame meshes of any head model are
-//! measured alike; the hinge defaults to the parametric head's (in front of the ears).
+//! measured alike, given the head model's mouth geometry ([`MouthGeometry`]).
 
-use facetalk_nphm::parametric::HINGE;
-pub use facetalk_nphm::parametric::MM;
-
-use crate::Mesh;
+use facetalk_mesh::Mesh;
+use facetalk_nphm::MouthGeometry;
 
 /// Where the mouth is (NPHM units).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,21 +29,25 @@ pub struct MouthWindow {
     pub reach: f32,
     /// The mouth centre (for the lip-vertex region).
     pub centre: [f32; 3],
+    /// One millimetre in model units.
+    pub mm: f32,
 }
 
-impl Default for MouthWindow {
-    fn default() -> Self {
-        let hinge = HINGE;
-        let centre = [0.0f32, -0.207, 0.233];
+impl MouthWindow {
+    /// The window around a head model's mouth: rays over 0.4 rad below the mouth line and 0.1
+    /// above, 0.25 mm apart at the lips (0.31 units from the hinge on a head of NPHM size).
+    pub fn new(mouth: &MouthGeometry) -> Self {
+        let (hinge, centre, mm) = (mouth.hinge, mouth.centre, mouth.mm);
         Self {
             hinge,
             mouth_angle: (centre[1] - hinge[0]).atan2(centre[2] - hinge[1]),
             below: 0.4,
             above: 0.1,
-            step: 0.25 * MM / 0.31,
-            depth: 8.0 * MM,
-            reach: 25.0 * MM / 0.31,
+            step: 0.25 * mm / 0.31,
+            depth: 8.0 * mm,
+            reach: 25.0 * mm / 0.31,
             centre,
+            mm,
         }
     }
 }
@@ -120,7 +122,7 @@ pub fn mouth_opening_mm(mesh: &Mesh, w: &MouthWindow) -> f32 {
             run = 0;
         }
     }
-    best as f32 * w.step * radius / MM
+    best as f32 * w.step * radius / w.mm
 }
 
 /// Pearson correlation; 0 when either series is constant.
@@ -146,7 +148,7 @@ pub fn pearson(a: &[f32], b: &[f32]) -> f32 {
 
 /// Lip vertex error (FaceFormer / CodeTalker): per frame the largest distance over `lip`
 /// vertices between `ours` and `truth` (same topology), averaged over frames; mm.
-pub fn lip_vertex_error_mm(ours: &[Mesh], truth: &[Mesh], lip: &[usize]) -> f32 {
+pub fn lip_vertex_error_mm(ours: &[Mesh], truth: &[Mesh], lip: &[usize], w: &MouthWindow) -> f32 {
     let frames = ours.len().min(truth.len());
     if frames == 0 || lip.is_empty() {
         return 0.0;
@@ -161,20 +163,20 @@ pub fn lip_vertex_error_mm(ours: &[Mesh], truth: &[Mesh], lip: &[usize]) -> f32 
                 .fold(0.0f32, f32::max) as f64
         })
         .sum();
-    (total / frames as f64) as f32 / MM
+    (total / frames as f64) as f32 / w.mm
 }
 
 /// Vertices of `mesh` in the lip region: 60 mm wide, 30 mm high around the mouth centre, in the
 /// front 12.5 mm of the face.
 pub fn lip_vertices(mesh: &Mesh, w: &MouthWindow) -> Vec<usize> {
-    let c = w.centre;
+    let (c, mm) = (w.centre, w.mm);
     mesh.positions
         .iter()
         .enumerate()
         .filter(|(_, p)| {
-            (p[0] - c[0]).abs() < 30.0 * MM
-                && (p[1] - c[1]).abs() < 15.0 * MM
-                && p[2] > c[2] - 12.5 * MM
+            (p[0] - c[0]).abs() < 30.0 * mm
+                && (p[1] - c[1]).abs() < 15.0 * mm
+                && p[2] > c[2] - 12.5 * mm
         })
         .map(|(i, _)| i)
         .collect()

@@ -1,0 +1,21 @@
+//! Measuring FaceTalk animations (docs/evaluation.md): the mouth opening on meshes of any head
+//! model that states its mouth ([`mouth`]), lip sync against a truth and phoneme timings per
+//! clip ([`lipsync`]), the diversity of samples for one audio (paper Eq. 20, [`diversity`]),
+//! fitted codes against true ones ([`codes`]), and the summary of a folder of measured clips
+//! ([`summary`]).
+
+pub mod codes;
+pub mod diversity;
+pub mod error;
+pub mod lipsync;
+pub mod mouth;
+pub mod summary;
+
+pub use codes::CodeError;
+pub use diversity::{diversity, relative_diversity};
+pub use error::{EvalError, Result};
+pub use lipsync::{ClipMetrics, bilabials, closed_at};
+pub use mouth::{
+    MouthWindow, jitter, lip_vertex_error_mm, lip_vertices, mouth_opening_mm, pearson,
+};
+pub use summary::{ClipSummary, Summary};

@@ -1,0 +1,205 @@
+//! Lip sync of one clip: the mouth opening per frame and its jitter; against a truth sequence
+//! of the same frames, the correlation of the openings and the lip vertex error; against
+//! phoneme timings, how often the lips close at p / b / m; over samples of the same audio, the
+//! diversity by face region.
+
+use std::collections::BTreeMap;
+use std::ops::Range;
+
+use facetalk_core::HostTensor;
+use facetalk_mesh::Mesh;
+use serde::{Deserialize, Serialize};
+
+use crate::diversity::{diversity, relative_diversity};
+use crate::error::{EvalError, Result};
+use crate::mouth::{
+    MouthWindow, jitter, lip_vertex_error_mm, lip_vertices, mouth_opening_mm, pearson,
+};
+
+/// `metrics.json` of `facetalk evaluate`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ClipMetrics {
+    pub fps: f64,
+    pub frames: usize,
+    pub mouth_opening_mm: Vec<f32>,
+    /// Mean absolute and RMS change of the opening between frames (mm per frame).
+    pub jitter_mm: [f32; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TruthMetrics>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bilabial_closure: Option<Closure>,
+    /// Paper Eq. 20 over samples of the same audio, overall (`all`) and per face region, with
+    /// each one's relative diversity (`NAME_relative`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diversity: Option<BTreeMap<String, f32>>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TruthMetrics {
+    pub mouth_opening_mm: Vec<f32>,
+    /// Pearson correlation of the two openings.
+    pub correlation: f32,
+    /// FaceFormer's lip vertex error (mm), where the two share a topology.
+    pub lip_vertex_error_mm: Option<f32>,
+    pub jitter_mm: [f32; 2],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Closure {
+    pub threshold_mm: f32,
+    pub bilabials: usize,
+    pub closed: usize,
+    pub fraction: f32,
+    /// The same on the truth sequence, where given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth_fraction: Option<f32>,
+}
+
+/// `(start_ms, end_ms)` of every p / b / m in phoneme timings (`(start_ms, phoneme)` rows, as
+/// `facetalk_synth::read_phonemes` reads them; the last phoneme lasts 80 ms).
+pub fn bilabials(rows: &[(u32, String)]) -> Vec<(f64, f64)> {
+    rows.iter()
+        .enumerate()
+        .filter(|(_, (_, p))| matches!(p.as_str(), "p" | "b" | "m"))
+        .map(|(i, (start, _))| {
+            let end = rows.get(i + 1).map_or(*start + 80, |r| r.0);
+            (f64::from(*start), f64::from(end))
+        })
+        .collect()
+}
+
+/// How many of `spans` (ms) the opening reaches `closed_mm` within, over the spans' frames.
+pub fn closed_at(opening: &[f32], spans: &[(f64, f64)], fps: f64, closed_mm: f32) -> usize {
+    spans
+        .iter()
+        .filter(|(s, e)| {
+            let first = (s * fps / 1000.0).floor() as usize;
+            let last = ((e * fps / 1000.0).ceil() as usize).max(first + 1);
+            opening
+                .get(first.min(opening.len())..last.min(opening.len()))
+                .is_some_and(|w| w.iter().any(|&o| o <= closed_mm))
+        })
+        .count()
+}
+
+impl ClipMetrics {
+    /// Measures `meshes` at `fps`; with `truth` (a sequence of the same frames) and `phonemes`
+    /// timings where given. Lips count as closed at a bilabial at `closed_mm` or less.
+    pub fn measure(
+        meshes: &[Mesh],
+        window: &MouthWindow,
+        fps: f64,
+        truth: Option<&[Mesh]>,
+        phonemes: Option<&[(u32, String)]>,
+        closed_mm: f32,
+    ) -> Result<Self> {
+        if meshes.is_empty() {
+            return Err(EvalError::Invalid("the sequence has no frames".into()));
+        }
+        if !(closed_mm.is_finite() && closed_mm >= 0.0) {
+            return Err(EvalError::Invalid(format!(
+                "the closure threshold must be a non-negative number of mm, got {closed_mm}"
+            )));
+        }
+        let opening: Vec<f32> = meshes.iter().map(|m| mouth_opening_mm(m, window)).collect();
+        let (j_abs, j_rms) = jitter(&opening);
+        let truth = match truth {
+            None => None,
+            Some(t) if t.len() != meshes.len() => {
+                return Err(EvalError::Invalid(format!(
+                    "the sequence has {} frames, its truth {}",
+                    meshes.len(),
+                    t.len()
+                )));
+            }
+            Some(t) => {
+                let t_open: Vec<f32> = t.iter().map(|m| mouth_opening_mm(m, window)).collect();
+                let same_topology = t[0].positions.len() == meshes[0].positions.len()
+                    && t[0].faces == meshes[0].faces;
+                let lve = same_topology
+                    .then(|| lip_vertex_error_mm(meshes, t, &lip_vertices(&t[0], window), window));
+                let (a, r) = jitter(&t_open);
+                Some(TruthMetrics {
+                    correlation: pearson(&opening, &t_open),
+                    mouth_opening_mm: t_open,
+                    lip_vertex_error_mm: lve,
+                    jitter_mm: [a, r],
+                })
+            }
+        };
+        let bilabial_closure = phonemes.map(|rows| {
+            let spans = bilabials(rows);
+            let closed = closed_at(&opening, &spans, fps, closed_mm);
+            let n = spans.len();
+            Closure {
+                threshold_mm: closed_mm,
+                bilabials: n,
+                closed,
+                fraction: if n == 0 {
+                    0.0
+                } else {
+                    closed as f32 / n as f32
+                },
+                truth_fraction: truth.as_ref().map(|t| {
+                    closed_at(&t.mouth_opening_mm, &spans, fps, closed_mm) as f32 / n.max(1) as f32
+                }),
+            }
+        });
+        Ok(Self {
+            fps,
+            frames: meshes.len(),
+            mouth_opening_mm: opening,
+            jitter_mm: [j_abs, j_rms],
+            truth,
+            bilabial_closure,
+            diversity: None,
+        })
+    }
+}
+
+/// Eq. 20 over `samples` (K >= 2 code sequences of one audio, one shape) overall and over each
+/// of `regions`, with each one's relative diversity (`NAME_relative`).
+pub fn diversity_by_region(
+    samples: &[HostTensor],
+    regions: &[(&str, Range<usize>)],
+) -> Result<BTreeMap<String, f32>> {
+    let d = samples
+        .first()
+        .map_or(0, |c| c.shape.get(1).copied().unwrap_or(0));
+    let mut out = BTreeMap::new();
+    let all = [("all", 0..d)];
+    for (name, dims) in all.iter().chain(regions) {
+        let score = diversity(samples, dims.clone()).ok_or_else(|| {
+            EvalError::Invalid(format!(
+                "diversity needs two or more code sequences of one shape, found {:?}",
+                samples.iter().map(|c| c.shape.clone()).collect::<Vec<_>>()
+            ))
+        })?;
+        if let Some(relative) = relative_diversity(samples, dims.clone()) {
+            out.insert(format!("{name}_relative"), relative);
+        }
+        out.insert(name.to_string(), score);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bilabial_counts_as_closed_when_the_opening_shuts_within_its_frames() {
+        let rows: Vec<(u32, String)> = [(0, "a"), (100, "m"), (200, "a"), (400, "p")]
+            .iter()
+            .map(|(t, p)| (*t, p.to_string()))
+            .collect();
+        let spans = bilabials(&rows);
+        assert_eq!(spans, vec![(100.0, 200.0), (400.0, 480.0)]);
+        // 10 fps: the m covers frames 1-1, the p frames 4-4 (its 80 ms end in frame 4).
+        let mut opening = vec![5.0f32; 6];
+        opening[1] = 0.5;
+        assert_eq!(closed_at(&opening, &spans, 10.0, 1.5), 1);
+        opening[4] = 1.5;
+        assert_eq!(closed_at(&opening, &spans, 10.0, 1.5), 2);
+    }
+}
