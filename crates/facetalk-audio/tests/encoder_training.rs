@@ -11,18 +11,10 @@ use facetalk_audio::wav2vec2::{
 };
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use facetalk_core::{HostTensor, TensorFile};
+use facetalk_test_support::max_diff;
 
 fn tiny() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/wav2vec2/tiny")
-}
-
-fn max_diff(a: &HostTensor, b: &HostTensor) -> f32 {
-    assert_eq!(a.shape, b.shape);
-    a.data
-        .iter()
-        .zip(&b.data)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 #[test]

@@ -5,7 +5,8 @@ mod common;
 use std::path::Path;
 
 use common::{facetalk, fixture};
-use facetalk_core::{HostTensor, TensorFile, write_npy};
+use facetalk_core::{TensorFile, write_npy};
+use facetalk_test_support::max_diff;
 
 fn write_bin(path: &Path, v: &[f32]) {
     std::fs::write(
@@ -13,15 +14,6 @@ fn write_bin(path: &Path, v: &[f32]) {
         v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<_>>(),
     )
     .unwrap();
-}
-
-fn max_diff(a: &HostTensor, b: &HostTensor) -> f32 {
-    assert_eq!(a.shape, b.shape);
-    a.data
-        .iter()
-        .zip(&b.data)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 #[test]

@@ -12,7 +12,7 @@ use burn::module::Param;
 use burn::nn::Linear;
 use burn::prelude::*;
 
-use crate::{HostTensor, SeededRng, TensorFile};
+use crate::{CoreError, HostTensor, SeededRng, TensorFile};
 
 /// How a random parameter is initialised (ignored when reading a file).
 #[derive(Debug, Clone, Copy)]
@@ -156,8 +156,9 @@ impl<'a> ParamSource<'a> {
         linear_from_torch(&w.data, &bias.data, d_in, d_out, &self.device)
     }
 
-    /// Problems found so far, plus the keys under `prefixes` that were never read.
-    pub fn finish(self, prefixes: &[&str]) -> Vec<String> {
+    /// Every problem of a file's weights in one error: the keys missing or mis-shaped so far,
+    /// and the keys under `prefixes` that were never read. `Ok` for a random source.
+    pub fn finish(self, prefixes: &[&str]) -> Result<(), CoreError> {
         let Source::File {
             file,
             prefix,
@@ -165,7 +166,7 @@ impl<'a> ParamSource<'a> {
             mut problems,
         } = self.source
         else {
-            return Vec::new();
+            return Ok(());
         };
         let mut unexpected: Vec<&String> = file
             .tensors
@@ -183,7 +184,14 @@ impl<'a> ParamSource<'a> {
                 file.tensors[k].shape
             )
         }));
-        problems
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(CoreError::Weights {
+                path: file.path.clone(),
+                problems,
+            })
+        }
     }
 
     /// Everything a random source generated, by checkpoint key.

@@ -3,24 +3,9 @@
 use burn::prelude::*;
 use facetalk_eval::{MouthWindow, mouth_opening_mm};
 use facetalk_mesh::{Grid, HeadMeshConfig, HeadMesher};
-use facetalk_nphm::parametric::{EXPRESSION_PARAMETERS, JAW_OPEN, MM};
-use facetalk_nphm::{HeadModel, IdentityState, ParametricHead};
-
-fn code(values: &[(usize, f32)], dev: &Device) -> Tensor<1> {
-    let mut v = vec![0.0f32; EXPRESSION_PARAMETERS.len()];
-    for &(k, x) in values {
-        v[k] = x;
-    }
-    Tensor::from_data(TensorData::new(v, [EXPRESSION_PARAMETERS.len()]), dev)
-}
-
-fn identity(head: &ParametricHead, params: &[f32], dev: &Device) -> IdentityState {
-    head.identity(Tensor::from_data(
-        TensorData::new(params.to_vec(), [params.len()]),
-        dev,
-    ))
-    .unwrap()
-}
+use facetalk_nphm::parametric::{JAW_OPEN, MM};
+use facetalk_nphm::{HeadModel, ParametricHead};
+use facetalk_test_support::{expression_code as code, parametric_identity as identity};
 
 /// Distance between the first two landmarks (the lips' midpoints), mm.
 fn gap_mm(l: &[[f32; 3]]) -> f32 {

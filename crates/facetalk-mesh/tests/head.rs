@@ -5,6 +5,7 @@ use facetalk_core::TensorFile;
 use facetalk_mesh::head::smoothing_from_anchors;
 use facetalk_mesh::{Grid, HeadMeshConfig, HeadMesher};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel, load};
+use facetalk_test_support::max_point_diff;
 
 fn fixture(name: &str) -> (NphmModel, TensorFile) {
     let path = format!(
@@ -38,14 +39,6 @@ fn config(reuse_below: f32) -> HeadMeshConfig {
     }
 }
 
-fn max_difference(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .flat_map(|(p, q)| (0..3).map(move |i| (p[i] - q[i]).abs()))
-        .fold(0.0f32, f32::max)
-}
-
 #[test]
 fn reusing_the_identity_sdf_changes_vertices_by_less_than_1e4_at_the_default_threshold() {
     let dev = Device::flex();
@@ -63,7 +56,7 @@ fn reusing_the_identity_sdf_changes_vertices_by_less_than_1e4_at_the_default_thr
     assert_eq!(sa.identity_queries, 0);
     assert!(sb.identity_queries > 0 && sb.deformed_queries < sa.deformed_queries);
     assert_eq!(a.faces, b.faces, "same triangles");
-    let max = max_difference(&a.positions, &b.positions);
+    let max = max_point_diff(&a.positions, &b.positions);
     eprintln!("reuse: max vertex difference {max:.2e}; frame 1 {sb:?}");
     assert!(max <= 1e-4, "{max}");
     // The second frame reads the cached identity SDF instead of querying it again.
@@ -97,7 +90,7 @@ fn tracked_frames_equal_coarse_to_fine_frames_on_the_backward_fixture() {
         // an edge the surface crosses at a shallow angle amplifies (7.8e-7 with libm's
         // Softplus, 1.6e-6 with the vectorised one, on one vertex of frame 1).
         assert!(got.faces == want.faces, "frame {t}: same triangles");
-        let max = max_difference(&got.positions, &want.positions);
+        let max = max_point_diff(&got.positions, &want.positions);
         assert!(max <= 2e-6, "frame {t}: vertices differ by {max:.1e}");
         if stats.tracked {
             tracked_frames += 1;

@@ -8,6 +8,7 @@ use facetalk_nphm::parametric::{
     BLINK_LEFT, BLINK_RIGHT, EXPRESSION_PARAMETERS, IDENTITY_PARAMETERS, JAW_OPEN, MM,
 };
 use facetalk_nphm::{HeadModel, IdentityState, NphmError, ParametricHead};
+use facetalk_test_support::{expression_code as code, parametric_identity as identity};
 
 fn tensor2(points: &[[f32; 3]], dev: &Device) -> Tensor<2> {
     let flat: Vec<f32> = points.iter().flatten().copied().collect();
@@ -16,22 +17,6 @@ fn tensor2(points: &[[f32; 3]], dev: &Device) -> Tensor<2> {
 
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
-}
-
-fn code(values: &[(usize, f32)], dev: &Device) -> Tensor<1> {
-    let mut v = vec![0.0f32; EXPRESSION_PARAMETERS.len()];
-    for &(k, x) in values {
-        v[k] = x;
-    }
-    Tensor::from_data(TensorData::new(v, [EXPRESSION_PARAMETERS.len()]), dev)
-}
-
-fn identity(head: &ParametricHead, params: &[f32], dev: &Device) -> IdentityState {
-    head.identity(Tensor::from_data(
-        TensorData::new(params.to_vec(), [params.len()]),
-        dev,
-    ))
-    .unwrap()
 }
 
 fn canonical_mesh(head: &ParametricHead, id: &IdentityState, resolution: usize) -> Mesh {

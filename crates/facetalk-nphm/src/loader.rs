@@ -6,7 +6,7 @@
 //! outside `id.`, `ex.` and `mean_anchors` (inputs, reference outputs, code tables) are ignored.
 
 use burn::prelude::*;
-use facetalk_core::{CoreError, HostTensor, Init, ParamSource, TensorFile};
+use facetalk_core::{HostTensor, Init, ParamSource, TensorFile};
 use serde::Deserialize;
 
 use crate::anchors::AnchorMlp;
@@ -371,16 +371,8 @@ pub fn from_tensor_file(file: &TensorFile, device: &Device) -> Result<NphmModel>
     let arch = infer_architecture(file)?;
     let mut params = ParamSource::file(file, "", device);
     let model = build(&mut params, &arch, EvalOptions::default());
-    let problems = params.finish(&["id.", "ex.", "mean_anchors"]);
-    if problems.is_empty() {
-        Ok(model)
-    } else {
-        Err(CoreError::Weights {
-            path: file.path.clone(),
-            problems,
-        }
-        .into())
-    }
+    params.finish(&["id.", "ex.", "mean_anchors"])?;
+    Ok(model)
 }
 
 /// A model of architecture `a` with seeded random weights (benchmarks and size checks).

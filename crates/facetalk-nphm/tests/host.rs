@@ -11,6 +11,7 @@ use facetalk_nphm::{
     Architecture, EvalOptions, HeadModel, HostPosedSdf, IdentityState, NphmModel, ParametricHead,
     PosedSdfGradient, PosedSdfWithGradient, load,
 };
+use facetalk_test_support::max_abs_diff;
 
 fn fixture() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -29,14 +30,6 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .convert::<f32>()
         .try_into_vec::<f32>()
         .unwrap()
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 /// The small backward fixture's model, its tensors and its identity, on the CPU.

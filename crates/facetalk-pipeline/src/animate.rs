@@ -15,6 +15,7 @@ use facetalk_nphm::{HeadModel as _, IdentityState};
 
 use crate::codes::{CODES_FILE, CodeKind, ExpressionSequence};
 use crate::error::{Context, PipelineError, Result};
+use crate::fingerprint::Fingerprint;
 use crate::meshing::{MeshRun, mesh_frames};
 use crate::models::Models;
 use crate::progress::Progress;
@@ -158,12 +159,14 @@ impl Animator {
         progress: &dyn Progress,
     ) -> Result<Animation<'_>> {
         options.validate()?;
+        let identity_code = identity.to_vec();
         let identity = self.identity(identity)?;
         let features = self.features(wav, progress)?;
         let codes = self.sample(&features, &wav.display().to_string(), options, progress)?;
         Ok(Animation {
             animator: self,
             identity,
+            identity_code,
             mesh: options.mesh.unwrap_or_else(|| self.default_mesh_config()),
             codes,
         })
@@ -174,20 +177,24 @@ impl Animator {
 pub struct Animation<'a> {
     animator: &'a Animator,
     identity: IdentityState,
+    identity_code: Vec<f32>,
     mesh: HeadMeshConfig,
     /// One sequence per sample.
     pub codes: Vec<ExpressionSequence>,
 }
 
-impl<'a> Animation<'a> {
-    /// Sample `sample`'s meshes, frame by frame, meshed as they are asked for.
-    pub fn frames(&self, sample: usize) -> Result<Frames<'_>> {
-        let codes = self.codes.get(sample).ok_or_else(|| {
+impl Animation<'_> {
+    fn sequence(&self, sample: usize) -> Result<&ExpressionSequence> {
+        self.codes.get(sample).ok_or_else(|| {
             PipelineError::Invalid(format!(
                 "sample {sample} of an animation of {}",
                 self.codes.len()
             ))
-        })?;
+        })
+    }
+
+    /// Sample `sample`'s meshes, frame by frame, meshed as they are asked for.
+    pub fn frames(&self, sample: usize) -> Result<Frames<'_>> {
         let a = self.animator;
         Ok(Frames {
             mesher: HeadMesher::new(
@@ -196,14 +203,16 @@ impl<'a> Animation<'a> {
                 self.mesh,
                 &a.device,
             )?,
-            codes,
+            codes: self.sequence(sample)?,
             next: 0,
             device: &a.device,
         })
     }
 
-    /// Writes sample `sample`'s codes (`codes.safetensors`) and meshes into `dir` in `format`,
-    /// keeping frames already there.
+    /// Writes sample `sample`'s codes (`codes.safetensors`) and meshes into `dir` in `format`.
+    /// The folder is claimed by fingerprint (the codes, the head model and identity, the mesh
+    /// settings): writing the same animation again keeps the frames already there, and a folder
+    /// holding another animation is refused.
     pub fn write(
         &self,
         sample: usize,
@@ -211,14 +220,21 @@ impl<'a> Animation<'a> {
         format: SequenceFormat,
         progress: &dyn Progress,
     ) -> Result<MeshRun> {
-        let frames = self.frames(sample)?;
-        std::fs::create_dir_all(dir).map_err(|e| PipelineError::io(dir, e))?;
-        frames.codes.write(dir.join(CODES_FILE))?;
+        let codes = self.sequence(sample)?;
         let a = self.animator;
+        let bytes = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        Fingerprint::default()
+            .bytes("codes", &bytes(&codes.codes.data))
+            .bytes("identity", &bytes(&self.identity_code))
+            .source("head model", &a.models.head.source)?
+            .setting("mesh settings", &self.mesh)?
+            .setting("mesh format", &format.name())?
+            .claim_dir(dir, false, has_sequence, facetalk_mesh::clear_sequence)?;
+        codes.write(dir.join(CODES_FILE))?;
         let (run, _) = mesh_frames(
             &a.models.head.model,
             self.identity.clone(),
-            frames.codes,
+            codes,
             self.mesh,
             dir,
             format,
@@ -228,6 +244,10 @@ impl<'a> Animation<'a> {
         )?;
         Ok(run)
     }
+}
+
+fn has_sequence(dir: &Path) -> bool {
+    dir.join(CODES_FILE).exists() || facetalk_mesh::sequence_files(dir).is_ok()
 }
 
 /// The meshes of one sequence, in order.

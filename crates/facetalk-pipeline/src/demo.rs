@@ -38,13 +38,11 @@ pub const RESOLUTION: usize = 128;
 
 /// The three bundled models, as [`Models`].
 pub fn models(device: &Device) -> Result<Models> {
-    let models = Models {
+    Ok(Models {
         head: head(device)?,
         diffusion: diffusion(device)?,
         encoder: encoder(device)?,
-    };
-    models.check()?;
-    Ok(models)
+    })
 }
 
 /// The bundled identity code.
@@ -99,7 +97,7 @@ pub fn diffusion(device: &Device) -> Result<Diffusion> {
 }
 
 /// The models at `paths`, the bundled demo's where a path is missing, the encoder's products
-/// in `precision`; checked to belong together ([`Models::check`]).
+/// in `precision` (`Animator::new` checks that they belong together).
 pub fn load_or_bundled(
     paths: &ModelPaths,
     precision: Precision,
@@ -121,13 +119,11 @@ pub fn load_or_bundled(
     };
     let encoder =
         encoder_or_bundled(paths.wav2vec2.as_deref(), device)?.with_precision(precision)?;
-    let models = Models {
+    Ok(Models {
         head,
         diffusion,
         encoder,
-    };
-    models.check()?;
-    Ok(models)
+    })
 }
 
 /// The wav2vec 2.0 folder given, or the bundled demo encoder.

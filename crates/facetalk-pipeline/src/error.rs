@@ -18,6 +18,8 @@ pub enum PipelineError {
     Render(#[from] facetalk_render::RenderError),
     #[error(transparent)]
     Fit(#[from] facetalk_fitting::FitError),
+    #[error(transparent)]
+    Synth(#[from] facetalk_synth::SynthError),
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
@@ -62,6 +64,21 @@ impl PipelineError {
 }
 
 pub type Result<T, E = PipelineError> = std::result::Result<T, E>;
+
+/// An error and its causes on one line, each cause once (errors often quote their source).
+pub fn describe(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let text = c.to_string();
+        if !out.contains(&text) {
+            out.push_str(": ");
+            out.push_str(&text);
+        }
+        cause = c.source();
+    }
+    out
+}
 
 /// `.context(...)` on any stage result: the error keeps its type as the source.
 pub trait Context<T> {

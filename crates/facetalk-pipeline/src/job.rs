@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use facetalk_core::Precision;
 use facetalk_diffusion::SampleConfig;
+use facetalk_mesh::HeadMeshConfig;
 use facetalk_render::PreviewOptions;
 
 use crate::animate::{AnimateOptions, Animator};
@@ -34,7 +35,7 @@ pub fn numbered(path: &Path, k: usize) -> PathBuf {
 }
 
 /// Everything that determines an animation: inputs by content, sampler and mesh settings.
-fn fingerprint(animator: &Animator, job: &Job) -> Result<Fingerprint> {
+fn fingerprint(animator: &Animator, job: &Job, mesh: &HeadMeshConfig) -> Result<Fingerprint> {
     let o = &job.options;
     let m = &animator.models;
     Fingerprint::default()
@@ -45,10 +46,7 @@ fn fingerprint(animator: &Animator, job: &Job) -> Result<Fingerprint> {
         .source("wav2vec2", &m.encoder.source)?
         .setting("sampler", &animator.sample_config(o))?
         .setting("samples", &o.samples)?
-        .setting(
-            "mesh settings",
-            &o.mesh.unwrap_or_else(|| animator.default_mesh_config()),
-        )?
+        .setting("mesh settings", mesh)?
         .setting("mesh format", &o.format.name())?
         .setting_unless_default("precision", &o.precision)
 }
@@ -73,7 +71,7 @@ fn run(animator: &Animator, job: &Job, progress: &dyn Progress) -> Result<Report
     let mesh_config = options
         .mesh
         .unwrap_or_else(|| animator.default_mesh_config());
-    let print = fingerprint(animator, job)?;
+    let print = fingerprint(animator, job, &mesh_config)?;
     let claim = print.claim_dir(&job.output, job.overwrite, has_animation, clear_animation)?;
 
     let samples = options.samples;

@@ -23,6 +23,7 @@
 pub mod animate;
 pub mod codes;
 pub mod demo;
+pub mod encoder_training;
 pub mod error;
 pub mod fingerprint;
 pub mod fitting;
@@ -33,9 +34,11 @@ pub mod preview;
 pub mod progress;
 pub mod sampling;
 pub mod source;
+pub mod training;
 
 pub use animate::{AnimateOptions, Animation, Animator, Frames};
 pub use codes::{CodeKind, ExpressionSequence, read_code};
+pub use encoder_training::EncoderTrainJob;
 pub use error::{Context, PipelineError, Result};
 pub use fingerprint::{Claim, Fingerprint};
 pub use fitting::FitJob;
@@ -46,3 +49,4 @@ pub use preview::write_preview;
 pub use progress::{Progress, Silent, Stage};
 pub use sampling::SamplerOverrides;
 pub use source::Source;
+pub use training::TrainJob;

@@ -14,6 +14,8 @@ pub enum Stage {
     Preview,
     /// Iterations of an expression fit, over a sequence's windows.
     Fit,
+    /// Training steps.
+    Train,
 }
 
 impl Stage {
@@ -24,6 +26,7 @@ impl Stage {
             Self::Mesh => "meshing",
             Self::Preview => "preview",
             Self::Fit => "fitting",
+            Self::Train => "training",
         }
     }
 
@@ -34,6 +37,7 @@ impl Stage {
             Self::Sample => "steps",
             Self::Mesh | Self::Preview => "frames",
             Self::Fit => "iterations",
+            Self::Train => "steps",
         }
     }
 }

@@ -18,7 +18,7 @@ use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, PaddingConfig1d};
 use burn::prelude::*;
-use facetalk_core::{CoreError, HostTensor, Init, ParamSource, TensorFile, write_safetensors};
+use facetalk_core::{HostTensor, Init, ParamSource, TensorFile, write_safetensors};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
 use super::model::*;
@@ -258,16 +258,8 @@ pub fn from_tensor_file(
         params: ParamSource::file(file, prefix, device),
     };
     let model = builder.build(config);
-    let problems = builder.params.finish(&MODEL_PREFIXES);
-    if problems.is_empty() {
-        Ok(model)
-    } else {
-        Err(CoreError::Weights {
-            path: file.path.clone(),
-            problems,
-        }
-        .into())
-    }
+    builder.params.finish(&MODEL_PREFIXES)?;
+    Ok(model)
 }
 
 /// A model with seeded random weights (N(0, 1/fan_in), LayerNorms at 1/0), and the same
