@@ -1,5 +1,5 @@
 //! The sizes of a head model: the hyper-parameters of the NPHM / DPHM configs
-//! (docs/nphm.md), inferred from a checkpoint's shapes by the loader.
+//! (docs/head-models.md), inferred from a checkpoint's shapes by the loader.
 
 use serde::{Deserialize, Serialize};
 

@@ -3,7 +3,7 @@
 //! expression codes, what each fitting iteration evaluates (Eq. 17).
 //!
 //! The same computation as [`crate::BackwardNphm::posed_sdf_frames`] (deformation, canonical
-//! query, kNN ensemble; docs/nphm.md sections 4-6), written for one purpose: the points are
+//! query, kNN ensemble; docs/head-models.md), written for one purpose: the points are
 //! data, so the backward pass needs no weight gradient and, through a Softplus, only its slope;
 //! a chunk of points runs forward and backward on one thread with its buffers, and the chunks'
 //! gradients are summed in order, so the result does not depend on the number of threads.
@@ -286,7 +286,7 @@ fn sum_rows(d: &[f32], row: &[u32], into: &mut [f32]) {
     }
 }
 
-/// The kNN identity network of one identity on the host (docs/nphm.md section 4).
+/// The kNN identity network of one identity on the host (docs/head-models.md).
 #[derive(Debug, Clone)]
 struct HostKnn {
     types: Vec<FactoredMlp>,
