@@ -11,6 +11,12 @@ mod common;
 const CORRELATION: f64 = 0.60;
 /// Bilabials of clip1 and clip2 at which the lips close (measured 10 of 11 and 9 of 10: 90 %).
 const CLOSURE: f64 = 0.70;
+/// The truth's mouth opening against the articulation rule's jaw for the phoneme timings alone
+/// (measured 0.949 and 0.978), and how far the animation's correlation with those timings may
+/// stray from its correlation with the truth meshes, the mean of both clips (measured 0.692
+/// against 0.699): timings score a recording without truth meshes as the meshes would.
+const TRUTH_FOLLOWS_TIMINGS: f64 = 0.9;
+const TIMINGS_AS_TRUTH: f64 = 0.05;
 /// How much more the blinks than the mouth differ between seeds 1 to 4, each relative to its own
 /// motion (`relative_diversity`), the mean of clip1 and clip2 (measured 0.783 / 0.336 and
 /// 0.507 / 0.324: 1.9).
@@ -45,9 +51,18 @@ fn mesh(codes: &Path, out: &Path) {
     ]));
 }
 
+/// `evaluate` of the mesh sequence `meshes` with `extra` flags, as JSON.
+fn evaluate(meshes: &Path, extra: &[&str], out: &Path) -> serde_json::Value {
+    let mut args = vec!["evaluate", s(meshes)];
+    args.extend(extra);
+    args.extend(["-o", s(out)]);
+    ok(&facetalk(&args));
+    serde_json::from_slice(&std::fs::read(out).unwrap()).unwrap()
+}
+
 /// `animate` of a held-out clip at 64^3, measured against its truth: (mouth-opening
-/// correlation, lips closed, bilabials).
-fn lip_sync(clip: &str, dir: &Path) -> (f64, u64, u64) {
+/// correlation, lips closed, bilabials, correlation with the phoneme timings alone).
+fn lip_sync(clip: &str, dir: &Path) -> (f64, u64, u64, f64) {
     let clip = root().join("examples/heldout").join(clip);
     let anim = dir.join("anim");
     ok(&facetalk(&[
@@ -67,18 +82,18 @@ fn lip_sync(clip: &str, dir: &Path) -> (f64, u64, u64) {
         Path::new(&format!("{}.truth.safetensors", clip.display())),
         &truth,
     );
-    let metrics = dir.join("metrics.json");
-    ok(&facetalk(&[
-        "evaluate",
-        s(&anim),
-        "--phonemes",
-        &format!("{}.phonemes.tsv", clip.display()),
-        "--truth",
-        s(&truth),
-        "-o",
-        s(&metrics),
-    ]));
-    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
+    let phonemes = format!("{}.phonemes.tsv", clip.display());
+    let m = evaluate(
+        &anim,
+        &["--phonemes", &phonemes, "--truth", s(&truth)],
+        &dir.join("metrics.json"),
+    );
+    let t = evaluate(&truth, &["--phonemes", &phonemes], &dir.join("truth.json"));
+    let truth_timings = t["timings"]["correlation"].as_f64().unwrap();
+    assert!(
+        truth_timings >= TRUTH_FOLLOWS_TIMINGS,
+        "the truth against its timings: {truth_timings}"
+    );
     let closure = &m["bilabial_closure"];
     let truth_closure = closure["truth_fraction"].as_f64().unwrap();
     assert!(
@@ -89,18 +104,23 @@ fn lip_sync(clip: &str, dir: &Path) -> (f64, u64, u64) {
         m["truth"]["correlation"].as_f64().unwrap(),
         closure["closed"].as_u64().unwrap(),
         closure["bilabials"].as_u64().unwrap(),
+        m["timings"]["correlation"].as_f64().unwrap(),
     )
 }
 
 #[test]
 fn bundled_demo_lip_syncs_held_out_speech() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut correlation, mut closed, mut bilabials) = (0.0, 0, 0);
+    let (mut correlation, mut closed, mut bilabials, mut timings) = (0.0, 0, 0, 0.0);
     for clip in ["clip1", "clip2"] {
         let out = dir.path().join(clip);
-        let (c, k, b) = lip_sync(clip, &out);
-        eprintln!("{clip}: correlation {c:.3}, lips closed at {k} of {b} bilabials");
+        let (c, k, b, t) = lip_sync(clip, &out);
+        eprintln!(
+            "{clip}: correlation {c:.3} ({t:.3} with the timings), lips closed at {k} of {b} \
+             bilabials"
+        );
         correlation += c / 2.0;
+        timings += t / 2.0;
         closed += k;
         bilabials += b;
     }
@@ -110,6 +130,10 @@ fn bundled_demo_lip_syncs_held_out_speech() {
         "mean correlation {correlation:.3}"
     );
     assert!(closure >= CLOSURE, "closure {closed} / {bilabials}");
+    assert!(
+        (timings - correlation).abs() <= TIMINGS_AS_TRUTH,
+        "correlation {correlation:.3} with the truth, {timings:.3} with the timings"
+    );
 }
 
 #[test]

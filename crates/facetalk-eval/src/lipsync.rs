@@ -8,6 +8,8 @@ use std::ops::Range;
 
 use facetalk_core::HostTensor;
 use facetalk_mesh::Mesh;
+use facetalk_nphm::parametric::JAW_OPEN;
+use facetalk_synth::articulation::articulate;
 use serde::{Deserialize, Serialize};
 
 use crate::diversity::{diversity, relative_diversity};
@@ -28,6 +30,9 @@ pub struct ClipMetrics {
     pub truth: Option<TruthMetrics>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bilabial_closure: Option<Closure>,
+    /// Against the phoneme timings alone, for recordings without truth meshes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timings: Option<TimingMetrics>,
     /// Paper Eq. 20 over samples of the same audio, overall (`all`) and per face region, with
     /// each one's relative diversity (`NAME_relative`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -42,6 +47,16 @@ pub struct TruthMetrics {
     /// FaceFormer's lip vertex error (mm), where the two share a topology.
     pub lip_vertex_error_mm: Option<f32>,
     pub jitter_mm: [f32; 2],
+}
+
+/// The mouth opening measured against the jaw opening the synthetic world's articulation rule
+/// gives the phoneme timings ([`timing_opening`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TimingMetrics {
+    /// The rule's jaw opening per frame (0 closed, 1 an open vowel).
+    pub jaw_open: Vec<f32>,
+    /// Pearson correlation of the measured opening with it.
+    pub correlation: f32,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -65,6 +80,19 @@ pub fn bilabials(rows: &[(u32, String)]) -> Vec<(f64, f64)> {
             let end = rows.get(i + 1).map_or(*start + 80, |r| r.0);
             (f64::from(*start), f64::from(end))
         })
+        .collect()
+}
+
+/// The jaw opening the articulation rule (`facetalk_synth::articulation`) gives phoneme timings,
+/// per frame of a clip of `frames` at `fps`: vowels open the jaw, p / b / m and pauses close
+/// it, other consonants half-way, with the rule's coarticulation. It scores a recording that
+/// has timings but no truth meshes (a forced alignment of a person's speech): the correlation
+/// is scale-free, so the rule's units do not matter.
+pub fn timing_opening(rows: &[(u32, String)], frames: usize, fps: f64) -> Vec<f32> {
+    // The seed only draws blinks and brows, not the mouth.
+    articulate(rows, frames as f64 / fps, fps, 0)
+        .iter()
+        .map(|p| p[JAW_OPEN])
         .collect()
 }
 
@@ -145,9 +173,17 @@ impl ClipMetrics {
                 }),
             }
         });
+        let timings = phonemes.map(|rows| {
+            let jaw_open = timing_opening(rows, opening.len(), fps);
+            TimingMetrics {
+                correlation: pearson(&opening, &jaw_open),
+                jaw_open,
+            }
+        });
         Ok(Self {
             fps,
             frames: meshes.len(),
+            timings,
             mouth_opening_mm: opening,
             jitter_mm: [j_abs, j_rms],
             truth,
@@ -201,5 +237,24 @@ mod tests {
         assert_eq!(closed_at(&opening, &spans, 10.0, 1.5), 1);
         opening[4] = 1.5;
         assert_eq!(closed_at(&opening, &spans, 10.0, 1.5), 2);
+    }
+
+    #[test]
+    fn the_timing_truth_opens_on_vowels_and_shuts_on_bilabials_and_pauses() {
+        let rows: Vec<(u32, String)> = [(0, "_"), (300, "a"), (600, "m"), (900, "a"), (1200, "_")]
+            .iter()
+            .map(|(t, p)| (*t, p.to_string()))
+            .collect();
+        let jaw = timing_opening(&rows, 36, 24.0);
+        assert_eq!(jaw.len(), 36);
+        let at = |ms: f64| jaw[(ms * 24.0 / 1000.0) as usize];
+        assert!(at(450.0) > 0.5 && at(1050.0) > 0.5, "{jaw:?}");
+        assert!(
+            at(750.0) < 0.2 && at(100.0) < 0.2 && at(1450.0) < 0.2,
+            "{jaw:?}"
+        );
+        // The opening it scores: the same curve, in other units, correlates at 1.
+        let mm: Vec<f32> = jaw.iter().map(|j| 12.0 * j + 0.5).collect();
+        assert!((pearson(&mm, &jaw) - 1.0).abs() < 1e-5);
     }
 }

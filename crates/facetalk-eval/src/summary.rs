@@ -19,6 +19,8 @@ pub struct ClipSummary {
     pub clip: String,
     /// Mean over samples of the correlation with the truth (`None`: measured without one).
     pub correlation: Option<f64>,
+    /// The same against the phoneme timings alone (`None`: measured without timings).
+    pub timing_correlation: Option<f64>,
     /// Pooled over samples.
     pub closed: usize,
     pub bilabials: usize,
@@ -35,6 +37,7 @@ pub struct ClipSummary {
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub correlation: Option<f64>,
+    pub timing_correlation: Option<f64>,
     pub lip_vertex_error_mm: Option<f64>,
     pub diversity_mouth: f64,
     pub diversity_upper_face: f64,
@@ -87,6 +90,11 @@ impl ClipSummary {
                 metrics
                     .iter()
                     .map(|m| m.truth.as_ref().map(|t| f64::from(t.correlation))),
+            ),
+            timing_correlation: mean_all(
+                metrics
+                    .iter()
+                    .map(|m| m.timings.as_ref().map(|t| f64::from(t.correlation))),
             ),
             closed: closures.clone().map(|c| c.closed).sum(),
             bilabials: closures.map(|c| c.bilabials).sum(),
@@ -144,6 +152,7 @@ impl Summary {
         let over = |f: fn(&ClipSummary) -> f64| mean(per_clip.iter().map(f)).unwrap_or(0.0);
         Self {
             correlation: mean_all(per_clip.iter().map(|c| c.correlation)),
+            timing_correlation: mean_all(per_clip.iter().map(|c| c.timing_correlation)),
             lip_vertex_error_mm: mean_all(per_clip.iter().map(|c| c.lip_vertex_error_mm)),
             diversity_mouth: over(|c| c.diversity_mouth),
             diversity_upper_face: over(|c| c.diversity_upper_face),
