@@ -118,11 +118,14 @@ impl ExpressionSequence {
         })
     }
 
-    /// Writes the sequence atomically; `fps` and `frames` are recorded beside `metadata`.
+    /// Writes the sequence atomically; `fps` is recorded beside `metadata`, and `frames` (the
+    /// count) where the metadata does not say which frames they are (`fit`'s frame numbers).
     pub fn write(&self, path: impl AsRef<Path>) -> Result<(), CoreError> {
         let mut metadata = self.metadata.clone();
         metadata.insert("fps".into(), self.fps.to_string());
-        metadata.insert("frames".into(), self.frames().to_string());
+        metadata
+            .entry("frames".into())
+            .or_insert_with(|| self.frames().to_string());
         write_safetensors(
             path,
             &[(CodeKind::Expression.tensor_name(), &self.codes)],

@@ -6,13 +6,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, atomic_write, write_safetensors};
+use facetalk_core::{HostTensor, atomic_write};
 use facetalk_eval::CodeError;
 use facetalk_fitting::{FitConfig, Frame, Landmarks, Similarity, fit_sequence, read_sequence};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
 use serde::Serialize;
 
-use crate::codes::CodeKind;
+use crate::codes::{CodeKind, ExpressionSequence};
 use crate::error::{PipelineError, Result};
 use crate::fingerprint::{self, Claim, Fingerprint};
 use crate::models::Head;
@@ -224,7 +224,6 @@ impl FitJob {
         }
         let numbers: Vec<String> = frames.iter().map(|f| f.number.to_string()).collect();
         let metadata = BTreeMap::from([
-            ("fps".into(), self.fps.to_string()),
             ("model".into(), self.nphm.display().to_string()),
             ("source".into(), dir.display().to_string()),
             ("frames".into(), numbers.join(",")),
@@ -249,9 +248,12 @@ impl FitJob {
                 .collect();
             tracing::info!(sequence = %dir.display(), "error against the truth: {}", by_parameter.join(", "));
         }
-        let expression = HostTensor::new(vec![codes.len(), d], codes.concat());
-        write_safetensors(out, &[("expression", &expression)], metadata)?;
-        Ok(())
+        let sequence = ExpressionSequence {
+            codes: HostTensor::new(vec![codes.len(), d], codes.concat()),
+            fps: self.fps,
+            metadata,
+        };
+        Ok(sequence.write(out)?)
     }
 }
 
