@@ -32,6 +32,20 @@ pub const DIFFUSION: &[u8] = include_bytes!("../../../assets/demo/diffusion.safe
 /// The identity of the README's main job (`assets/demo/identity.bin`).
 pub const IDENTITY: &[u8] = include_bytes!("../../../assets/demo/identity.bin");
 
+/// Where each bundled model comes from, as files written with it record it.
+pub const WAV2VEC2_SOURCE: Source = Source::Bundled {
+    name: WAV2VEC2_NAME,
+    bytes: WAV2VEC2_WEIGHTS,
+};
+pub const HEAD_MODEL_SOURCE: Source = Source::Bundled {
+    name: HEAD_MODEL_NAME,
+    bytes: HEAD_MODEL,
+};
+pub const DIFFUSION_SOURCE: Source = Source::Bundled {
+    name: DIFFUSION_NAME,
+    bytes: DIFFUSION,
+};
+
 /// Grid resolution for the demo head model when none is given: the parametric head is smooth,
 /// and its lips, lids and ears are resolved at 128 (0.5 mm features stay in the moved vertices).
 pub const RESOLUTION: usize = 128;
@@ -65,10 +79,7 @@ pub fn wav2vec2(device: &Device) -> Result<Wav2Vec2> {
 pub fn encoder(device: &Device) -> Result<Encoder> {
     Ok(Encoder {
         model: wav2vec2(device)?,
-        source: Source::Bundled {
-            name: WAV2VEC2_NAME,
-            bytes: WAV2VEC2_WEIGHTS,
-        },
+        source: WAV2VEC2_SOURCE,
         sha256: sha256_bytes(WAV2VEC2_WEIGHTS),
     })
 }
@@ -78,10 +89,7 @@ pub fn head(device: &Device) -> Result<Head> {
     let model: NphmModel = facetalk_nphm::loader::from_tensor_file(&file, device)?;
     Ok(Head {
         model,
-        source: Source::Bundled {
-            name: HEAD_MODEL_NAME,
-            bytes: HEAD_MODEL,
-        },
+        source: HEAD_MODEL_SOURCE,
     })
 }
 
@@ -89,10 +97,7 @@ pub fn diffusion(device: &Device) -> Result<Diffusion> {
     let file = TensorFile::from_bytes(DIFFUSION, "<bundled demo diffusion model>")?;
     Ok(Diffusion {
         model: DiffusionModel::from_file(&file, device)?,
-        source: Source::Bundled {
-            name: DIFFUSION_NAME,
-            bytes: DIFFUSION,
-        },
+        source: DIFFUSION_SOURCE,
     })
 }
 

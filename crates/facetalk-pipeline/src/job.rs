@@ -54,147 +54,144 @@ fn fingerprint(animator: &Animator, job: &Job, mesh: &HeadMeshConfig) -> Result<
 impl Animator {
     /// The resumable job of `facetalk animate`: see [`Job`].
     pub fn run(&self, job: &Job, progress: &dyn Progress) -> Result<Report> {
-        run(self, job, progress)
-    }
-}
-
-fn run(animator: &Animator, job: &Job, progress: &dyn Progress) -> Result<Report> {
-    let started = Instant::now();
-    let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
-    let options = &job.options;
-    options.validate()?;
-    if let Some((path, _)) = &job.preview {
-        // Checked before any work: a run of minutes must not fail at its last step.
-        facetalk_render::check_preview_path(path)?;
-    }
-    let identity = animator.identity_file(&job.identity)?;
-    let mesh_config = options
-        .mesh
-        .unwrap_or_else(|| animator.default_mesh_config());
-    let print = fingerprint(animator, job, &mesh_config)?;
-    let claim = print.claim_dir(&job.output, job.overwrite, has_animation, clear_animation)?;
-
-    let samples = options.samples;
-    let folders: Vec<PathBuf> = if samples == 1 {
-        vec![job.output.clone()]
-    } else {
-        (0..samples)
-            .map(|k| job.output.join(format!("sample_{k}")))
-            .collect()
-    };
-    let code_paths: Vec<PathBuf> = folders.iter().map(|f| f.join(CODES_FILE)).collect();
-    let codes_resumed = claim == Claim::Resume && code_paths.iter().all(|p| p.exists());
-    let codes = if codes_resumed {
-        tracing::info!(output = %job.output.display(), "resuming: codes already sampled");
-        code_paths
-            .iter()
-            .map(ExpressionSequence::read)
-            .collect::<Result<Vec<_>, _>>()?
-    } else {
-        let t = Instant::now();
-        let features = animator.features(&job.audio, progress)?;
-        seconds.insert("features".into(), t.elapsed().as_secs_f64());
-        let t = Instant::now();
-        let source = job.audio.display().to_string();
-        let codes = animator.sample(&features, &source, options, progress)?;
-        seconds.insert("sample".into(), t.elapsed().as_secs_f64());
-        for (folder, (path, c)) in folders.iter().zip(code_paths.iter().zip(&codes)) {
-            std::fs::create_dir_all(folder).map_err(|e| PipelineError::io(folder, e))?;
-            c.write(path)?;
+        let animator = self;
+        let started = Instant::now();
+        let mut seconds: BTreeMap<String, f64> = BTreeMap::new();
+        let options = &job.options;
+        options.validate()?;
+        if let Some((path, _)) = &job.preview {
+            // Checked before any work: a run of minutes must not fail at its last step.
+            facetalk_render::check_preview_path(path)?;
         }
-        codes
-    };
-    let preview = job.preview.as_ref().map(|(path, look)| {
-        let options = facetalk_render::PreviewOptions {
-            frames: 12,
-            audio: Some(job.audio.clone()),
-            fps: animator.fps(),
-            ..look.clone()
+        let identity = animator.identity_file(&job.identity)?;
+        let mesh_config = options
+            .mesh
+            .unwrap_or_else(|| animator.default_mesh_config());
+        let print = fingerprint(animator, job, &mesh_config)?;
+        let claim = print.claim_dir(&job.output, job.overwrite, has_animation, clear_animation)?;
+
+        let samples = options.samples;
+        let folders: Vec<PathBuf> = if samples == 1 {
+            vec![job.output.clone()]
+        } else {
+            (0..samples)
+                .map(|k| job.output.join(format!("sample_{k}")))
+                .collect()
         };
-        let path = move |k: usize| {
-            if samples == 1 {
-                path.clone()
-            } else {
-                numbered(path, k)
+        let code_paths: Vec<PathBuf> = folders.iter().map(|f| f.join(CODES_FILE)).collect();
+        let codes_resumed = claim == Claim::Resume && code_paths.iter().all(|p| p.exists());
+        let codes = if codes_resumed {
+            tracing::info!(output = %job.output.display(), "resuming: codes already sampled");
+            code_paths
+                .iter()
+                .map(ExpressionSequence::read)
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            let t = Instant::now();
+            let features = animator.features(&job.audio, progress)?;
+            seconds.insert("features".into(), t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            let source = job.audio.display().to_string();
+            let codes = animator.sample(&features, &source, options, progress)?;
+            seconds.insert("sample".into(), t.elapsed().as_secs_f64());
+            for (folder, (path, c)) in folders.iter().zip(code_paths.iter().zip(&codes)) {
+                std::fs::create_dir_all(folder).map_err(|e| PipelineError::io(folder, e))?;
+                c.write(path)?;
             }
+            codes
         };
-        (path, options)
-    });
-    let mut runs = Vec::new();
-    let mut kept = Vec::new();
-    for (k, (folder, c)) in folders.iter().zip(&codes).enumerate() {
-        // A contact sheet's frames stay in memory for the preview; a video reads them back.
-        let keep = match &preview {
-            Some((path, o)) => {
-                facetalk_render::png_frames(&path(k), c.frames(), o).unwrap_or_default()
-            }
-            None => Vec::new(),
-        };
-        let (run, meshes) = mesh_frames(
-            &animator.models.head.model,
-            identity.clone(),
-            c,
-            mesh_config,
-            folder,
-            options.format,
-            animator.device(),
-            &keep,
-            progress,
-        )?;
-        runs.push(run);
-        kept.push(meshes);
-    }
-    seconds.insert("mesh".into(), runs.iter().map(|r| r.seconds_meshing).sum());
-    seconds.insert("write".into(), runs.iter().map(|r| r.seconds_writing).sum());
-    let t = Instant::now();
-    if let Some((path, o)) = &preview {
-        for (k, (folder, meshes)) in folders.iter().zip(kept).enumerate() {
-            let files = facetalk_mesh::sequence_files(folder)?.open()?;
-            let source = facetalk_render::KeptMeshes {
-                kept: meshes,
-                files: &files,
+        let preview = job.preview.as_ref().map(|(path, look)| {
+            let options = facetalk_render::PreviewOptions {
+                frames: 12,
+                audio: Some(job.audio.clone()),
+                fps: animator.fps(),
+                ..look.clone()
             };
-            write_preview(&source, &path(k), o, progress)?;
+            let path = move |k: usize| {
+                if samples == 1 {
+                    path.clone()
+                } else {
+                    numbered(path, k)
+                }
+            };
+            (path, options)
+        });
+        let mut runs = Vec::new();
+        let mut kept = Vec::new();
+        for (k, (folder, c)) in folders.iter().zip(&codes).enumerate() {
+            // A contact sheet's frames stay in memory for the preview; a video reads them back.
+            let keep = match &preview {
+                Some((path, o)) => {
+                    facetalk_render::png_frames(&path(k), c.frames(), o).unwrap_or_default()
+                }
+                None => Vec::new(),
+            };
+            let (run, meshes) = mesh_frames(
+                &animator.models.head.model,
+                identity.clone(),
+                c,
+                mesh_config,
+                folder,
+                options.format,
+                animator.device(),
+                &keep,
+                progress,
+            )?;
+            runs.push(run);
+            kept.push(meshes);
         }
-        seconds.insert("preview".into(), t.elapsed().as_secs_f64());
+        seconds.insert("mesh".into(), runs.iter().map(|r| r.seconds_meshing).sum());
+        seconds.insert("write".into(), runs.iter().map(|r| r.seconds_writing).sum());
+        let t = Instant::now();
+        if let Some((path, o)) = &preview {
+            for (k, (folder, meshes)) in folders.iter().zip(kept).enumerate() {
+                let files = facetalk_mesh::sequence_files(folder)?.open()?;
+                let source = facetalk_render::KeptMeshes {
+                    kept: meshes,
+                    files: &files,
+                };
+                write_preview(&source, &path(k), o, progress)?;
+            }
+            seconds.insert("preview".into(), t.elapsed().as_secs_f64());
+        }
+        let total = started.elapsed().as_secs_f64();
+        seconds.insert("total".into(), total);
+        let frames = codes.first().map_or(0, |c| c.frames());
+        let audio_seconds = frames as f64 / animator.fps();
+        let m = &animator.models;
+        let report = Report {
+            producer: options.producer.clone(),
+            inputs: Inputs {
+                audio: Input::new(&Source::File(job.audio.clone()), &print, "audio"),
+                identity: Input::new(&Source::File(job.identity.clone()), &print, "identity"),
+                head_model: Input::new(&m.head.source, &print, "head model"),
+                diffusion_model: Input::new(&m.diffusion.source, &print, "diffusion model"),
+                wav2vec2: Input::new(&m.encoder.source, &print, "wav2vec2"),
+            },
+            frames,
+            fps: animator.fps(),
+            audio_seconds,
+            samples,
+            sampler: animator.sample_config(options),
+            mesh_resolution: mesh_config.grid.resolution,
+            mesh_format: options.format.name().to_string(),
+            precision: options.precision,
+            seconds,
+            real_time_factor: total / audio_seconds.max(1e-9),
+            resumed: codes_resumed || runs.iter().any(|r| r.meshed < r.frames),
+            meshing: runs,
+            peak_memory_mb: peak_memory_mb(),
+        };
+        let path = job.output.join("report.json");
+        let json = serde_json::to_vec_pretty(&report).expect("the report serializes");
+        facetalk_core::atomic_write(&path, |w| std::io::Write::write_all(w, &json))?;
+        tracing::info!(
+            real_time_factor = format!("{:.2}", report.real_time_factor),
+            "report written to {}",
+            path.display()
+        );
+        Ok(report)
     }
-    let total = started.elapsed().as_secs_f64();
-    seconds.insert("total".into(), total);
-    let frames = codes.first().map_or(0, |c| c.frames());
-    let audio_seconds = frames as f64 / animator.fps();
-    let m = &animator.models;
-    let report = Report {
-        producer: options.producer.clone(),
-        inputs: Inputs {
-            audio: Input::new(&Source::File(job.audio.clone()), &print, "audio"),
-            identity: Input::new(&Source::File(job.identity.clone()), &print, "identity"),
-            head_model: Input::new(&m.head.source, &print, "head model"),
-            diffusion_model: Input::new(&m.diffusion.source, &print, "diffusion model"),
-            wav2vec2: Input::new(&m.encoder.source, &print, "wav2vec2"),
-        },
-        frames,
-        fps: animator.fps(),
-        audio_seconds,
-        samples,
-        sampler: animator.sample_config(options),
-        mesh_resolution: mesh_config.grid.resolution,
-        mesh_format: options.format.name().to_string(),
-        precision: options.precision,
-        seconds,
-        real_time_factor: total / audio_seconds.max(1e-9),
-        resumed: codes_resumed || runs.iter().any(|r| r.meshed < r.frames),
-        meshing: runs,
-        peak_memory_mb: peak_memory_mb(),
-    };
-    let path = job.output.join("report.json");
-    let json = serde_json::to_vec_pretty(&report).expect("the report serializes");
-    facetalk_core::atomic_write(&path, |w| std::io::Write::write_all(w, &json))?;
-    tracing::info!(
-        real_time_factor = format!("{:.2}", report.real_time_factor),
-        "report written to {}",
-        path.display()
-    );
-    Ok(report)
 }
 
 /// A resumable animation into a folder: `codes.safetensors`, the frames, an optional preview

@@ -46,10 +46,7 @@ impl TrainJob {
         let manifest = Manifest::load(&self.data)?;
         let encoder_source = match &self.wav2vec2 {
             Some(dir) => Source::File(dir.clone()),
-            None => Source::Bundled {
-                name: demo::WAV2VEC2_NAME,
-                bytes: demo::WAV2VEC2_WEIGHTS,
-            },
+            None => demo::WAV2VEC2_SOURCE,
         };
         let wav2vec2 = Fingerprint::default().source("wav2vec2", &encoder_source)?;
         let (config, precision, device) = (&self.config, self.precision, &self.device);
@@ -70,12 +67,10 @@ impl TrainJob {
             },
         )?;
         // Features of other precisions are cached apart; f32's keys are those of earlier runs.
+        let encoder_id = serde_json::to_string(&wav2vec2).expect("string maps serialize");
         let encoder_id = match precision {
-            Precision::F32 => serde_json::to_string(&wav2vec2).expect("string maps serialize"),
-            other => format!(
-                "{}|{other}",
-                serde_json::to_string(&wav2vec2).expect("string maps serialize")
-            ),
+            Precision::F32 => encoder_id,
+            other => format!("{encoder_id}|{other}"),
         };
         let cache = self.output.join("features");
         std::fs::create_dir_all(&cache).map_err(|e| PipelineError::io(&cache, e))?;
