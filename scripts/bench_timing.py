@@ -1,5 +1,5 @@
 """Timing shared by the PyTorch benchmark scripts, as the Rust benches time
-(`facetalk_core::timing::median_seconds`)."""
+(`facetalk_bench_support::median_seconds`)."""
 import statistics
 import time
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Coefficients of the vectorised erf in crates/facetalk-core/src/simd_math.rs.
+"""Coefficients of the vectorised erf in crates/facetalk-kernels/src/simd_math.rs.
 
 For |x| >= 0.75, erf(x) = 1 - exp(-x^2) erfcx(x), and erfcx is fitted by a polynomial Q(t) in
 t = 1 / (1 + x / 2) on [0.75, 4] (beyond 4, erf is 1 in f32), weighted by exp(-x^2) so that

@@ -18,8 +18,9 @@ use facetalk_audio::wav2vec2::{
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use std::time::Instant;
 
-use facetalk_core::timing::{bench_arg, cpu_description, median_seconds};
-use facetalk_core::{DeviceChoice, HostTensor, Precision};
+use facetalk_bench_support::{bench_arg, cpu_description, median_seconds};
+use facetalk_kernels::Precision;
+use facetalk_tensor::{DeviceChoice, HostTensor};
 
 struct Options {
     seconds: f64,
@@ -231,7 +232,7 @@ fn nphm_mlp(dev: &Device, repeats: usize) {
 }
 
 fn main() {
-    facetalk_core::timing::bench_allocator();
+    facetalk_bench_support::bench_allocator();
     let o = options();
     let dev = o.device.device();
     println!("CPU: {}; device {:?}", cpu_description(), o.device);

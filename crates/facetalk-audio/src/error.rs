@@ -28,7 +28,7 @@ pub enum AudioError {
     #[error("{path}: invalid wav2vec 2.0 config: {message}")]
     Config { path: PathBuf, message: String },
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
     #[error("invalid request: {0}")]
     Invalid(String),
 }

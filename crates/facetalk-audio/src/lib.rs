@@ -1,6 +1,7 @@
 //! The audio stage: WAV decoding and resampling to 16 kHz, and the wav2vec 2.0 encoder that
 //! turns speech into one feature vector per animation frame.
 
+pub mod align;
 pub mod error;
 pub mod wav;
 pub mod wav2vec2;

@@ -6,11 +6,11 @@ use std::path::PathBuf;
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::normalize_waveform;
 use facetalk_audio::wav2vec2::{
-    EncoderTrainer, EncoderTrainingConfig, LabelledUtterance, PhonemeVocab, UNKNOWN_PHONEME,
-    Wav2Vec2Config, hf_tensors, loader,
+    EncoderTrainer, EncoderTrainingConfig, FrameAccuracy, LabelledUtterance, PhonemeHead,
+    PhonemeVocab, UNKNOWN_PHONEME, Wav2Vec2Config, hf_tensors, loader,
 };
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
-use facetalk_core::{HostTensor, TensorFile};
+use facetalk_tensor::{HostTensor, TensorFile};
 use facetalk_test_support::max_diff;
 
 fn tiny() -> PathBuf {
@@ -238,6 +238,36 @@ fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
         .sum();
     assert_eq!(held_out.frames, frames);
     assert!(held_out.fraction() >= 0.9, "{held_out:?}");
+    // The export's phoneme head on the inference path (`facetalk features`) scores the same
+    // frames alike: what `facetalk evaluate --encoder` measures.
+    let dir = tempfile::tempdir().unwrap();
+    trainer.export(dir.path()).unwrap();
+    let encoder = Wav2Vec2::load(dir.path(), &Device::flex()).unwrap();
+    let head = PhonemeHead::load(dir.path()).unwrap();
+    assert_eq!(head.vocab, trainer.vocab);
+    let mut inference = FrameAccuracy::default();
+    for u in &unseen {
+        let wav = Waveform {
+            samples: u.input_values.clone(),
+            sample_rate: 16_000,
+        };
+        let rate = FrameRate::Fps(24.0);
+        let features = encoder
+            .encode(&wav, rate, &WindowConfig::default())
+            .unwrap();
+        let centres = rate.centres(&encoder.config, wav.samples.len());
+        assert_eq!(centres, trainer.frame_centres(wav.samples.len()));
+        let predicted = head.most_likely(&features).unwrap();
+        inference = inference.add(FrameAccuracy {
+            correct: predicted
+                .iter()
+                .zip(&centres)
+                .filter(|&(&p, &c)| u.label_at(c) == p)
+                .count(),
+            frames: centres.len(),
+        });
+    }
+    assert_eq!(inference, held_out);
     // Too short a clip for the rate is refused with the setting named.
     let short = EncoderTrainingConfig {
         clip_s: 0.12,

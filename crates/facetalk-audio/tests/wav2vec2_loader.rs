@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::{Wav2Vec2Config, loader};
 use facetalk_audio::{AudioError, FrameRate, Wav2Vec2, Waveform, WindowConfig};
-use facetalk_core::{CoreError, HostTensor, TensorFile, write_safetensors};
+use facetalk_tensor::{HostTensor, TensorError, TensorFile, write_safetensors};
 
 fn tiny() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/wav2vec2/tiny")
@@ -74,7 +74,7 @@ fn every_bad_key_is_listed_with_expected_and_found_shapes() {
         );
     });
     let err = Wav2Vec2::load(&broken, &Device::flex()).unwrap_err();
-    let AudioError::Core(CoreError::Weights { problems, .. }) = &err else {
+    let AudioError::Tensor(TensorError::Weights { problems, .. }) = &err else {
         panic!("expected a weights error, got {err}")
     };
     assert_eq!(problems.len(), 3, "{problems:#?}");
@@ -158,12 +158,12 @@ fn base_config_has_the_published_parameter_count() {
 #[test]
 fn shipped_audio_config_is_the_default() {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/audio.toml");
-    let config: facetalk_audio::AudioConfig = facetalk_core::load_toml(&path).unwrap();
+    let config: facetalk_audio::AudioConfig = facetalk_tensor::load_toml(&path).unwrap();
     assert_eq!(config, facetalk_audio::AudioConfig::default());
     let dir = tempfile::tempdir().unwrap();
     let typo = dir.path().join("audio.toml");
     std::fs::write(&typo, "fsp = 30.0\n").unwrap();
-    let e = facetalk_core::load_toml::<facetalk_audio::AudioConfig>(&typo)
+    let e = facetalk_tensor::load_toml::<facetalk_audio::AudioConfig>(&typo)
         .unwrap_err()
         .to_string();
     assert!(e.contains("audio.toml") && e.contains("fsp"), "{e}");

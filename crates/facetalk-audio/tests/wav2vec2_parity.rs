@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::{interpolate_frames, normalize_waveform};
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
-use facetalk_core::{HostTensor, Precision, TensorFile};
+use facetalk_kernels::Precision;
+use facetalk_tensor::{HostTensor, TensorFile};
 
 const TOL: f32 = 1e-4;
 /// Relative RMS error of the bf16 path against the f32 reference (measured: see the test).

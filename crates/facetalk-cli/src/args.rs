@@ -3,11 +3,49 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use facetalk_core::{Precision, load_toml};
 use facetalk_diffusion::SamplerKind;
+use facetalk_kernels::Precision;
 use facetalk_mesh::{HeadMeshConfig, SequenceFormat};
 use facetalk_pipeline::SamplerOverrides;
 use facetalk_render::{PreviewOptions, View};
+use facetalk_tensor::{DeviceChoice, load_toml};
+
+/// `--device`: where the networks run.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct DeviceArgs {
+    /// Compute device: flex (the CPU, pure Rust SIMD; the default), or wgpu where the binary
+    /// was built with the `wgpu` feature.
+    #[arg(long = "device", default_value = "flex")]
+    pub choice: DeviceChoice,
+}
+
+impl DeviceArgs {
+    pub fn device(&self) -> burn::prelude::Device {
+        self.choice.device()
+    }
+}
+
+/// `--overwrite`, for the commands that resume: a rerun of the same run continues it, and a
+/// folder holding another run's output is refused unless this is given.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct OverwriteArgs {
+    /// Replace the output of another run in the output folder (a rerun of the same run
+    /// resumes instead; fingerprint.json says which run a folder holds).
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// `--nphm` and `--id` of the commands that evaluate a given head.
+#[derive(clap::Args, Debug, Clone)]
+pub struct HeadArgs {
+    /// Head model: a converted NPHM, or the parametric head (safetensors; `facetalk
+    /// convert-nphm` makes one from an original checkpoint).
+    #[arg(long)]
+    pub nphm: PathBuf,
+    /// Identity code: `.bin` (raw f32), `.npy` or `.safetensors` (tensor `identity`).
+    #[arg(long)]
+    pub id: PathBuf,
+}
 
 /// `--precision`: the number format of the frozen networks' products on the CPU.
 #[derive(clap::Args, Debug, Clone, Copy)]

@@ -1,5 +1,6 @@
 //! `facetalk`: audio-driven 3D head animation (FaceTalk), stage by stage or end to end.
 
+mod alloc;
 mod args;
 mod bars;
 mod commands;
@@ -21,6 +22,8 @@ enum Command {
     Animate(commands::animate::Args),
     /// Encode speech with wav2vec 2.0 into one feature vector per animation frame.
     Features(commands::features::Args),
+    /// Phoneme timings of a recording whose text is known (forced alignment), as synth writes them.
+    Align(commands::align::Args),
     /// Fit expression codes to point-cloud sequences (checkpointed per window, resumable).
     Fit(commands::fit::Args),
     /// Evaluate a head model (anchors, deformation, SDF) at given points.
@@ -48,7 +51,7 @@ enum Command {
 }
 
 fn main() {
-    facetalk_core::alloc::reuse_freed_memory();
+    alloc::reuse_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -77,6 +80,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Animate(args) => commands::animate::run(args),
         Command::Features(args) => commands::features::run(args),
+        Command::Align(args) => commands::align::run(args),
         Command::Query(args) => commands::query::run(args),
         Command::Fit(args) => commands::fit::run(args),
         Command::Info(args) => commands::info::run(args),

@@ -25,9 +25,9 @@ const BLINKS_OVER_MOUTH: f32 = 1.4;
 use std::path::Path;
 
 use common::{facetalk, ok, root};
-use facetalk_core::TensorFile;
 use facetalk_eval::relative_diversity;
 use facetalk_nphm::parametric::{BLINK_LEFT, BROW_RAISE, JAW_OPEN};
+use facetalk_tensor::TensorFile;
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

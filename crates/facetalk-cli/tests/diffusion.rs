@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use common::{facetalk, ok, root};
-use facetalk_core::{HostTensor, SeededRng, TensorFile, write_safetensors};
+use facetalk_tensor::{HostTensor, SeededRng, TensorFile, write_safetensors};
 
 fn speech() -> String {
     root()

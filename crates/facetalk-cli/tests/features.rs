@@ -5,7 +5,7 @@ mod common;
 use std::path::Path;
 
 use common::{facetalk, root};
-use facetalk_core::TensorFile;
+use facetalk_tensor::TensorFile;
 
 fn features(out: &Path) -> (Vec<usize>, TensorFile) {
     let f = TensorFile::open(out).expect("output is a safetensors file");

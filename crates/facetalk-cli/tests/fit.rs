@@ -3,7 +3,7 @@
 mod common;
 
 use common::{facetalk, fixture};
-use facetalk_core::{HostTensor, TensorFile, write_npy};
+use facetalk_tensor::{HostTensor, TensorFile, write_npy};
 
 /// The fixture's identity code and a three-iteration fitting config, written into `dir`.
 fn identity_and_short_schedule(

@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-use facetalk_core::{HostTensor, write_npy};
+use facetalk_tensor::{HostTensor, write_npy};
 
 fn isosurface(grid: &Path, extra: &[&str], out: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_facetalk"))

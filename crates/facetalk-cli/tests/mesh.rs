@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::fixture;
-use facetalk_core::{HostTensor, TensorFile, write_safetensors};
+use facetalk_tensor::{HostTensor, TensorFile, write_safetensors};
 
 /// Writes the backward fixture's expression code scaled by each of `scales` (one frame each) and
 /// its identity code into `dir`; returns the model, the codes and the identity file.

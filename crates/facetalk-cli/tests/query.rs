@@ -5,7 +5,7 @@ mod common;
 use std::path::Path;
 
 use common::{facetalk, fixture};
-use facetalk_core::{TensorFile, write_npy};
+use facetalk_tensor::{TensorFile, write_npy};
 use facetalk_test_support::max_diff;
 
 fn write_bin(path: &Path, v: &[f32]) {

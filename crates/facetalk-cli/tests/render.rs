@@ -41,24 +41,24 @@ fn contact_sheet(meshes: &std::path::Path, sheet: &std::path::Path) {
 
 /// A few frames of the forward fixture (constant topology), written as PLY.
 fn frames(dir: &std::path::Path) -> std::path::PathBuf {
-    let io = facetalk_core::TensorFile::open(fixture("forward_small.safetensors")).unwrap();
+    let io = facetalk_tensor::TensorFile::open(fixture("forward_small.safetensors")).unwrap();
     let code = &io.tensors["in.z_ex"];
     let n = code.data.len();
     let rows: Vec<f32> = (0..4)
         .flat_map(|f| code.data.iter().map(move |v| v * 0.25 * f as f32))
         .collect();
     let codes = dir.join("codes.safetensors");
-    facetalk_core::write_safetensors(
+    facetalk_tensor::write_safetensors(
         &codes,
         &[(
             "expression",
-            &facetalk_core::HostTensor::new(vec![4, n], rows),
+            &facetalk_tensor::HostTensor::new(vec![4, n], rows),
         )],
         Default::default(),
     )
     .unwrap();
     let id = dir.join("id.safetensors");
-    facetalk_core::write_safetensors(
+    facetalk_tensor::write_safetensors(
         &id,
         &[("identity", &io.tensors["in.z_id"])],
         Default::default(),

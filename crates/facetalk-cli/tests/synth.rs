@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 
 use common::{facetalk, ok};
-use facetalk_core::TensorFile;
+use facetalk_tensor::TensorFile;
 
 const CORPUS: &str = r#"
 generated = 0

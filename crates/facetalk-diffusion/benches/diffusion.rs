@@ -19,13 +19,14 @@
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::timing::{bench_arg, median_seconds};
-use facetalk_core::{HostTensor, Precision, SeededRng};
+use facetalk_bench_support::{bench_arg, median_seconds};
 use facetalk_diffusion::sample::{GuidedDenoiser, run_sampler};
 use facetalk_diffusion::{
     DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig, SamplerKind, Sequence,
     TrainData, Trainer,
 };
+use facetalk_kernels::Precision;
+use facetalk_tensor::{HostTensor, SeededRng};
 
 /// FLOPs of one denoising call per frame of a sequence of `n` frames (the audio side, computed
 /// once per sampling run, excluded).
@@ -43,7 +44,7 @@ fn train_flop_per_frame(c: &DenoiserConfig, n: usize) -> f64 {
 }
 
 fn main() {
-    facetalk_core::timing::bench_allocator();
+    facetalk_bench_support::bench_allocator();
     let seconds = bench_arg("--seconds", 4.0f64);
     let train_steps = bench_arg("--train-steps", 3usize);
     // Which samplers to time (default: all); `--train-steps 0` times sampling alone.
@@ -73,7 +74,7 @@ fn main() {
     let trainer = Trainer::new(config.clone(), &data, &Device::flex().autodiff()).unwrap();
     println!(
         "paper-size denoiser: {} parameters",
-        facetalk_core::named_params(&config.model.init(&Device::flex()))
+        facetalk_optim::named_params(&config.model.init(&Device::flex()))
             .values()
             .map(|t| t.data.len())
             .sum::<usize>()

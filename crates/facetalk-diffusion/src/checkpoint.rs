@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use facetalk_core::{CoreError, HostTensor, TensorFile, write_safetensors};
+use facetalk_tensor::{HostTensor, TensorError, TensorFile, write_safetensors};
 
 use crate::config::DiffusionConfig;
 use crate::data::AudioEncoderId;
@@ -100,7 +100,7 @@ const GROUPS: [&str; 4] = ["model.", "ema.", "adam.m.", "adam.v."];
 impl Checkpoint {
     /// A weights error naming the file the checkpoint came from.
     pub fn weights_error(&self, problems: Vec<String>) -> DiffusionError {
-        CoreError::Weights {
+        TensorError::Weights {
             path: self
                 .source
                 .clone()

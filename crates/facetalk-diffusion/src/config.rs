@@ -1,7 +1,7 @@
 //! Every number of the diffusion stage (`configs/diffusion.toml`); defaults from the paper, and
 //! where it is silent, the choice recorded next to the field.
 
-use facetalk_core::Precision;
+use facetalk_kernels::Precision;
 use serde::{Deserialize, Serialize};
 
 /// The denoiser G (paper Sec. 4, suppl. B).
@@ -219,7 +219,7 @@ mod tests {
     #[test]
     fn the_shipped_config_is_the_default() {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/diffusion.toml");
-        let config: DiffusionConfig = facetalk_core::load_toml(path).unwrap();
+        let config: DiffusionConfig = facetalk_tensor::load_toml(path).unwrap();
         assert_eq!(config, DiffusionConfig::default());
     }
 
@@ -229,7 +229,7 @@ mod tests {
             env!("CARGO_MANIFEST_DIR"),
             "/../../configs/demo-diffusion.toml"
         );
-        let config: DiffusionConfig = facetalk_core::load_toml(path).unwrap();
+        let config: DiffusionConfig = facetalk_tensor::load_toml(path).unwrap();
         // The parametric head's 8 parameters, the demo encoder's 64 channels.
         assert_eq!(config.model.expression_dim, 8);
         assert_eq!(config.model.audio_dim, 64);

@@ -15,7 +15,7 @@
 
 use std::path::{Path, PathBuf};
 
-use facetalk_core::{HostTensor, TensorFile};
+use facetalk_tensor::{HostTensor, TensorFile};
 use serde::Deserialize;
 
 use crate::{DiffusionError, Result};
@@ -240,7 +240,7 @@ impl TrainData {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use facetalk_core::write_safetensors;
+    use facetalk_tensor::write_safetensors;
 
     #[test]
     fn features_must_have_one_frame_per_code_frame() {

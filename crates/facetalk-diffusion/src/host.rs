@@ -12,10 +12,11 @@
 
 use std::collections::BTreeMap;
 
-use facetalk_core::attention::{Rows, RowsMut, head_attention};
-use facetalk_core::host::{HostLayerNorm, HostLinear, Parallelism};
-use facetalk_core::simd_math;
-use facetalk_core::{HostTensor, Precision};
+use facetalk_kernels::Precision;
+use facetalk_kernels::attention::{Rows, RowsMut, head_attention};
+use facetalk_kernels::host::{HostLayerNorm, HostLinear, Parallelism};
+use facetalk_kernels::simd_math;
+use facetalk_tensor::HostTensor;
 use rayon::prelude::*;
 
 use crate::DiffusionError;
@@ -142,7 +143,7 @@ impl HostDenoiser {
     pub fn new(model: &Denoiser) -> Option<Self> {
         model.is_aligned().then(|| {
             Self::build(
-                &facetalk_core::named_params(model),
+                &facetalk_optim::named_params(model),
                 model.blocks.len(),
                 model.n_heads,
                 model.alibi_period,
@@ -677,7 +678,8 @@ fn mish(x: f32) -> f32 {
 mod tests {
     use super::*;
     use burn::prelude::*;
-    use facetalk_core::{SeededRng, assign_params, named_params};
+    use facetalk_optim::{assign_params, named_params};
+    use facetalk_tensor::SeededRng;
 
     /// A small denoiser's config (odd sizes, two blocks, ALiBi period 2).
     pub(super) fn small_config(dropout: f64) -> DenoiserConfig {

@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, TensorFile, assign_params};
+use facetalk_optim::assign_params;
+use facetalk_tensor::{HostTensor, TensorFile};
 
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::{DiffusionConfig, SampleConfig};

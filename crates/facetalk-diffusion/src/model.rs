@@ -33,8 +33,10 @@ use std::collections::BTreeMap;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{mish, silu, softmax};
-use facetalk_core::activation::gelu;
-use facetalk_core::{HostTensor, LinearRows, SeededRng, assign_params, named_params};
+use facetalk_kernels::LinearRows;
+use facetalk_kernels::activation::gelu;
+use facetalk_optim::{assign_params, named_params};
+use facetalk_tensor::{HostTensor, SeededRng};
 
 use crate::DiffusionError;
 use crate::config::DenoiserConfig;
@@ -579,7 +581,7 @@ fn attend(
     if q.is_tracked() {
         attention(q, k, v, bias)
     } else {
-        facetalk_core::attention::attention(q, k, v, bias, causal)
+        facetalk_kernels::attention::attention(q, k, v, bias, causal)
     }
 }
 
@@ -606,7 +608,7 @@ fn merge_heads(x: Tensor<4>) -> Tensor<3> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use facetalk_core::HostTensor;
+    use facetalk_tensor::HostTensor;
 
     fn small() -> DenoiserConfig {
         DenoiserConfig {
@@ -697,7 +699,7 @@ mod tests {
             v.clone(),
             Some(bias.clone()),
         ));
-        let fused = values(facetalk_core::attention::attention(
+        let fused = values(facetalk_kernels::attention::attention(
             q,
             k,
             v,

@@ -9,7 +9,8 @@
 //! memory is bounded by `windows_per_batch` windows whatever the length.
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, Precision, SeededRng};
+use facetalk_kernels::Precision;
+use facetalk_tensor::{HostTensor, SeededRng};
 
 use crate::config::{SampleConfig, SamplerKind};
 use crate::host::{HostContext, HostDenoiser};
@@ -25,10 +26,10 @@ pub struct Window {
 }
 
 /// Windows covering `n` frames, overlapping by at least `overlap` (the audio encoder's rule,
-/// [`facetalk_core::window_starts`]).
+/// [`facetalk_kernels::window_starts`]).
 pub fn windows(n: usize, window: usize, overlap: usize) -> Vec<Window> {
     let len = window.max(1).min(n);
-    facetalk_core::window_starts(n, window, overlap)
+    facetalk_kernels::window_starts(n, window, overlap)
         .into_iter()
         .map(|start| Window { start, len })
         .collect()
@@ -138,7 +139,7 @@ impl<'a> GuidedDenoiser<'a> {
             * passes.copies()
             * model.context_width()
             * std::mem::size_of::<f32>();
-        let mut host = facetalk_core::activation::is_flex(device)
+        let mut host = facetalk_kernels::activation::is_flex(device)
             .then(|| HostDenoiser::new(model))
             .flatten();
         match (&mut host, config.precision) {

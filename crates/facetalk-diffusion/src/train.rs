@@ -14,11 +14,10 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::activation::is_flex;
-use facetalk_core::optim::{ema_update, zeros_like};
-use facetalk_core::{
-    Adam, HostTensor, SeededRng, assign_params, atomic_write, named_grads, named_params,
-};
+use facetalk_kernels::activation::is_flex;
+use facetalk_optim::adam::{ema_update, zeros_like};
+use facetalk_optim::{Adam, assign_params, named_grads, named_params};
+use facetalk_tensor::{HostTensor, SeededRng, atomic_write};
 
 use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::DiffusionConfig;
@@ -593,7 +592,7 @@ mod tests {
     use super::*;
     use crate::config::{DenoiserConfig, SampleConfig, SamplerKind, TrainConfig};
     use crate::inference::DiffusionModel;
-    use facetalk_core::HostTensor;
+    use facetalk_tensor::HostTensor;
 
     /// Training data of one sequence, nothing held out.
     fn one_sequence(codes: HostTensor, audio: HostTensor) -> TrainData {

@@ -10,11 +10,11 @@
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng};
 use facetalk_diffusion::{
     Checkpoint, DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig, SamplerKind,
     Sequence, TrainConfig, TrainData, Trainer, train_run,
 };
+use facetalk_tensor::{HostTensor, SeededRng};
 
 const AUDIO_DIM: usize = 8;
 const DRIVEN: usize = 3;

@@ -1,12 +1,13 @@
 //! Sampler and training-state invariants on small random models (no training needed).
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, Precision, SeededRng};
 use facetalk_diffusion::sample::{GuidedDenoiser, run_sampler};
 use facetalk_diffusion::{
     Checkpoint, CosineSchedule, DenoiserConfig, DiffusionConfig, DiffusionModel, SampleConfig,
     SamplerKind, Sequence, TrainConfig, TrainData, Trainer, train_run,
 };
+use facetalk_kernels::Precision;
+use facetalk_tensor::{HostTensor, SeededRng};
 
 fn small() -> DiffusionConfig {
     DiffusionConfig {
@@ -314,7 +315,7 @@ fn bad_inputs_are_clear_errors() {
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("not-a-checkpoint.safetensors");
-    facetalk_core::write_safetensors(
+    facetalk_tensor::write_safetensors(
         &path,
         &[("expression", &HostTensor::new(vec![1], vec![0.0]))],
         Default::default(),

@@ -1,6 +1,6 @@
 //! Fitted or sampled expression codes against a synthetic sequence's true codes, per entry.
 
-use facetalk_core::HostTensor;
+use facetalk_tensor::HostTensor;
 use serde::Serialize;
 
 use crate::error::{EvalError, Result};

@@ -13,7 +13,7 @@
 
 use std::ops::Range;
 
-use facetalk_core::HostTensor;
+use facetalk_tensor::HostTensor;
 
 /// Eq. 20 for one clip: `samples` are K >= 2 sequences [frames, d] of the same audio.
 /// Returns `None` for fewer than two samples or sequences of different shapes.
@@ -91,9 +91,9 @@ mod tests {
 
     #[test]
     fn relative_diversity_is_zero_for_agreement_and_sqrt_2_for_independent_motion() {
-        let mut rng = facetalk_core::SeededRng::new(3);
+        let mut rng = facetalk_tensor::SeededRng::new(3);
         let (frames, d) = (4000, 3);
-        let motion = |rng: &mut facetalk_core::SeededRng| {
+        let motion = |rng: &mut facetalk_tensor::SeededRng| {
             HostTensor::new(vec![frames, d], rng.normal_vec(frames * d, 0.7))
         };
         let shared = motion(&mut rng);

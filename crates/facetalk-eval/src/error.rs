@@ -3,7 +3,9 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
+    #[error(transparent)]
+    Audio(#[from] facetalk_audio::AudioError),
     #[error(transparent)]
     Mesh(#[from] facetalk_mesh::MeshError),
     #[error(transparent)]

@@ -1,18 +1,23 @@
 //! Measuring FaceTalk animations (docs/evaluation.md): the mouth opening on meshes of any head
 //! model that states its mouth ([`mouth`]), lip sync against a truth and phoneme timings per
 //! clip ([`lipsync`]), the diversity of samples for one audio (paper Eq. 20, [`diversity`]),
-//! fitted codes against true ones ([`codes`]), and the summary of a folder of measured clips
-//! ([`summary`]).
+//! fitted codes against true ones ([`codes`]), an encoder's phoneme frame accuracy
+//! ([`encoder`]), forced-aligned timings against true ones ([`alignment`]), and the summary
+//! of a folder of measured clips ([`summary`]).
 
+pub mod alignment;
 pub mod codes;
 pub mod diversity;
+pub mod encoder;
 pub mod error;
 pub mod lipsync;
 pub mod mouth;
 pub mod summary;
 
+pub use alignment::{BoundaryErrors, boundary_errors_ms};
 pub use codes::CodeError;
 pub use diversity::{diversity, relative_diversity};
+pub use encoder::{FrameAccuracy, frame_accuracy};
 pub use error::{EvalError, Result};
 pub use lipsync::{ClipMetrics, bilabials, closed_at};
 pub use mouth::{

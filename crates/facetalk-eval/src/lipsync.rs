@@ -6,10 +6,10 @@
 use std::collections::BTreeMap;
 use std::ops::Range;
 
-use facetalk_core::HostTensor;
 use facetalk_mesh::Mesh;
 use facetalk_nphm::parametric::JAW_OPEN;
 use facetalk_synth::articulation::articulate;
+use facetalk_tensor::HostTensor;
 use serde::{Deserialize, Serialize};
 
 use crate::diversity::{diversity, relative_diversity};

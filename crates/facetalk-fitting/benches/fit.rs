@@ -12,14 +12,14 @@
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::SeededRng;
-use facetalk_core::timing::bench_arg;
+use facetalk_bench_support::bench_arg;
 use facetalk_fitting::{FitConfig, Frame, fit_sequence};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, EvalOptions, HeadModel};
+use facetalk_tensor::SeededRng;
 
 fn main() {
-    facetalk_core::timing::bench_allocator();
+    facetalk_bench_support::bench_allocator();
     let iterations = bench_arg("--iterations", 3);
     let points = bench_arg("--points", 5000);
     let ops = bench_arg("--ops", "host".to_string());

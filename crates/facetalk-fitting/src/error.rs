@@ -3,7 +3,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,

@@ -27,9 +27,9 @@ use std::path::Path;
 use burn::module::Param;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use facetalk_core::activation::host_values;
-use facetalk_core::{SeededRng, atomic_write};
+use facetalk_kernels::activation::host_values;
 use facetalk_nphm::{HeadModel, IdentityState};
+use facetalk_tensor::{SeededRng, atomic_write};
 use serde::{Deserialize, Serialize};
 
 use crate::{FitError, Frame, LandmarkTargets};

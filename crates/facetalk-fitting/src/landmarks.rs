@@ -42,7 +42,7 @@ impl Landmarks {
             path: path.into(),
             message,
         };
-        let file = facetalk_core::TensorFile::open(path)?;
+        let file = facetalk_tensor::TensorFile::open(path)?;
         let names: Vec<String> = file
             .metadata
             .get("names")
@@ -146,7 +146,7 @@ impl Landmarks {
 mod tests {
     use std::collections::BTreeMap;
 
-    use facetalk_core::{HostTensor, write_safetensors};
+    use facetalk_tensor::{HostTensor, write_safetensors};
 
     use super::*;
 

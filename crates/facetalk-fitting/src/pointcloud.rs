@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use facetalk_core::read_npy;
+use facetalk_tensor::read_npy;
 use serde::{Deserialize, Serialize};
 
 use crate::FitError;

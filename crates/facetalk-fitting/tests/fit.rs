@@ -4,10 +4,10 @@
 use std::convert::Infallible;
 
 use burn::prelude::*;
-use facetalk_core::TensorFile;
 use facetalk_fitting::{FitConfig, FitState, Frame, fit_sequence};
 use facetalk_mesh::{Grid, NarrowBand, evaluate_narrow_band, marching_cubes};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel, load};
+use facetalk_tensor::TensorFile;
 
 const FRAMES: usize = 20;
 
@@ -335,13 +335,13 @@ fn windows_cover_the_sequence_with_the_overlap() {
 #[test]
 fn shipped_fitting_config_is_the_default() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/fitting.toml");
-    let config: FitConfig = facetalk_core::load_toml(path).unwrap();
+    let config: FitConfig = facetalk_tensor::load_toml(path).unwrap();
     assert_eq!(config, FitConfig::default());
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../configs/fitting-paper.toml"
     );
-    let paper: FitConfig = facetalk_core::load_toml(path).unwrap();
+    let paper: FitConfig = facetalk_tensor::load_toml(path).unwrap();
     assert_eq!(paper, FitConfig::paper());
 }
 

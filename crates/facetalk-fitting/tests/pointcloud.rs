@@ -3,8 +3,8 @@
 use std::io::Write;
 use std::path::Path;
 
-use facetalk_core::{HostTensor, write_npy};
 use facetalk_fitting::{FitError, Similarity, read_frame, read_sequence};
+use facetalk_tensor::{HostTensor, write_npy};
 
 const POINTS: [[f32; 3]; 3] = [[0.1, -0.2, 0.3], [1.5, 2.5, -3.5], [-0.25, 0.0, 0.125]];
 

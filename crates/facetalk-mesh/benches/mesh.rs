@@ -15,13 +15,13 @@ use std::convert::Infallible;
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::{SeededRng, TensorFile};
 use facetalk_mesh::{
     FacialSmoothing, Grid, HeadMeshConfig, HeadMesher, NarrowBand, crossing_cells, evaluate_dense,
     evaluate_narrow_band, evaluate_tracked, marching_cubes,
 };
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, HeadModel, IdentityState, NphmModel};
+use facetalk_tensor::{SeededRng, TensorFile};
 
 fn head_like(p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
     Ok(p.iter()
@@ -155,7 +155,7 @@ fn surface_corners(grid: &Grid, values: &[f32]) -> usize {
 }
 
 fn main() {
-    facetalk_core::timing::bench_allocator();
+    facetalk_bench_support::bench_allocator();
     for resolution in [128, 256] {
         let grid = Grid {
             resolution,

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use facetalk_core::atomic_write;
+use facetalk_tensor::atomic_write;
 use serde_json::{Value, json};
 
 use crate::{Mesh, MeshError};

@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::io::Write;
 use std::path::Path;
 
-use facetalk_core::atomic_write;
+use facetalk_tensor::atomic_write;
 
 use crate::MeshError;
 

@@ -1,10 +1,10 @@
 //! Head meshing on the NPHM fixtures: identity-SDF reuse, constant topology, smoothing defaults.
 
 use burn::prelude::*;
-use facetalk_core::TensorFile;
 use facetalk_mesh::head::smoothing_from_anchors;
 use facetalk_mesh::{Grid, HeadMeshConfig, HeadMesher};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel, load};
+use facetalk_tensor::TensorFile;
 use facetalk_test_support::max_point_diff;
 
 fn fixture(name: &str) -> (NphmModel, TensorFile) {

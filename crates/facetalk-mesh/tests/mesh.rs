@@ -195,6 +195,6 @@ fn bad_grids_are_errors() {
 #[test]
 fn shipped_mesh_config_is_the_default() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/mesh.toml");
-    let config: facetalk_mesh::HeadMeshConfig = facetalk_core::load_toml(path).unwrap();
+    let config: facetalk_mesh::HeadMeshConfig = facetalk_tensor::load_toml(path).unwrap();
     assert_eq!(config, facetalk_mesh::HeadMeshConfig::default());
 }

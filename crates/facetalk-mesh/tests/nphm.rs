@@ -1,9 +1,9 @@
 //! Coarse-to-fine extraction on the small NPHM fixture models equals dense extraction.
 
 use burn::prelude::*;
-use facetalk_core::TensorFile;
 use facetalk_mesh::{Grid, NarrowBand, evaluate_dense, evaluate_narrow_band, marching_cubes};
 use facetalk_nphm::{HeadModel, NphmError, Variant, load};
+use facetalk_tensor::TensorFile;
 
 #[test]
 fn narrow_band_equals_dense_on_both_fixture_models() {

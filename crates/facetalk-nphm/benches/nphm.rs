@@ -9,11 +9,11 @@
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use facetalk_core::timing::{bench_arg, median_seconds};
-use facetalk_core::{SeededRng, TensorFile};
+use facetalk_bench_support::{bench_arg, median_seconds};
 use facetalk_nphm::ensemble::nearest_anchors;
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, EvalOptions, HeadModel, NphmModel};
+use facetalk_tensor::{SeededRng, TensorFile};
 
 fn report(what: &str, seconds: f64, points: usize, flop_per_point: f64) {
     println!(
@@ -50,7 +50,7 @@ fn model(arch: Architecture, dev: &Device) -> NphmModel {
 }
 
 fn main() {
-    facetalk_core::timing::bench_allocator();
+    facetalk_bench_support::bench_allocator();
     let points = bench_arg("--points", 25_000);
     let repeats = bench_arg("--repeats", 3);
     let dev = Device::flex();

@@ -1,10 +1,9 @@
 //! Original NPHM / DPHM / MonoNPHM checkpoints (`torch.save` zip-pickles, docs/head-models.md)
 //! turned into the head-model layout the loader reads: the state dicts' own key names prefixed
 //! `id.` / `ex.`, `mean_anchors`, and metadata `variant` plus a JSON `config` with what the
-//! weights cannot tell (`nneigh`, `blend_std`, `n_hyper`). The same mapping as
-//! `scripts/convert_nphm.py`, without Python.
+//! weights cannot tell (`nneigh`, `blend_std`, `n_hyper`), without Python.
 //!
-//! Checkpoint layouts (docs/nphm §9): backward models (DPHM `models/training.py`) hold
+//! Checkpoint layouts (docs/head-models.md): backward models (DPHM `models/training.py`) hold
 //! `id_decoder` and `ex_decoder` in one file with `latent_codes`; the forward NPHM keeps its
 //! identity and expression spaces in two files, each with `decoder_state_dict` and
 //! `latent_codes_state_dict`. Mean anchors are in no checkpoint: they come from the original
@@ -13,8 +12,8 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use facetalk_core::torch::read_state_dict;
-use facetalk_core::{HostTensor, TensorFile, read_npy};
+use facetalk_tensor::torch::read_state_dict;
+use facetalk_tensor::{HostTensor, TensorFile, read_npy};
 use yaml_rust2::{Yaml, YamlLoader};
 
 use crate::{NphmError, Result};
@@ -46,7 +45,8 @@ fn not_a_model(path: &Path, message: impl Into<String>) -> NphmError {
 /// Reads `nneigh`, `blend_std` and `n_hyper` wherever they sit in the YAML tree (DPHM puts
 /// them under `decoder:`; older configs spell K `num_neighbors`).
 pub fn read_settings(path: &Path) -> Result<Settings> {
-    let text = std::fs::read_to_string(path).map_err(|e| facetalk_core::CoreError::io(path, e))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| facetalk_tensor::TensorError::io(path, e))?;
     let docs = YamlLoader::load_from_str(&text).map_err(|e| NphmError::Config {
         path: path.into(),
         message: e.to_string(),
@@ -229,7 +229,7 @@ pub fn open_checkpoint(checkpoint: &Path) -> Result<TensorFile> {
              `facetalk convert-nphm`",
         )
     })?;
-    if !facetalk_core::torch::top_level_entries(checkpoint)?
+    if !facetalk_tensor::torch::top_level_entries(checkpoint)?
         .iter()
         .any(|(k, _)| k == "id_decoder")
     {

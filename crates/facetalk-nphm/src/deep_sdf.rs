@@ -5,8 +5,8 @@
 
 use burn::nn::Linear;
 use burn::prelude::*;
-use facetalk_core::activation::map_fused_differentiable;
-use facetalk_core::simd_math;
+use facetalk_kernels::activation::map_fused_differentiable;
+use facetalk_kernels::simd_math;
 
 /// Softplus with beta = 100 and torch's threshold 20 (x where 100x > 20), the activation of
 /// every NPHM MLP.

@@ -9,7 +9,7 @@
 
 use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;
-use facetalk_core::activation::host_values;
+use facetalk_kernels::activation::host_values;
 use rayon::prelude::*;
 
 use crate::anchors::{is_mirrored, slot_of};

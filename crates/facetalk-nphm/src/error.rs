@@ -4,7 +4,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum NphmError {
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
     #[error("{path}: not an NPHM head model: {message}")]
     NotAModel { path: PathBuf, message: String },
     #[error("{path}: invalid `config` metadata: {message}")]

@@ -14,8 +14,8 @@
 
 use std::ops::Range;
 
-use facetalk_core::host::{HostLinear, Parallelism};
-use facetalk_core::simd_math;
+use facetalk_kernels::host::{HostLinear, Parallelism};
+use facetalk_kernels::simd_math;
 use rayon::prelude::*;
 
 use crate::anchors::{is_mirrored, slot_of};

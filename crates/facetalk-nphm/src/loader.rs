@@ -6,7 +6,7 @@
 //! outside `id.`, `ex.` and `mean_anchors` (inputs, reference outputs, code tables) are ignored.
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, Init, ParamSource, TensorFile};
+use facetalk_tensor::{HostTensor, Init, ParamSource, TensorFile};
 use serde::Deserialize;
 
 use crate::anchors::AnchorMlp;
@@ -235,7 +235,7 @@ fn dense_slots(
                 .iter()
                 .zip(shapes)
                 .map(|((w, b), &(d_in, d_out))| {
-                    facetalk_core::params::linear_from_torch(
+                    facetalk_tensor::params::linear_from_torch(
                         &w.data[s * d_out * d_in..(s + 1) * d_out * d_in],
                         &b.data[s * d_out..(s + 1) * d_out],
                         d_in,

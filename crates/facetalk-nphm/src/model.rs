@@ -11,7 +11,7 @@
 //! canonical -> posed, meshes are extracted in canonical space and their vertices moved by E.
 
 use burn::prelude::*;
-use facetalk_core::activation::{host_values, is_flex};
+use facetalk_kernels::activation::{host_values, is_flex};
 
 use crate::anchors::AnchorMlp;
 use crate::deformation::DeformationNetwork;

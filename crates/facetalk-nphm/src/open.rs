@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use burn::prelude::*;
-use facetalk_core::TensorFile;
+use facetalk_tensor::TensorFile;
 
 use crate::error::Result;
 use crate::model::NphmModel;
@@ -14,7 +14,7 @@ use crate::{convert, loader};
 /// backward checkpoint with its `configs.yaml` and anchors beside it ([`crate::convert`]).
 pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<NphmModel> {
     let path = path.as_ref();
-    let file = if facetalk_core::torch::is_torch_file(path) {
+    let file = if facetalk_tensor::torch::is_torch_file(path) {
         convert::open_checkpoint(path)?
     } else {
         TensorFile::open(path)?

@@ -5,12 +5,12 @@
 use std::path::PathBuf;
 
 use burn::prelude::*;
-use facetalk_core::{SeededRng, TensorFile};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{
     Architecture, EvalOptions, HeadModel, HostPosedSdf, IdentityState, NphmModel, ParametricHead,
     PosedSdfGradient, PosedSdfWithGradient, load,
 };
+use facetalk_tensor::{SeededRng, TensorFile};
 use facetalk_test_support::max_abs_diff;
 
 fn fixture() -> PathBuf {

@@ -4,9 +4,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use facetalk_core::{CoreError, HostTensor, TensorFile, write_safetensors};
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, HeadModel, NphmError, load};
+use facetalk_tensor::{HostTensor, TensorError, TensorFile, write_safetensors};
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -144,7 +144,7 @@ fn bad_files_name_the_key_with_expected_and_found_shapes() {
         );
     });
     let e = load(&broken, &dev).unwrap_err();
-    let NphmError::Core(CoreError::Weights { problems, .. }) = &e else {
+    let NphmError::Tensor(TensorError::Weights { problems, .. }) = &e else {
         panic!("{e}")
     };
     assert_eq!(problems.len(), 3, "{problems:#?}");
@@ -222,7 +222,7 @@ fn fast_softplus_matches_the_reference_formula_and_its_gradient_on_the_tape() {
 fn factored_mlp_equals_the_plain_one() {
     use facetalk_nphm::deep_sdf::DeepSdf;
     let dev = Device::flex();
-    let mut params = facetalk_core::ParamSource::random(9, &dev);
+    let mut params = facetalk_tensor::ParamSource::random(9, &dev);
     // A legacy-skip member MLP: input [coords (3), latent (12)] -> 32 -> 17 -> [h, inp] -> 32 -> 1.
     let mlp = DeepSdf {
         layers: vec![
@@ -233,7 +233,7 @@ fn factored_mlp_equals_the_plain_one() {
         ],
         skip: Some(2),
     };
-    let mut rng = facetalk_core::SeededRng::new(4);
+    let mut rng = facetalk_tensor::SeededRng::new(4);
     let coords =
         Tensor::<2>::from_data(TensorData::new(rng.normal_vec(50 * 3, 0.1), [50, 3]), &dev);
     let latent = Tensor::<2>::from_data(TensorData::new(rng.normal_vec(12, 0.3), [1, 12]), &dev);

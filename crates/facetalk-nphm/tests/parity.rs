@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, TensorFile};
 use facetalk_nphm::{EvalOptions, HeadModel, NphmModel, Variant, load};
+use facetalk_tensor::{HostTensor, TensorFile};
 
 const TOL: f32 = 1e-5;
 

@@ -6,9 +6,9 @@
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, TensorFile};
 use facetalk_nphm::convert::{self, Settings};
 use facetalk_nphm::{EvalOptions, HeadModel, Variant, load};
+use facetalk_tensor::{HostTensor, TensorFile};
 
 fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/nphm")
@@ -42,12 +42,12 @@ fn max_error<const D: usize>(got: Tensor<D>, want: &HostTensor) -> f32 {
 }
 
 /// The file is named as DPHM names its checkpoint; an archive whose root folder has those 21
-/// characters is one that the zip reader rejects and the reader repacks (`facetalk_core::torch`).
+/// characters is one that the zip reader rejects and the reader repacks (`facetalk_tensor::torch`).
 #[test]
 fn backward_checkpoint_loads_where_a_head_model_is_expected() {
     let dir = fixtures().join("torch/backward");
     let checkpoint = dir.join("checkpoint_epoch_6000.tar");
-    assert!(facetalk_core::torch::is_torch_file(&checkpoint));
+    assert!(facetalk_tensor::torch::is_torch_file(&checkpoint));
     let fixture = TensorFile::open(fixtures().join("backward_small.safetensors")).unwrap();
     let converted = convert::backward(
         &checkpoint,

@@ -8,10 +8,11 @@
 use std::path::Path;
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, Precision};
 use facetalk_diffusion::SampleConfig;
+use facetalk_kernels::Precision;
 use facetalk_mesh::{HeadMeshConfig, HeadMesher, Mesh, SequenceFormat};
 use facetalk_nphm::{HeadModel as _, IdentityState};
+use facetalk_tensor::HostTensor;
 
 use crate::codes::{CODES_FILE, CodeKind, ExpressionSequence};
 use crate::error::{Context, PipelineError, Result};

@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use facetalk_core::{CoreError, HostTensor, TensorFile, read_npy, write_safetensors};
+use facetalk_tensor::{HostTensor, TensorError, TensorFile, read_npy, write_safetensors};
 
 /// Which code a file holds: names the safetensors tensor and the errors.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,7 +30,7 @@ pub fn read_code(
     path: impl AsRef<Path>,
     kind: CodeKind,
     len: usize,
-) -> Result<Vec<f32>, CoreError> {
+) -> Result<Vec<f32>, TensorError> {
     let path = path.as_ref();
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     let t = match ext {
@@ -41,15 +41,15 @@ pub fn read_code(
             file.tensors
                 .get(name)
                 .cloned()
-                .ok_or_else(|| CoreError::MissingTensor {
+                .ok_or_else(|| TensorError::MissingTensor {
                     path: path.into(),
                     key: name.into(),
                 })?
         }
         _ => {
-            let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
+            let bytes = std::fs::read(path).map_err(|e| TensorError::io(path, e))?;
             if bytes.len() % 4 != 0 {
-                return Err(CoreError::Code {
+                return Err(TensorError::Code {
                     path: path.into(),
                     message: format!("{} bytes is not a whole number of f32 values", bytes.len()),
                 });
@@ -65,7 +65,7 @@ pub fn read_code(
     let shape_ok = matches!(t.shape.as_slice(), [n] if *n == len)
         || matches!(t.shape.as_slice(), [1, n] if *n == len);
     if !shape_ok {
-        return Err(CoreError::Code {
+        return Err(TensorError::Code {
             path: path.into(),
             message: format!(
                 "{} code has shape {:?} ({found} values); the model expects {len} values",
@@ -75,7 +75,7 @@ pub fn read_code(
         });
     }
     if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
-        return Err(CoreError::Code {
+        return Err(TensorError::Code {
             path: path.into(),
             message: format!("value {i} is not finite ({})", t.data[i]),
         });
@@ -102,7 +102,7 @@ pub const DEFAULT_FPS: f64 = 24.0;
 impl ExpressionSequence {
     /// Reads tensor `expression` (at least one frame, every value finite) and its metadata;
     /// `fps` from the metadata, [`DEFAULT_FPS`] where it is missing or not a positive number.
-    pub fn read(path: impl AsRef<Path>) -> Result<Self, CoreError> {
+    pub fn read(path: impl AsRef<Path>) -> Result<Self, TensorError> {
         let file = TensorFile::open(path)?;
         let codes = file.frames(CodeKind::Expression.tensor_name())?.clone();
         let fps = file
@@ -120,7 +120,7 @@ impl ExpressionSequence {
 
     /// Writes the sequence atomically; `fps` is recorded beside `metadata`, and `frames` (the
     /// count) where the metadata does not say which frames they are (`fit`'s frame numbers).
-    pub fn write(&self, path: impl AsRef<Path>) -> Result<(), CoreError> {
+    pub fn write(&self, path: impl AsRef<Path>) -> Result<(), TensorError> {
         let mut metadata = self.metadata.clone();
         metadata.insert("fps".into(), self.fps.to_string());
         metadata
@@ -147,7 +147,7 @@ impl ExpressionSequence {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use facetalk_core::write_npy;
+    use facetalk_tensor::write_npy;
 
     #[test]
     fn every_format_reads_and_wrong_lengths_name_both_numbers() {

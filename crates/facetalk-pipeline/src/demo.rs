@@ -11,10 +11,11 @@ use std::path::Path;
 
 use burn::prelude::Device;
 use facetalk_audio::Wav2Vec2;
-use facetalk_audio::wav2vec2::{Wav2Vec2Config, loader};
-use facetalk_core::{Precision, TensorFile};
+use facetalk_audio::wav2vec2::{PhonemeHead, Wav2Vec2Config, loader};
 use facetalk_diffusion::DiffusionModel;
+use facetalk_kernels::Precision;
 use facetalk_nphm::NphmModel;
+use facetalk_tensor::TensorFile;
 
 use crate::error::{PipelineError, Result};
 use crate::models::{Diffusion, Encoder, Head, ModelPaths, Models};
@@ -25,6 +26,7 @@ pub const HEAD_MODEL_NAME: &str = "bundled demo head model (the parametric head)
 pub const DIFFUSION_NAME: &str = "bundled demo diffusion model";
 
 const WAV2VEC2_CONFIG: &str = include_str!("../../../assets/demo/wav2vec2/config.json");
+const WAV2VEC2_VOCAB: &str = include_str!("../../../assets/demo/wav2vec2/vocab.json");
 pub const WAV2VEC2_WEIGHTS: &[u8] =
     include_bytes!("../../../assets/demo/wav2vec2/model.safetensors");
 pub const HEAD_MODEL: &[u8] = include_bytes!("../../../assets/demo/nphm.safetensors");
@@ -129,6 +131,27 @@ pub fn load_or_bundled(
         diffusion,
         encoder,
     })
+}
+
+/// The phoneme classifier of the bundled encoder (its `lm_head` and `vocab.json`).
+pub fn phoneme_head() -> Result<PhonemeHead> {
+    let file = TensorFile::from_bytes(WAV2VEC2_WEIGHTS, "<bundled demo wav2vec2>")?;
+    Ok(PhonemeHead::from_parts(
+        WAV2VEC2_VOCAB,
+        Path::new("<bundled demo wav2vec2>/vocab.json"),
+        &file,
+    )?)
+}
+
+/// The encoder folder given and its phoneme classifier, or the bundled demo's.
+pub fn phoneme_encoder_or_bundled(
+    dir: Option<&Path>,
+    device: &Device,
+) -> Result<(Encoder, PhonemeHead)> {
+    match dir {
+        Some(dir) => Ok((Encoder::load(dir, device)?, PhonemeHead::load(dir)?)),
+        None => Ok((encoder_or_bundled(None, device)?, phoneme_head()?)),
+    }
 }
 
 /// The wav2vec 2.0 folder given, or the bundled demo encoder.

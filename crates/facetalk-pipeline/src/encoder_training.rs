@@ -12,6 +12,7 @@ use facetalk_audio::wav2vec2::{EncoderRunConfig, EncoderTrainer, LabelledUtteran
 use crate::error::{Context, PipelineError, Result};
 use crate::fingerprint::{self, Fingerprint};
 use crate::progress::{Progress, Stage};
+use crate::speech::{phoneme_timings, utterances_under};
 
 /// An encoder training run into a folder.
 #[derive(Debug, Clone)]
@@ -156,29 +157,6 @@ impl EncoderTrainJob {
     }
 }
 
-/// The utterance folders under `roots`; an error when there are none.
-fn utterances_under(roots: &[PathBuf]) -> Result<Vec<PathBuf>> {
-    let mut dirs = Vec::new();
-    for root in roots {
-        utterance_dirs(root, &mut dirs)?;
-    }
-    if dirs.is_empty() {
-        let roots: Vec<String> = roots.iter().map(|p| p.display().to_string()).collect();
-        return Err(PipelineError::Invalid(format!(
-            "no utterances (folders with audio.wav and phonemes.tsv) under {}",
-            roots.join(", ")
-        )));
-    }
-    Ok(dirs)
-}
-
-/// Each folder's `phonemes.tsv`.
-fn phoneme_timings(dirs: &[PathBuf]) -> Result<Vec<Vec<(u32, String)>>> {
-    dirs.iter()
-        .map(|d| Ok(facetalk_synth::read_phonemes(&d.join("phonemes.tsv"))?))
-        .collect()
-}
-
 /// Each folder's audio labelled by `label`, and the seconds of speech in all.
 fn load_utterances(
     dirs: &[PathBuf],
@@ -195,24 +173,6 @@ fn load_utterances(
         );
     }
     Ok((utterances, seconds))
-}
-
-/// Every folder at or below `root` holding both files, sorted.
-fn utterance_dirs(root: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    if root.join("audio.wav").is_file() && root.join("phonemes.tsv").is_file() {
-        out.push(root.to_path_buf());
-        return Ok(());
-    }
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
-        .map_err(|e| PipelineError::io(root, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_dir())
-        .collect();
-    dirs.sort();
-    for d in dirs {
-        utterance_dirs(&d, out)?;
-    }
-    Ok(())
 }
 
 const LOSS_HEADER: &str = "step,loss,accuracy\n";

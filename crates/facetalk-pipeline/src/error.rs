@@ -5,7 +5,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
     #[error(transparent)]
     Audio(#[from] facetalk_audio::AudioError),
     #[error(transparent)]
@@ -20,6 +20,8 @@ pub enum PipelineError {
     Fit(#[from] facetalk_fitting::FitError),
     #[error(transparent)]
     Synth(#[from] facetalk_synth::SynthError),
+    #[error(transparent)]
+    Eval(#[from] facetalk_eval::EvalError),
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,

@@ -171,7 +171,7 @@ impl Fingerprint {
             std::fs::create_dir_all(parent).map_err(|e| PipelineError::io(parent, e))?;
         }
         let json = serde_json::to_vec_pretty(self).expect("string maps serialize");
-        facetalk_core::atomic_write(record, |w| std::io::Write::write_all(w, &json))?;
+        facetalk_tensor::atomic_write(record, |w| std::io::Write::write_all(w, &json))?;
         Ok(Claim::Fresh)
     }
 }

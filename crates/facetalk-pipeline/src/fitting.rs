@@ -6,10 +6,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, atomic_write};
 use facetalk_eval::CodeError;
 use facetalk_fitting::{FitConfig, Frame, Landmarks, Similarity, fit_sequence, read_sequence};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel};
+use facetalk_tensor::{HostTensor, atomic_write};
 use serde::Serialize;
 
 use crate::codes::{CodeKind, ExpressionSequence};
@@ -232,7 +232,7 @@ impl FitJob {
         write_json(&out.with_extension("report.json"), &report)?;
         let truth = dir.join("truth.safetensors");
         if truth.exists() {
-            let file = facetalk_core::TensorFile::open(&truth)?;
+            let file = facetalk_tensor::TensorFile::open(&truth)?;
             let error = CodeError::measure(
                 codes,
                 file.get("expression", &[codes.len(), d])?,

@@ -6,8 +6,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use facetalk_core::Precision;
 use facetalk_diffusion::SampleConfig;
+use facetalk_kernels::Precision;
 use facetalk_mesh::HeadMeshConfig;
 use facetalk_render::PreviewOptions;
 
@@ -184,7 +184,7 @@ impl Animator {
         };
         let path = job.output.join("report.json");
         let json = serde_json::to_vec_pretty(&report).expect("the report serializes");
-        facetalk_core::atomic_write(&path, |w| std::io::Write::write_all(w, &json))?;
+        facetalk_tensor::atomic_write(&path, |w| std::io::Write::write_all(w, &json))?;
         tracing::info!(
             real_time_factor = format!("{:.2}", report.real_time_factor),
             "report written to {}",

@@ -34,6 +34,7 @@ pub mod preview;
 pub mod progress;
 pub mod sampling;
 pub mod source;
+pub mod speech;
 pub mod training;
 
 pub use animate::{AnimateOptions, Animation, Animator, Frames};

@@ -7,9 +7,10 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use facetalk_audio::{FrameRate, Wav2Vec2, WindowConfig, load_wav_16k};
-use facetalk_core::{HostTensor, Precision};
 use facetalk_diffusion::{AudioEncoderId, DiffusionModel, SampleConfig};
+use facetalk_kernels::Precision;
 use facetalk_nphm::{HeadModel as _, NphmModel};
+use facetalk_tensor::HostTensor;
 
 use crate::codes::{CodeKind, ExpressionSequence, read_code};
 use crate::error::{Context, PipelineError, Result};

@@ -3,8 +3,8 @@
 
 use std::collections::BTreeMap;
 
-use facetalk_core::Precision;
 use facetalk_diffusion::{SampleConfig, SamplerKind};
+use facetalk_kernels::Precision;
 
 use crate::error::{PipelineError, Result};
 

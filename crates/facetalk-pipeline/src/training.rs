@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 
 use burn::prelude::Device;
 use facetalk_audio::{FrameRate, WindowConfig};
-use facetalk_core::{HostTensor, Precision, TensorFile, atomic_write, write_safetensors};
 use facetalk_diffusion::{
     DiffusionConfig, DiffusionError, Manifest, TrainData, TrainEvent, Trainer, train_run,
 };
+use facetalk_kernels::Precision;
+use facetalk_tensor::{HostTensor, TensorFile, atomic_write, write_safetensors};
 
 use crate::demo;
 use crate::error::{Context, PipelineError, Result, describe};

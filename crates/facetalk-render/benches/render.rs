@@ -6,13 +6,13 @@
 use std::time::Instant;
 
 use burn::prelude::*;
-use facetalk_core::timing::{bench_arg, cpu_description};
+use facetalk_bench_support::{bench_arg, cpu_description};
 use facetalk_mesh::{Grid, HeadMeshConfig, HeadMesher};
 use facetalk_nphm::{HeadModel, ParametricHead};
 use facetalk_render::{Camera, View, render, render_all};
 
 fn main() {
-    facetalk_core::timing::bench_allocator();
+    facetalk_bench_support::bench_allocator();
     let frames: usize = bench_arg("--frames", 48);
     let size: usize = bench_arg("--size", 512);
     println!("CPU: {}", cpu_description());

@@ -20,7 +20,7 @@ pub use preview::{
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
     #[error(transparent)]
     Mesh(#[from] facetalk_mesh::MeshError),
     #[error("{path}: PNG encoding failed: {message}")]
@@ -104,7 +104,7 @@ impl Image {
             let mut w = enc.write_header().map_err(png_err)?;
             w.write_image_data(&self.rgb).map_err(png_err)?;
         }
-        facetalk_core::atomic_write(path, |w| std::io::Write::write_all(w, &bytes))?;
+        facetalk_tensor::atomic_write(path, |w| std::io::Write::write_all(w, &bytes))?;
         Ok(())
     }
 }

@@ -8,11 +8,11 @@
 //! Eyes: blinks as a Poisson process (17 a minute), 100-200 ms each. Brows: a raise on long
 //! (stressed) vowels and a slow drift.
 
-use facetalk_core::SeededRng;
 use facetalk_nphm::parametric::{
     BLINK_LEFT, BLINK_RIGHT, BROW_RAISE, EXPRESSION_PARAMETERS, JAW_OPEN, LIP_PRESS, LIP_ROUND,
     LIP_SPREAD, LIP_TUCK,
 };
+use facetalk_tensor::SeededRng;
 
 /// Raised whenever the rule's output changes, so that `synth` refuses to extend a dataset
 /// articulated by an older rule (2: every English mnemonic classified, 2026-12-20).
@@ -46,11 +46,18 @@ pub fn classify(phoneme: &str) -> Class {
     known_class(phoneme).unwrap_or(Class::Consonant)
 }
 
+/// A mnemonic without the stress marks espeak-ng may put before it (`'` primary, `,`
+/// secondary, `%` unstressed, `=` stress on the syllable before): the one rule by which every
+/// reader of phoneme timings compares phonemes.
+pub fn without_stress(phoneme: &str) -> &str {
+    phoneme.trim_start_matches(['\'', ',', '%', '='])
+}
+
 /// The class of every mnemonic the English voices speak (stress marks ignored). Variants
 /// (`#`, `-`, `[`, a digit, `R` for the rhotic accents, a schwa offglide `@`) follow their base
 /// phoneme: `aI2` is `aI`, `i@3` is `i@`, `t#` is `t`.
 pub fn known_class(phoneme: &str) -> Option<Class> {
-    let p = phoneme.trim_start_matches(['\'', ',', '%', '=']);
+    let p = without_stress(phoneme);
     Some(match p {
         "" | "_" | "_:" | "_!" | "_|" | "_^_" => Class::Pause,
         _ if p.starts_with('_') => Class::Pause,

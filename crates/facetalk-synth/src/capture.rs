@@ -3,9 +3,9 @@
 //! cameras see, the back of the head missing), with normal noise and a few outliers.
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng};
 use facetalk_mesh::{Grid, Mesh, NarrowBand, evaluate_narrow_band, marching_cubes};
 use facetalk_nphm::{HeadModel, IdentityState, NphmError, ParametricHead};
+use facetalk_tensor::{HostTensor, SeededRng};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;

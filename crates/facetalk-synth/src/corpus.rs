@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use facetalk_core::SeededRng;
+use facetalk_tensor::SeededRng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SynthError};
@@ -62,7 +62,7 @@ pub struct Item {
 
 impl CorpusSpec {
     pub fn load(path: &Path) -> Result<Self> {
-        let spec: Self = facetalk_core::load_toml(path)?;
+        let spec: Self = facetalk_tensor::load_toml(path)?;
         spec.validate(path)?;
         Ok(spec)
     }

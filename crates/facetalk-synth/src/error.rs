@@ -4,7 +4,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
     #[error(transparent)]
-    Core(#[from] facetalk_core::CoreError),
+    Tensor(#[from] facetalk_tensor::TensorError),
     #[error(transparent)]
     Model(#[from] facetalk_nphm::NphmError),
     #[error(transparent)]

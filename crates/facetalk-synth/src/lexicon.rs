@@ -3,7 +3,7 @@
 //! audio encoder and the diffusion model the co-articulation of speech they have never heard.
 //! They are not grammatical, only pronounceable: what the models learn from is their phonemes.
 
-use facetalk_core::SeededRng;
+use facetalk_tensor::SeededRng;
 
 /// Words of connected speech (articles, pronouns, prepositions, auxiliaries), about a third of
 /// the words drawn, as in running English.

@@ -27,9 +27,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use facetalk_core::{HostTensor, SeededRng, write_safetensors};
 use facetalk_nphm::parametric::LANDMARKS;
 use facetalk_nphm::{HeadModel, IdentityState, ParametricHead};
+use facetalk_tensor::{HostTensor, SeededRng, write_safetensors};
 
 pub use capture::CaptureConfig;
 pub use corpus::{CorpusSpec, Item};
@@ -65,7 +65,7 @@ pub fn write_subject(dataset: &Path, s: usize, identity: &[f32], device: &Device
         facetalk_nphm::parametric::write_model_file(&head_path, device)?;
     }
     let bytes: Vec<u8> = identity.iter().flat_map(|v| v.to_le_bytes()).collect();
-    facetalk_core::atomic_write(dir.join("identity.bin"), |w| {
+    facetalk_tensor::atomic_write(dir.join("identity.bin"), |w| {
         std::io::Write::write_all(w, &bytes)
     })?;
     Ok(())
@@ -79,7 +79,7 @@ pub fn write_wav(path: &Path, samples: &[i16], sample_rate: u32) -> Result<()> {
         bits_per_sample: 16,
         sample_format: hound::SampleFormat::Int,
     };
-    facetalk_core::atomic_write(path, |w| {
+    facetalk_tensor::atomic_write(path, |w| {
         let mut wav = hound::WavWriter::new(w, spec).map_err(std::io::Error::other)?;
         for &s in samples {
             wav.write_sample(s).map_err(std::io::Error::other)?;
@@ -99,7 +99,7 @@ pub struct Sequence {
 
 /// A sequence written by an earlier run: frames from its truth, seconds from its audio.
 fn finished(dir: &Path, truth: &Path) -> Result<Sequence> {
-    let frames = facetalk_core::TensorFile::open(truth)?
+    let frames = facetalk_tensor::TensorFile::open(truth)?
         .tensors
         .get("expression")
         .map_or(0, |t| t.shape[0]);
@@ -152,7 +152,7 @@ pub fn synthesize_sequence(
         .iter()
         .map(|(ms, p)| format!("{ms}\t{p}\n"))
         .collect();
-    facetalk_core::atomic_write(dir.join("phonemes.tsv"), |w| {
+    facetalk_tensor::atomic_write(dir.join("phonemes.tsv"), |w| {
         std::io::Write::write_all(w, tsv.as_bytes())
     })?;
     let mut landmarks = Vec::with_capacity(frames.len() * LANDMARKS.len() * 3);
@@ -201,7 +201,8 @@ pub fn synthesize_sequence(
 }
 
 /// Reads a phoneme-timings file (`start_ms<TAB>phoneme` lines, as `synth` writes them) into
-/// `(start_ms, phoneme)` rows, stress marks (`'`, `,`) dropped. Errors name the file and line.
+/// `(start_ms, phoneme)` rows, stress marks dropped ([`articulation::without_stress`]). Errors
+/// name the file and line.
 pub fn read_phonemes(path: &Path) -> Result<Vec<(u32, String)>> {
     let text = std::fs::read_to_string(path).map_err(|source| SynthError::Io {
         path: path.into(),
@@ -227,7 +228,7 @@ pub fn read_phonemes(path: &Path) -> Result<Vec<(u32, String)>> {
         if rows.last().is_some_and(|(prev, _)| *prev > ms) {
             return Err(bad(n, format!("start {ms} ms is before the previous one")));
         }
-        let phoneme = phoneme.trim().trim_start_matches(['\'', ',']);
+        let phoneme = articulation::without_stress(phoneme.trim());
         if phoneme.is_empty() {
             return Err(bad(n, "empty phoneme".into()));
         }

@@ -188,7 +188,7 @@ fn the_corpus_has_500_distinct_sentences_and_20_voices() {
     assert!(bilabial * 10 > texts.len() * 9, "rich in bilabials");
     assert_eq!(classify("p"), Class::Bilabial);
     assert_eq!(classify("'aI"), Class::OpenVowel);
-    let shipped: CorpusSpec = facetalk_core::load_toml(concat!(
+    let shipped: CorpusSpec = facetalk_tensor::load_toml(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../configs/corpus.toml"
     ))

@@ -1,10 +1,12 @@
 //! Helpers the workspace's tests share (a dev-dependency only): how far two tensors are apart,
-//! and codes of the parametric head by parameter.
+//! codes of the parametric head by parameter, and the fuzzing of file readers ([`fuzz`]).
+
+pub mod fuzz;
 
 use burn::prelude::*;
-use facetalk_core::HostTensor;
 use facetalk_nphm::parametric::EXPRESSION_PARAMETERS;
 use facetalk_nphm::{HeadModel, IdentityState, ParametricHead};
+use facetalk_tensor::HostTensor;
 
 /// The largest absolute difference of two equally long slices.
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {

@@ -5,13 +5,14 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use burn::prelude::*;
-pub use facetalk_core::window_starts;
-use facetalk_core::{HostTensor, Precision};
+use facetalk_kernels::Precision;
+pub use facetalk_kernels::window_starts;
+use facetalk_tensor::HostTensor;
 use serde::{Deserialize, Serialize};
 
 use super::config::Wav2Vec2Config;
 use super::host::{HostEncoder, HostFeatureEncoder};
-use super::interpolate::interpolate_frames;
+use super::interpolate::{interpolate_frames, interpolated_position};
 use super::loader;
 use super::model::{ChannelStats, Wav2Vec2Model, normalize_waveform};
 use crate::error::{AudioError, Result};
@@ -35,6 +36,24 @@ impl FrameRate {
             Self::Native => config.num_frames(samples),
             Self::Fps(fps) => (samples as f64 * fps / WAV2VEC2_RATE as f64).round() as usize,
             Self::Frames(n) => n,
+        }
+    }
+
+    /// Each frame of a clip of `samples` at this rate as the 16 kHz sample it stands for: the
+    /// receptive-field centre of the native frame it is, or of the fractional one it is
+    /// interpolated at. Phoneme labels are read there, in training and in evaluation alike.
+    pub fn centres(self, config: &Wav2Vec2Config, samples: usize) -> Vec<f64> {
+        let native = config.num_frames(samples);
+        let hop = config.hop_samples() as f64;
+        let centre = (config.receptive_field() / 2) as f64;
+        match self {
+            Self::Native => (0..native).map(|f| f as f64 * hop + centre).collect(),
+            _ => {
+                let n_out = self.frames(config, samples);
+                (0..n_out)
+                    .map(|j| interpolated_position(j, native, n_out) * hop + centre)
+                    .collect()
+            }
         }
     }
 }
@@ -127,7 +146,7 @@ impl Wav2Vec2 {
 
     /// Whether encoding runs on the host copies (the CPU, unless Burn ops were asked for).
     fn runs_on_host(&self) -> bool {
-        self.host_ops && facetalk_core::activation::is_flex(&self.device)
+        self.host_ops && facetalk_kernels::activation::is_flex(&self.device)
     }
 
     /// The host copies, where the model runs on the CPU.
@@ -155,7 +174,7 @@ impl Wav2Vec2 {
     }
 
     /// The convolutions' and linear layers' products in `precision` (`bf16`: operands rounded
-    /// to bfloat16, sums in f32; [`facetalk_core::bf16`]). bf16 runs on the CPU's host path
+    /// to bfloat16, sums in f32; [`facetalk_kernels::bf16`]). bf16 runs on the CPU's host path
     /// only: on another device, or with Burn ops, it is an error.
     pub fn with_precision(mut self, precision: Precision) -> Result<Self> {
         if precision != Precision::F32 && !self.runs_on_host() {

@@ -13,14 +13,14 @@
 //! convolution (16 groups, kernel 128, padded) is one gemm per group over that group's channels
 //! copied out with their padding: flex ran it at about 9 GFLOP/s, a fifth of the encoder's time.
 
-use facetalk_core::Precision;
-use facetalk_core::host::{HostLayerNorm, HostLinear, Parallelism};
-use facetalk_core::simd_math;
+use facetalk_kernels::Precision;
+use facetalk_kernels::host::{HostLayerNorm, HostLinear, Parallelism};
+use facetalk_kernels::simd_math;
 use rayon::prelude::*;
 
 use burn::nn::LayerNorm;
 use burn::prelude::*;
-use facetalk_core::attention::{Rows, RowsMut, head_attention};
+use facetalk_kernels::attention::{Rows, RowsMut, head_attention};
 
 use super::config::Wav2Vec2Config;
 use super::model::{ChannelStats, EncoderLayer, FeatureEncoder, Wav2Vec2Model};
@@ -84,13 +84,13 @@ pub struct HostFeatureEncoder {
 impl HostFeatureEncoder {
     /// A copy of `encoder`'s parameters, laid out for channels-last products in `precision`.
     pub fn new(encoder: &FeatureEncoder, config: &Wav2Vec2Config, precision: Precision) -> Self {
-        let host = |t: Tensor<1>| facetalk_core::HostTensor::from_tensor(t).data;
+        let host = |t: Tensor<1>| facetalk_tensor::HostTensor::from_tensor(t).data;
         let convs = encoder
             .conv_layers
             .iter()
             .map(|conv| {
                 let [c_out, c_in, k] = conv.weight.dims();
-                let w = facetalk_core::HostTensor::from_tensor(conv.weight.val());
+                let w = facetalk_tensor::HostTensor::from_tensor(conv.weight.val());
                 let weight = taps_major(&w.data, c_out, c_in, k);
                 let bias = conv.bias.as_ref().map(|b| host(b.val()));
                 HostConv {
@@ -202,11 +202,11 @@ struct HostPositionalConv {
 impl HostPositionalConv {
     fn new(conv: &burn::nn::conv::Conv1d, precision: Precision) -> Self {
         let [channels, per_group, kernel] = conv.weight.dims();
-        let w = facetalk_core::HostTensor::from_tensor(conv.weight.val()).data;
+        let w = facetalk_tensor::HostTensor::from_tensor(conv.weight.val()).data;
         let bias = conv
             .bias
             .as_ref()
-            .map(|b| facetalk_core::HostTensor::from_tensor(b.val()).data);
+            .map(|b| facetalk_tensor::HostTensor::from_tensor(b.val()).data);
         let groups = (0..channels / per_group)
             .map(|g| {
                 let group = per_group * per_group * kernel;
@@ -417,7 +417,7 @@ mod tests {
     use super::*;
     use crate::wav2vec2::config::FeatExtractNorm;
     use crate::wav2vec2::loader;
-    use facetalk_core::HostTensor;
+    use facetalk_tensor::HostTensor;
 
     /// The host encoder against the Burn one on random weights (biased convolutions), both
     /// norm variants, with its own and with given GroupNorm statistics.

@@ -1,7 +1,7 @@
 //! Frame-rate alignment: wav2vec 2.0's 50 Hz features resampled along time to the animation's
 //! frames by linear interpolation, as torch's `F.interpolate` does.
 
-use facetalk_core::HostTensor;
+use facetalk_tensor::HostTensor;
 
 /// Where output frame `j` of `n_out` reads the `t_in` input frames under linear interpolation
 /// with `align_corners = true` (torch `F.interpolate`, mode "linear"): a fractional input frame,

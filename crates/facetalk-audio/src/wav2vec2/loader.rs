@@ -18,7 +18,7 @@ use burn::module::Param;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, PaddingConfig1d};
 use burn::prelude::*;
-use facetalk_core::{HostTensor, Init, ParamSource, TensorFile, write_safetensors};
+use facetalk_tensor::{HostTensor, Init, ParamSource, TensorFile, write_safetensors};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
 use super::model::*;
@@ -296,7 +296,7 @@ pub fn save_hf(
         serde_json::json!(["Wav2Vec2Model"])
     };
     let json = serde_json::to_string_pretty(&json).expect("a JSON value serialises");
-    facetalk_core::atomic_write(dir.join("config.json"), |w| {
+    facetalk_tensor::atomic_write(dir.join("config.json"), |w| {
         use std::io::Write;
         w.write_all(json.as_bytes())
     })?;

@@ -7,13 +7,15 @@ pub mod host;
 pub mod interpolate;
 pub mod loader;
 pub mod model;
+pub mod phonemes;
 pub mod train;
 
 pub use config::{FeatExtractNorm, Wav2Vec2Config};
 pub use encode::{AudioConfig, FrameRate, Wav2Vec2, WindowConfig, frames_in, window_starts};
 pub use interpolate::interpolate_frames;
 pub use model::{Wav2Vec2Model, normalize_waveform};
+pub use phonemes::PhonemeHead;
 pub use train::{
-    EncoderRunConfig, EncoderTrainer, EncoderTrainingConfig, HeldOutAccuracy, LabelledUtterance,
+    EncoderRunConfig, EncoderTrainer, EncoderTrainingConfig, FrameAccuracy, LabelledUtterance,
     PhonemeVocab, UNKNOWN_PHONEME, hf_tensors,
 };

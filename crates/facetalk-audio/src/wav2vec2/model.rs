@@ -10,9 +10,9 @@ use burn::module::Param;
 use burn::nn::conv::Conv1d;
 use burn::nn::{LayerNorm, Linear};
 use burn::prelude::*;
-use facetalk_core::LinearRows;
-use facetalk_core::activation::gelu;
-use facetalk_core::attention::attention;
+use facetalk_kernels::LinearRows;
+use facetalk_kernels::activation::gelu;
+use facetalk_kernels::attention::attention;
 
 use super::config::Wav2Vec2Config;
 use super::interpolate::interpolation_taps;

@@ -20,16 +20,16 @@ use std::path::Path;
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
-use facetalk_core::optim::{ema_update, zeros_like};
-use facetalk_core::{
-    Adam, CoreError, HostTensor, LinearRows, ParamSource, SeededRng, TensorFile, assign_params,
-    named_grads, named_params, write_safetensors,
+use facetalk_kernels::LinearRows;
+use facetalk_optim::adam::{ema_update, zeros_like};
+use facetalk_optim::{Adam, assign_params, named_grads, named_params};
+use facetalk_tensor::{
+    HostTensor, ParamSource, SeededRng, TensorError, TensorFile, write_safetensors,
 };
 use serde::{Deserialize, Serialize};
 
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
 use super::encode::FrameRate;
-use super::interpolate::interpolated_position;
 use super::loader;
 use super::model::{Wav2Vec2Model, normalize_waveform};
 use crate::error::{AudioError, Result};
@@ -350,15 +350,23 @@ fn context_offsets(k: usize) -> Vec<i64> {
 }
 
 /// Frames classified right, of all frames.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HeldOutAccuracy {
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct FrameAccuracy {
     pub correct: usize,
     pub frames: usize,
 }
 
-impl HeldOutAccuracy {
+impl FrameAccuracy {
     pub fn fraction(&self) -> f64 {
         self.correct as f64 / self.frames.max(1) as f64
+    }
+
+    /// The accuracy over the frames of `self` and `other` together.
+    pub fn add(self, other: Self) -> Self {
+        Self {
+            correct: self.correct + other.correct,
+            frames: self.frames + other.frames,
+        }
     }
 }
 
@@ -438,21 +446,10 @@ impl EncoderTrainer {
     }
 
     /// The frames of a clip of `samples` at the training rate, each as the 16 kHz sample its
-    /// label is read at: the receptive-field centre of the native frame it comes from, or of
-    /// the fractional one it is interpolated at.
+    /// label is read at ([`FrameRate::centres`]).
     pub fn frame_centres(&self, samples: usize) -> Vec<f64> {
-        let native = self.model_config.num_frames(samples);
-        let hop = self.model_config.hop_samples() as f64;
-        let centre = (self.model_config.receptive_field() / 2) as f64;
-        match self.config.fps {
-            None => (0..native).map(|f| f as f64 * hop + centre).collect(),
-            Some(fps) => {
-                let n_out = FrameRate::Fps(fps).frames(&self.model_config, samples);
-                (0..n_out)
-                    .map(|j| interpolated_position(j, native, n_out) * hop + centre)
-                    .collect()
-            }
-        }
+        let rate = self.config.fps.map_or(FrameRate::Native, FrameRate::Fps);
+        rate.centres(&self.model_config, samples)
     }
 
     /// Samples between consecutive frames at the training rate (the context heads' unit).
@@ -588,7 +585,7 @@ impl EncoderTrainer {
     /// Frame accuracy on whole utterances (held-out speech), no speed perturbation, at the
     /// training rate: the fraction of frames whose most likely class is the phoneme at their
     /// receptive field's centre ([`Self::frame_centres`]).
-    pub fn accuracy(&self, utterances: &[LabelledUtterance]) -> HeldOutAccuracy {
+    pub fn accuracy(&self, utterances: &[LabelledUtterance]) -> FrameAccuracy {
         self.accuracy_at(utterances, 0)
             .expect("offset 0 is the centre head, always present")
     }
@@ -599,7 +596,7 @@ impl EncoderTrainer {
         &self,
         utterances: &[LabelledUtterance],
         offset: i64,
-    ) -> Result<HeldOutAccuracy> {
+    ) -> Result<FrameAccuracy> {
         let model = self.exported_model().valid();
         let head = if offset == 0 {
             &model.lm_head
@@ -635,7 +632,7 @@ impl EncoderTrainer {
             }
             frames += predicted.data.len();
         }
-        Ok(HeldOutAccuracy { correct, frames })
+        Ok(FrameAccuracy { correct, frames })
     }
 
     /// Writes weights, Adam moments, the moving average and the step (safetensors; metadata
@@ -664,7 +661,7 @@ impl EncoderTrainer {
     pub fn resume(&mut self, path: &Path) -> Result<()> {
         let file = TensorFile::open(path)?;
         let problem = |message: String| {
-            AudioError::from(CoreError::Weights {
+            AudioError::from(TensorError::Weights {
                 path: path.into(),
                 problems: vec![message],
             })
@@ -693,7 +690,7 @@ impl EncoderTrainer {
         // exactly when the configuration asks for it.
         let ema = self.ema.as_ref().map(|_| read("ema")).transpose()?;
         self.model = assign_params(self.model.clone(), &weights).map_err(|problems| {
-            AudioError::from(CoreError::Weights {
+            AudioError::from(TensorError::Weights {
                 path: path.into(),
                 problems,
             })
@@ -717,7 +714,7 @@ impl EncoderTrainer {
         }
         loader::save_hf(dir, &self.model_config, &tensors)?;
         let json = self.vocab.to_json();
-        facetalk_core::atomic_write(dir.join("vocab.json"), |w| {
+        facetalk_tensor::atomic_write(dir.join("vocab.json"), |w| {
             std::io::Write::write_all(w, json.as_bytes())
         })?;
         Ok(())

@@ -5,10 +5,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use facetalk_core::DeviceChoice;
 use facetalk_pipeline::{AnimateOptions, Animator, Job, ModelPaths};
 
-use crate::args::{MeshArgs, PrecisionArgs, PreviewArgs, SamplerArgs};
+use crate::args::{DeviceArgs, MeshArgs, OverwriteArgs, PrecisionArgs, PreviewArgs, SamplerArgs};
 use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
@@ -37,14 +36,13 @@ pub struct Args {
     /// are kept; a folder holding another run's output is refused (fingerprint.json).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Replace the output of another run in the output folder.
-    #[arg(long)]
-    pub overwrite: bool,
+    #[command(flatten)]
+    pub overwrite: OverwriteArgs,
     /// Meshing flags; without a config, the demo head model is meshed at 128 points per axis.
     #[command(flatten)]
     pub mesh: MeshArgs,
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// Also write a preview of the animation: .mp4 (with the speech; needs ffmpeg), .gif or a
     /// .png contact sheet (with several samples: one per sample, `NAME.k.EXT`).
     #[arg(long)]
@@ -73,7 +71,7 @@ pub fn run(args: Args) -> Result<()> {
         audio: args.audio,
         identity: args.id,
         output: args.output,
-        overwrite: args.overwrite,
+        overwrite: args.overwrite.overwrite,
         options: AnimateOptions {
             sampler: args.sampler.overrides(),
             samples: args.sampler.samples,

@@ -1,15 +1,14 @@
 //! `facetalk convert-nphm`: original NPHM / DPHM / MonoNPHM checkpoints (`torch.save` files) to
-//! the head-model safetensors every command reads, without Python (`facetalk_nphm::convert`;
-//! `scripts/convert_nphm.py` does the same with torch).
+//! the head-model safetensors every command reads, without Python (`facetalk_nphm::convert`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use burn::prelude::Device;
-use facetalk_core::{HostTensor, write_safetensors};
 use facetalk_nphm::HeadModel;
 use facetalk_nphm::convert::{self, Converted};
+use facetalk_tensor::{HostTensor, write_safetensors};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 pub enum Variant {

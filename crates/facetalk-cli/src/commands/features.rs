@@ -6,9 +6,9 @@ use std::time::Instant;
 
 use anyhow::Result;
 use facetalk_audio::{AudioConfig, FrameRate};
-use facetalk_core::{DeviceChoice, load_toml, write_safetensors};
+use facetalk_tensor::{load_toml, write_safetensors};
 
-use crate::args::PrecisionArgs;
+use crate::args::{DeviceArgs, PrecisionArgs};
 use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
@@ -40,9 +40,8 @@ pub struct Args {
     /// Overlap of consecutive windows, seconds [config default: 4].
     #[arg(long)]
     pub overlap_s: Option<f64>,
-    /// Compute device.
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// Output file: tensor `features` [N, hidden] (f32) with metadata.
     #[arg(short, long)]
     pub output: PathBuf,

@@ -4,23 +4,21 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use facetalk_core::load_toml;
 use facetalk_fitting::{FitConfig, Similarity};
 use facetalk_pipeline::FitJob;
+use facetalk_tensor::load_toml;
 
 use crate::bars::Bars;
+
+use crate::args::{HeadArgs, OverwriteArgs};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// A sequence folder (per-frame .ply / .npy, and landmarks.safetensors where landmarks were
     /// detected), or a dataset folder of such folders.
     pub sequences: PathBuf,
-    /// Head model (a backward model: it defines the posed SDF).
-    #[arg(long)]
-    pub nphm: PathBuf,
-    /// Identity code of the recorded person.
-    #[arg(long)]
-    pub id: PathBuf,
+    #[command(flatten)]
+    pub head: HeadArgs,
     /// Output: `CODES.safetensors` for one sequence, a folder for a dataset.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -36,9 +34,8 @@ pub struct Args {
     /// Frame rate recorded in the output.
     #[arg(long, default_value_t = 24.0)]
     pub fps: f64,
-    /// Refit sequences whose output was fitted from other frames, models or settings.
-    #[arg(long)]
-    pub overwrite: bool,
+    #[command(flatten)]
+    pub overwrite: OverwriteArgs,
 }
 
 fn parse_shard(s: &str) -> Result<(usize, usize), String> {
@@ -65,14 +62,14 @@ pub fn run(args: Args) -> Result<()> {
         .transpose()?;
     let job = FitJob {
         sequences: args.sequences,
-        nphm: args.nphm,
-        identity: args.id,
+        nphm: args.head.nphm,
+        identity: args.head.id,
         output: args.output,
         config,
         transform,
         shard: args.shard,
         fps: args.fps,
-        overwrite: args.overwrite,
+        overwrite: args.overwrite.overwrite,
         producer: format!("facetalk {} fit", env!("CARGO_PKG_VERSION")),
     };
     job.run(&Bars::default())?;

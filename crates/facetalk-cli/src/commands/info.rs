@@ -17,9 +17,9 @@ pub fn run(args: Args) -> Result<()> {
     if args.model.extension().is_some_and(|e| e == "json") {
         return print_report(&args.model);
     }
-    let model = if facetalk_core::torch::is_torch_file(&args.model) {
+    let model = if facetalk_tensor::torch::is_torch_file(&args.model) {
         println!("{}: PyTorch checkpoint", args.model.display());
-        for (key, what) in facetalk_core::torch::top_level_entries(&args.model)? {
+        for (key, what) in facetalk_tensor::torch::top_level_entries(&args.model)? {
             println!("  {key:<30} {what}");
         }
         match facetalk_nphm::load(&args.model, &Device::flex()) {

@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use facetalk_core::read_npy;
 use facetalk_mesh::{Grid, MeshError, marching_cubes_box};
+use facetalk_tensor::read_npy;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {

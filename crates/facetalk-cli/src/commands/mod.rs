@@ -1,6 +1,7 @@
 //! One module per subcommand; what several of them run is in `facetalk_pipeline`, and the flags
 //! they share are in `crate::args`, so no command imports another.
 
+pub mod align;
 pub mod animate;
 pub mod convert_nphm;
 pub mod evaluate;

@@ -4,19 +4,17 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use facetalk_core::{DeviceChoice, HostTensor, read_npy, write_safetensors};
 use facetalk_nphm::{EvalOptions, HeadModel, Variant};
+use facetalk_tensor::{HostTensor, read_npy, write_safetensors};
 
 use facetalk_pipeline::{CodeKind, Head};
 
+use crate::args::{DeviceArgs, HeadArgs};
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Head model (converted safetensors, see scripts/convert_nphm.py).
-    #[arg(long)]
-    pub nphm: PathBuf,
-    /// Identity code: `.bin` (raw f32), `.npy` or `.safetensors` (tensor `identity`).
-    #[arg(long)]
-    pub id: PathBuf,
+    #[command(flatten)]
+    pub head: HeadArgs,
     /// Expression code: `.bin`, `.npy` or `.safetensors` (tensor `expression`).
     #[arg(long)]
     pub expression: PathBuf,
@@ -34,8 +32,8 @@ pub struct Args {
     /// Points per network call.
     #[arg(long, default_value_t = EvalOptions::default().chunk_points)]
     pub chunk_points: usize,
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+    #[command(flatten)]
+    pub device: DeviceArgs,
     /// Output: `anchors`, `offsets`, `sdf` and (backward) `hyper`.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -43,8 +41,8 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let device = args.device.device();
-    let head = Head::load(&args.nphm, &device)?;
-    let id_code = head.code(&args.id, CodeKind::Identity, &device)?;
+    let head = Head::load(&args.head.nphm, &device)?;
+    let id_code = head.code(&args.head.id, CodeKind::Identity, &device)?;
     let ex_code = head.code(&args.expression, CodeKind::Expression, &device)?;
     let mut model = head.model;
     let mut options = model.options();
@@ -92,7 +90,7 @@ pub fn run(args: Args) -> Result<()> {
     let metadata = BTreeMap::from([
         ("variant".into(), info.variant.name().into()),
         ("sdf".into(), sdf_meaning.into()),
-        ("model".into(), args.nphm.display().to_string()),
+        ("model".into(), args.head.nphm.display().to_string()),
         ("points".into(), args.points.display().to_string()),
         (
             "producer".into(),

@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use facetalk_core::{DeviceChoice, TensorFile};
 use facetalk_pipeline::job::numbered;
 use facetalk_pipeline::{Diffusion, demo};
+use facetalk_tensor::TensorFile;
 
-use crate::args::{PrecisionArgs, SamplerArgs};
+use crate::args::{DeviceArgs, PrecisionArgs, SamplerArgs};
 use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
@@ -33,8 +33,8 @@ pub struct Args {
     /// Output: tensor `expression` [N, d_exp]; with --samples K > 1, OUT.0.safetensors ... .
     #[arg(short, long)]
     pub output: PathBuf,
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {

@@ -12,6 +12,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use facetalk_pipeline::fingerprint::{self, Fingerprint};
 
+use crate::args::OverwriteArgs;
+
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Corpus spec (TOML: sentences, voices, rates, pitches; configs/corpus.toml).
@@ -20,9 +22,8 @@ pub struct Args {
     /// sequences (more --subjects extends the dataset); another dataset's folder is refused.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Replace another dataset in the output folder.
-    #[arg(long)]
-    pub overwrite: bool,
+    #[command(flatten)]
+    pub overwrite: OverwriteArgs,
     /// Subjects, each with its own identity and slice of the corpus.
     #[arg(long, default_value_t = 2)]
     pub subjects: usize,
@@ -79,7 +80,7 @@ pub fn run(args: Args) -> Result<()> {
         )?
         .claim_dir(
             &args.output,
-            args.overwrite,
+            args.overwrite.overwrite,
             |dir| dir.join("head.safetensors").exists(),
             clear_dataset,
         )?;

@@ -4,12 +4,12 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use facetalk_core::{DeviceChoice, load_toml};
 use facetalk_diffusion::{DiffusionConfig, TrainEvent};
 use facetalk_pipeline::TrainJob;
+use facetalk_tensor::load_toml;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::args::PrecisionArgs;
+use crate::args::{DeviceArgs, OverwriteArgs, PrecisionArgs};
 use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
@@ -26,9 +26,8 @@ pub struct Args {
     /// a folder holding another run is refused (fingerprint.json).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Replace another run in the run folder.
-    #[arg(long)]
-    pub overwrite: bool,
+    #[command(flatten)]
+    pub overwrite: OverwriteArgs,
     /// Train until this many steps in all [config: training.steps].
     #[arg(long)]
     pub steps: Option<usize>,
@@ -40,8 +39,8 @@ pub struct Args {
     pub wav2vec2: Option<PathBuf>,
     #[command(flatten)]
     pub precision: PrecisionArgs,
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -85,7 +84,7 @@ pub fn run(args: Args) -> Result<()> {
         data: args.data,
         config,
         output: args.output,
-        overwrite: args.overwrite,
+        overwrite: args.overwrite.overwrite,
         wav2vec2: args.wav2vec2,
         precision: args.precision.precision,
         device: args.device.device(),

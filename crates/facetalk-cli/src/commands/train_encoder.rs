@@ -6,10 +6,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use facetalk_audio::wav2vec2::EncoderRunConfig;
-use facetalk_core::{DeviceChoice, load_toml};
 use facetalk_pipeline::EncoderTrainJob;
+use facetalk_tensor::load_toml;
 
 use crate::bars::Bars;
+
+use crate::args::{DeviceArgs, OverwriteArgs};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -31,9 +33,8 @@ pub struct Args {
     /// Phonemes the training speech lacks count as errors.
     #[arg(long, num_args = 1..)]
     pub validate: Vec<PathBuf>,
-    /// Replace another run in the output folder.
-    #[arg(long)]
-    pub overwrite: bool,
+    #[command(flatten)]
+    pub overwrite: OverwriteArgs,
     /// Train until this many steps in all [config: training.steps]; warm restarts at or past
     /// it are dropped.
     #[arg(long)]
@@ -42,8 +43,8 @@ pub struct Args {
     /// training.seed].
     #[arg(long)]
     pub seed: Option<u64>,
-    #[arg(long, default_value = "flex")]
-    pub device: DeviceChoice,
+    #[command(flatten)]
+    pub device: DeviceArgs,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -61,7 +62,7 @@ pub fn run(args: Args) -> Result<()> {
         validate: args.validate,
         run,
         output: args.output,
-        overwrite: args.overwrite,
+        overwrite: args.overwrite.overwrite,
         device: args.device.device(),
     };
     job.run(&Bars::default())

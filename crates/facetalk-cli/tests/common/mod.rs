@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use facetalk_core::{TensorFile, write_safetensors};
+use facetalk_tensor::{TensorFile, write_safetensors};
 
 /// The repository root (examples/, assets/, tests/fixtures/).
 pub fn root() -> PathBuf {

@@ -11,8 +11,8 @@
 //! depend on the number of threads. Dropout masks are drawn exactly as the Burn path draws
 //! them; tests hold loss and gradients equal to Burn's autodiff to float rounding.
 
-use facetalk_core::attention::{Rows, RowsMut, head_attention_backward};
-use facetalk_core::host::Parallelism;
+use facetalk_kernels::attention::{Rows, RowsMut, head_attention_backward};
+use facetalk_kernels::host::Parallelism;
 use rayon::prelude::*;
 
 use super::{BlockMasks, BlockTape, HostBlock, HostDenoiser, apply_mask};
@@ -524,7 +524,7 @@ fn mish_slope(x: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use burn::prelude::*;
-    use facetalk_core::{assign_params, named_grads};
+    use facetalk_optim::{assign_params, named_grads};
 
     use super::*;
     use crate::config::DenoiserConfig;
@@ -565,7 +565,7 @@ mod tests {
         let device = Device::flex().autodiff();
         let model = assign_params(config.init(&device), &params).unwrap();
         let (b, n) = (10, 9);
-        let mut rng = facetalk_core::SeededRng::new(4);
+        let mut rng = facetalk_tensor::SeededRng::new(4);
         let x_t = rng.normal_vec(b * n * 7, 1.0);
         let x0 = rng.normal_vec(b * n * 7, 1.0);
         let audio = rng.normal_vec(b * n * 5, 1.0);

@@ -23,8 +23,8 @@ pub mod sdf;
 pub mod tangent;
 
 use burn::prelude::*;
-use facetalk_core::HostTensor;
-use facetalk_core::activation::{host_evaluable, is_flex};
+use facetalk_kernels::activation::{host_evaluable, is_flex};
+use facetalk_tensor::HostTensor;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -983,14 +983,14 @@ pub fn write_model_file(path: &std::path::Path, device: &Device) -> Result<()> {
         message: e.to_string(),
     })?;
     let meta = std::collections::BTreeMap::from([("config".to_string(), config)]);
-    facetalk_core::write_safetensors(path, &[("mean_anchors", &anchors)], meta)?;
+    facetalk_tensor::write_safetensors(path, &[("mean_anchors", &anchors)], meta)?;
     Ok(())
 }
 
 /// The parametric head of a model file whose `config` says `"variant": "parametric"`; the
 /// parameter names must be this version's.
 pub fn from_file_config(
-    file: &facetalk_core::TensorFile,
+    file: &facetalk_tensor::TensorFile,
     config: &str,
     device: &Device,
 ) -> Result<ParametricHead> {

@@ -1,0 +1,157 @@
+//! `facetalk evaluate`: lip-sync metrics of a mesh sequence (docs/evaluation.md), the summary
+//! of a folder of measured clips (`--dataset`), or an encoder's phoneme frame accuracy
+//! (`--encoder`); the measuring is `facetalk_eval`'s.
+
+mod encoder;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use facetalk_eval::lipsync::diversity_by_region;
+use facetalk_eval::{ClipMetrics, MouthWindow, Summary};
+use facetalk_mesh::{Mesh, sequence_files};
+use facetalk_nphm::HeadModel;
+use facetalk_pipeline::{ExpressionSequence, Head};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// An `animate` / `mesh` output folder (per-frame meshes or topology.obj + animation.pc2).
+    #[arg(required_unless_present_any = ["dataset", "encoder"])]
+    pub animation: Option<PathBuf>,
+    /// Summarise a folder of measured clips instead: one sub-folder per clip with
+    /// metrics.0.json, metrics.1.json, ... (one per sample, as scripts/evaluate_demo.sh writes
+    /// them); prints a table and writes the means per clip and overall.
+    #[arg(long, conflicts_with_all = ["animation", "phonemes", "truth", "samples", "encoder"])]
+    pub dataset: Option<PathBuf>,
+    /// With --dataset: samples measured per clip [default: as many as the first clip has].
+    #[arg(long, requires = "dataset")]
+    pub measured: Option<usize>,
+    /// The frame accuracy of this encoder's phoneme classifier (a `train-encoder` output) on
+    /// the speech under each --speech folder instead, at --fps [24].
+    #[arg(long, requires = "speech", conflicts_with_all = ["animation", "phonemes", "truth", "samples"])]
+    pub encoder: Option<PathBuf>,
+    /// With --encoder: folders searched for utterances (every folder below with audio.wav and
+    /// phonemes.tsv, as `synth` writes them); one accuracy per folder.
+    #[arg(long, num_args = 1.., requires = "encoder")]
+    pub speech: Vec<PathBuf>,
+    /// Phoneme timings, `start_ms<TAB>phoneme` per line (espeak-ng mnemonics, as `synth` writes).
+    #[arg(long)]
+    pub phonemes: Option<PathBuf>,
+    /// The truth as a mesh sequence of the same frames (e.g. `facetalk mesh` of a synthetic
+    /// sequence's truth.safetensors).
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// The head model the meshes are of, for where its mouth is [default: the bundled demo's].
+    #[arg(long)]
+    pub nphm: Option<PathBuf>,
+    /// Frames per second [default: the `fps` of the folder's codes.safetensors, else 24].
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Lips count as closed at a bilabial when the opening falls to this (mm).
+    #[arg(long, default_value_t = 1.5)]
+    pub closed_mm: f32,
+    /// Expression codes sampled for the same audio with different seeds (e.g. `animate
+    /// --samples 5`'s sample_k/codes.safetensors): adds the diversity score of paper Eq. 20,
+    /// overall and per face region where the head model names them (mouth, upper face).
+    #[arg(long, num_args = 2..)]
+    pub samples: Vec<PathBuf>,
+    /// Output JSON.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+fn read_meshes(dir: &Path) -> Result<Vec<Mesh>> {
+    let files = sequence_files(dir)?;
+    let all: Vec<usize> = (0..files.len()?).collect();
+    Ok(files.read(&all)?)
+}
+
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let json = serde_json::to_vec_pretty(value)?;
+    Ok(facetalk_tensor::atomic_write(path, |w| {
+        std::io::Write::write_all(w, &json)
+    })?)
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if let Some(dir) = &args.dataset {
+        let summary = Summary::read(dir, args.measured)?;
+        print!("{}", summary.table());
+        return write_json(&args.output, &summary);
+    }
+    if let Some(dir) = &args.encoder {
+        let accuracy = encoder::frame_accuracy(dir, &args.speech, args.fps.unwrap_or(24.0))?;
+        return write_json(&args.output, &accuracy);
+    }
+    let animation = args
+        .animation
+        .as_deref()
+        .expect("required without --dataset");
+    let fps = args
+        .fps
+        .or_else(|| {
+            Some(
+                ExpressionSequence::read(animation.join("codes.safetensors"))
+                    .ok()?
+                    .fps,
+            )
+        })
+        .unwrap_or(24.0);
+    if !(fps.is_finite() && fps > 0.0) {
+        bail!("--fps must be positive");
+    }
+    let device = burn::prelude::Device::flex();
+    let head = match &args.nphm {
+        Some(path) => Head::load(path, &device)?,
+        None => facetalk_pipeline::demo::head(&device)?,
+    };
+    let mouth = head.model.mouth().with_context(|| {
+        format!(
+            "the {} head model does not say where its mouth is",
+            head.model.info().variant.name()
+        )
+    })?;
+    let meshes = read_meshes(animation)?;
+    let truth = args.truth.as_deref().map(read_meshes).transpose()?;
+    let phonemes = args
+        .phonemes
+        .as_deref()
+        .map(facetalk_synth::read_phonemes)
+        .transpose()?;
+    let window = MouthWindow::new(&mouth);
+    let mut metrics = ClipMetrics::measure(
+        &meshes,
+        &window,
+        fps,
+        truth.as_deref(),
+        phonemes.as_deref(),
+        args.closed_mm,
+    )
+    .with_context(|| format!("measuring {}", animation.display()))?;
+    if !args.samples.is_empty() {
+        let codes = args
+            .samples
+            .iter()
+            .map(|p| Ok(ExpressionSequence::read(p)?.codes))
+            .collect::<Result<Vec<_>>>()?;
+        let d =
+            diversity_by_region(&codes, &head.model.expression_regions()).context("--samples")?;
+        tracing::info!(?d, "diversity (Eq. 20)");
+        metrics.diversity = Some(d);
+    }
+    if let Some(t) = &metrics.truth {
+        tracing::info!(
+            correlation = format!("{:.3}", t.correlation),
+            lve_mm = ?t.lip_vertex_error_mm,
+            "against the truth"
+        );
+    }
+    if let Some(c) = &metrics.bilabial_closure {
+        tracing::info!(
+            closed = c.closed,
+            bilabials = c.bilabials,
+            "bilabial closure"
+        );
+    }
+    write_json(&args.output, &metrics)
+}

@@ -1,0 +1,89 @@
+//! How far forced-aligned phoneme timings are from the true ones: per phoneme, the distance of
+//! its start from the true start, pauses left out (an aligner may skip a pause the speaker did
+//! not make).
+
+use facetalk_synth::articulation::without_stress;
+use serde::Serialize;
+
+use crate::error::{EvalError, Result};
+
+/// The start errors of `aligned` against `truth` (both `(start_ms, phoneme)` rows of the same
+/// phonemes in order, pauses aside), ms.
+pub fn boundary_errors_ms(aligned: &[(u32, String)], truth: &[(u32, String)]) -> Result<Vec<f64>> {
+    let spoken = |rows: &[(u32, String)]| -> Vec<(u32, String)> {
+        rows.iter()
+            .map(|(ms, p)| (*ms, without_stress(p).to_string()))
+            .filter(|(_, p)| !p.starts_with('_'))
+            .collect()
+    };
+    let (a, t) = (spoken(aligned), spoken(truth));
+    if let Some(i) =
+        (0..a.len().max(t.len())).find(|&i| a.get(i).map(|r| &r.1) != t.get(i).map(|r| &r.1))
+    {
+        return Err(EvalError::Invalid(format!(
+            "the aligned phonemes differ from the true ones at phoneme {i}: {:?} against {:?}",
+            a.get(i).map(|r| &r.1),
+            t.get(i).map(|r| &r.1)
+        )));
+    }
+    Ok(a.iter()
+        .zip(&t)
+        .map(|(x, y)| (x.0 as f64 - y.0 as f64).abs())
+        .collect())
+}
+
+/// The median and 90th percentile of boundary errors, over however many clips.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BoundaryErrors {
+    pub phonemes: usize,
+    pub median_ms: f64,
+    pub p90_ms: f64,
+    pub max_ms: f64,
+}
+
+impl BoundaryErrors {
+    pub fn of(errors: &[f64]) -> Self {
+        let mut sorted = errors.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            if sorted.is_empty() {
+                return f64::NAN;
+            }
+            sorted[((q * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
+        };
+        Self {
+            phonemes: sorted.len(),
+            median_ms: at(0.5),
+            p90_ms: at(0.9),
+            max_ms: sorted.last().copied().unwrap_or(f64::NAN),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(r: &[(u32, &str)]) -> Vec<(u32, String)> {
+        r.iter().map(|(ms, p)| (*ms, p.to_string())).collect()
+    }
+
+    #[test]
+    fn errors_skip_pauses_and_stress_and_refuse_other_phonemes() {
+        let truth = rows(&[(0, "_"), (54, "p"), (97, "l"), (187, "'i:"), (300, "_:")]);
+        let aligned = rows(&[(0, "p"), (90, "l"), (200, "i:")]);
+        assert_eq!(
+            boundary_errors_ms(&aligned, &truth).unwrap(),
+            vec![54.0, 7.0, 13.0]
+        );
+        let other = rows(&[(0, "p"), (90, "l"), (200, "u:")]);
+        let err = boundary_errors_ms(&other, &truth).unwrap_err().to_string();
+        assert!(err.contains("phoneme 2"), "{err}");
+        assert!(boundary_errors_ms(&aligned[..2], &truth).is_err());
+        let e = BoundaryErrors::of(&[5.0, 1.0, 3.0, 2.0, 4.0, 100.0, 0.0, 6.0, 7.0, 8.0, 9.0]);
+        assert_eq!(
+            (e.phonemes, e.median_ms, e.p90_ms, e.max_ms),
+            (11, 5.0, 9.0, 100.0)
+        );
+    }
+}
