@@ -182,9 +182,8 @@ impl Animator {
             meshing: runs,
             peak_memory_mb: peak_memory_mb(),
         };
-        let path = job.output.join("report.json");
-        let json = serde_json::to_vec_pretty(&report).expect("the report serializes");
-        facetalk_tensor::atomic_write(&path, |w| std::io::Write::write_all(w, &json))?;
+        let path = job.output.join(REPORT_FILE);
+        report.write(&path)?;
         tracing::info!(
             real_time_factor = format!("{:.2}", report.real_time_factor),
             "report written to {}",
@@ -210,7 +209,7 @@ pub struct Job {
 }
 
 /// `report.json`: what went in, what came out, where the time went.
-#[derive(Debug, serde::Serialize)]
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct Report {
     pub producer: String,
     pub inputs: Inputs,
@@ -236,7 +235,7 @@ pub struct Report {
     pub peak_memory_mb: f64,
 }
 
-#[derive(Debug, serde::Serialize)]
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct Inputs {
     pub audio: Input,
     pub identity: Input,
@@ -247,10 +246,30 @@ pub struct Inputs {
 
 /// A file (or a model folder's `config.json` and `model.safetensors`) with its SHA-256, or a
 /// bundled model by name.
-#[derive(Debug, serde::Serialize)]
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct Input {
     pub path: String,
     pub sha256: Option<String>,
+}
+
+/// The report's name in a run's folder.
+pub const REPORT_FILE: &str = "report.json";
+
+impl Report {
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let json = serde_json::to_vec_pretty(self).expect("the report serializes");
+        Ok(facetalk_tensor::atomic_write(path, |w| {
+            std::io::Write::write_all(w, &json)
+        })?)
+    }
+
+    /// A `report.json` as [`Self::write`] wrote it.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| PipelineError::io(path, e))?;
+        serde_json::from_str(&text).map_err(|e| {
+            PipelineError::Invalid(format!("{}: not an animate report: {e}", path.display()))
+        })
+    }
 }
 
 impl Input {
@@ -275,7 +294,7 @@ fn has_animation(dir: &Path) -> bool {
 
 /// Removes an animation's outputs from `dir` (and nothing else).
 fn clear_animation(dir: &Path) -> Result<()> {
-    for name in [CODES_FILE, "report.json"] {
+    for name in [CODES_FILE, REPORT_FILE] {
         fingerprint::remove(&dir.join(name))?;
     }
     let entries = std::fs::read_dir(dir).map_err(|e| PipelineError::io(dir, e))?;

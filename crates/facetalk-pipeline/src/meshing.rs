@@ -15,7 +15,7 @@ use crate::error::{Context, PipelineError, Result};
 use crate::progress::{Progress, Stage};
 
 /// What one meshing run did.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct MeshRun {
     pub frames: usize,
     /// Frames meshed and written now (the others were already written).

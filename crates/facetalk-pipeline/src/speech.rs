@@ -126,15 +126,15 @@ impl Default for AlignOptions {
     }
 }
 
-/// `(start_ms, phoneme)` rows of `phonemes` placed in the speech of `wav` by a Viterbi pass
-/// over `head`'s log-posteriors (`facetalk_audio::align`), in the format `synth` writes.
-/// Pauses (`_...`) may be skipped, and an optional pause is added at either end, so leading
-/// and trailing silence has a row of its own.
+/// `(start_ms, phoneme)` rows of `text`'s phonemes placed in the speech of `wav` by a Viterbi
+/// pass over `head`'s log-posteriors (`facetalk_audio::align`), in the format `synth` writes.
+/// Pauses (`_...`) may be skipped, and an optional pause is added at either end and between
+/// words (a reader pauses where espeak-ng does not), so silence gets a row of its own.
 pub fn align(
     encoder: &Encoder,
     head: &PhonemeHead,
     wav: &Path,
-    phonemes: &[String],
+    text: &SpokenText,
     options: &AlignOptions,
 ) -> Result<Vec<(u32, String)>> {
     let invalid = |what: &str| PipelineError::Invalid(format!("align: {what}"));
@@ -158,9 +158,13 @@ pub fn align(
     let on_grid = resample_rows(&posteriors.data, classes, &centres_ms, grid, options);
 
     let is_pause = |p: &str| without_stress(p).starts_with('_');
-    let mut sequence: Vec<String> = phonemes.to_vec();
-    if !sequence.first().is_some_and(|p| is_pause(p)) {
-        sequence.insert(0, "_".into());
+    let mut sequence: Vec<String> = Vec::with_capacity(text.phonemes.len() * 2);
+    for (i, p) in text.phonemes.iter().enumerate() {
+        let word = i == 0 || text.word_starts.contains(&i);
+        if word && !is_pause(p) && !sequence.last().is_some_and(|q: &String| is_pause(q)) {
+            sequence.push("_".into());
+        }
+        sequence.push(p.clone());
     }
     if !sequence.last().is_some_and(|p| is_pause(p)) {
         sequence.push("_".into());
@@ -186,8 +190,13 @@ pub fn align(
             }
         })
         .collect();
-    let placed = viterbi(&on_grid, classes, &segments)
-        .context(|| format!("aligning {} phonemes to {}", phonemes.len(), wav.display()))?;
+    let placed = viterbi(&on_grid, classes, &segments).context(|| {
+        format!(
+            "aligning {} phonemes to {}",
+            text.phonemes.len(),
+            wav.display()
+        )
+    })?;
     Ok(sequence
         .into_iter()
         .zip(placed)
@@ -228,14 +237,27 @@ fn resample_rows(
     out
 }
 
-/// The phoneme mnemonics espeak-ng speaks `text` with in `voice` (e.g. `en-us`), in order:
-/// the sequence `synth` writes timings for.
-pub fn phonemes_of(text: &str, voice: &str) -> Result<Vec<String>> {
-    let voice = facetalk_synth::espeak::Voice {
-        name: voice.into(),
-        rate: 175,
-        pitch: 50,
-    };
-    let spoken = facetalk_synth::espeak::speak(text, &voice)?;
-    Ok(spoken.phonemes.into_iter().map(|(_, p)| p).collect())
+/// A text as espeak-ng speaks it: its phoneme mnemonics in order (the sequence `synth` writes
+/// timings for), and where each word begins.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SpokenText {
+    pub phonemes: Vec<String>,
+    /// Indices into `phonemes` of each word's first phoneme.
+    pub word_starts: Vec<usize>,
+}
+
+impl SpokenText {
+    /// `text` in `voice` (e.g. `en-us`; its accent decides the phonemes).
+    pub fn new(text: &str, voice: &str) -> Result<Self> {
+        let voice = facetalk_synth::espeak::Voice {
+            name: voice.into(),
+            rate: 175,
+            pitch: 50,
+        };
+        let spoken = facetalk_synth::espeak::speak(text, &voice)?;
+        Ok(Self {
+            phonemes: spoken.phonemes.into_iter().map(|(_, p)| p).collect(),
+            word_starts: spoken.word_starts,
+        })
+    }
 }

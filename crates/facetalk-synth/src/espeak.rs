@@ -27,6 +27,7 @@ const CHARS_UTF8: c_uint = 1;
 const PARAMETER_RATE: c_int = 1;
 const PARAMETER_PITCH: c_int = 3;
 const EVENT_LIST_TERMINATED: c_int = 0;
+const EVENT_WORD: c_int = 1;
 const EVENT_PHONEME: c_int = 7;
 
 /// `espeak_EVENT` on x86-64 / aarch64 (LP64).
@@ -76,6 +77,7 @@ const RAND_SEED: c_uint = 1;
 struct Collected {
     samples: Vec<i16>,
     phonemes: Vec<(u32, String)>,
+    word_starts: Vec<usize>,
 }
 
 /// Held for a whole utterance: load, synth and unload.
@@ -83,6 +85,7 @@ static ENGINE: Mutex<()> = Mutex::new(());
 static COLLECTED: Mutex<Collected> = Mutex::new(Collected {
     samples: Vec::new(),
     phonemes: Vec::new(),
+    word_starts: Vec::new(),
 });
 
 unsafe extern "C" fn collect(wav: *mut i16, n: c_int, events: *mut Event) -> c_int {
@@ -98,6 +101,10 @@ unsafe extern "C" fn collect(wav: *mut i16, n: c_int, events: *mut Event) -> c_i
     // SAFETY: the array is terminated by an event of type 0.
     while !e.is_null() && unsafe { (*e).kind } != EVENT_LIST_TERMINATED {
         let ev = unsafe { &*e };
+        if ev.kind == EVENT_WORD {
+            let next = out.phonemes.len();
+            out.word_starts.push(next);
+        }
         if ev.kind == EVENT_PHONEME {
             let end = ev.id.iter().position(|&b| b == 0).unwrap_or(8);
             let name = String::from_utf8_lossy(&ev.id[..end]).into_owned();
@@ -184,6 +191,8 @@ pub struct Utterance {
     pub sample_rate: u32,
     pub samples: Vec<i16>,
     pub phonemes: Vec<(u32, String)>,
+    /// Where each word begins: the index of its first phoneme in `phonemes` (word events).
+    pub word_starts: Vec<usize>,
 }
 
 impl Utterance {
@@ -222,6 +231,7 @@ pub fn speak(text: &str, voice: &Voice) -> Result<Utterance> {
         sample_rate,
         samples: collected.samples,
         phonemes: collected.phonemes,
+        word_starts: collected.word_starts,
     })
 }
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use facetalk_eval::{BoundaryErrors, boundary_errors_ms};
 use facetalk_pipeline::demo;
-use facetalk_pipeline::speech::{AlignOptions, align, phonemes_of};
+use facetalk_pipeline::speech::{AlignOptions, SpokenText, align};
 
 use crate::args::DeviceArgs;
 
@@ -50,7 +50,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let (encoder, head) =
         demo::phoneme_encoder_or_bundled(args.wav2vec2.as_deref(), &args.device.device())?;
-    let phonemes = phonemes_of(&args.text, &args.voice)
+    let text = SpokenText::new(&args.text, &args.voice)
         .with_context(|| format!("phonemes of {:?} in voice {}", args.text, args.voice))?;
     let options = AlignOptions {
         fps: args.fps,
@@ -58,7 +58,7 @@ pub fn run(args: Args) -> Result<()> {
         min_phoneme_ms: args.min_phoneme_ms,
         min_pause_ms: args.min_pause_ms,
     };
-    let rows = align(&encoder, &head, &args.audio, &phonemes, &options)?;
+    let rows = align(&encoder, &head, &args.audio, &text, &options)?;
     let tsv: String = rows.iter().map(|(ms, p)| format!("{ms}\t{p}\n")).collect();
     facetalk_tensor::atomic_write(&args.output, |w| {
         std::io::Write::write_all(w, tsv.as_bytes())

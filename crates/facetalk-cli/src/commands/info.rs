@@ -50,11 +50,16 @@ pub fn run(args: Args) -> Result<()> {
             i.expression_dim,
             expression.join(", ")
         );
+        let named = model.landmark_names();
         println!(
-            "  landmarks          {} (lip midpoints, mouth corners, face and head points)",
-            i.n_anchors
+            "  landmarks          {} (the first {} named: {})",
+            i.n_anchors,
+            named.len(),
+            named.join(", ")
         );
-        println!("  meshes             one canonical mesh, vertices moved per frame");
+        if i.variant.constant_topology() {
+            println!("  meshes             one canonical mesh, vertices moved per frame");
+        }
         return Ok(());
     }
     println!(
@@ -95,60 +100,44 @@ pub fn run(args: Args) -> Result<()> {
 
 /// An `animate` run report, in a few lines.
 fn print_report(path: &std::path::Path) -> Result<()> {
-    use anyhow::Context;
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let r: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-    let field = |k: &str| {
-        r.get(k)
-            .with_context(|| format!("{}: not an animate report (no `{k}`)", path.display()))
-    };
+    let r = facetalk_pipeline::Report::read(path)?;
+    println!("{}: {}", path.display(), r.producer);
     println!(
-        "{}: {}",
-        path.display(),
-        field("producer")?.as_str().unwrap_or("?")
+        "  {} frames at {:?} fps, {:.2} s of audio, {} sample(s)",
+        r.frames, r.fps, r.audio_seconds, r.samples
     );
-    println!(
-        "  {} frames at {} fps, {:.2} s of audio, {} sample(s)",
-        field("frames")?,
-        field("fps")?,
-        field("audio_seconds")?.as_f64().unwrap_or(0.0),
-        field("samples")?
-    );
-    if let Some(inputs) = field("inputs")?.as_object() {
-        for (name, input) in inputs {
-            let hash = input["sha256"].as_str().map_or("bundled".into(), |h| {
-                format!("sha256 {}", &h[..h.len().min(16)])
-            });
-            println!(
-                "  {name:<16} {} ({hash})",
-                input["path"].as_str().unwrap_or("?")
-            );
-        }
+    let i = &r.inputs;
+    for (name, input) in [
+        ("audio", &i.audio),
+        ("identity", &i.identity),
+        ("head_model", &i.head_model),
+        ("diffusion_model", &i.diffusion_model),
+        ("wav2vec2", &i.wav2vec2),
+    ] {
+        let hash = input.sha256.as_deref().map_or("bundled".into(), |h| {
+            format!("sha256 {}", &h[..h.len().min(16)])
+        });
+        println!("  {name:<16} {} ({hash})", input.path);
     }
-    println!("  sampler          {}", field("sampler")?);
+    println!("  sampler          {}", serde_json::to_string(&r.sampler)?);
     println!(
         "  mesh             {}^3, {}",
-        field("mesh_resolution")?,
-        field("mesh_format")?.as_str().unwrap_or("?")
+        r.mesh_resolution, r.mesh_format
     );
-    if let Some(stages) = field("seconds")?.as_object() {
-        let parts: Vec<String> = stages
-            .iter()
-            .map(|(k, v)| format!("{k} {:.1}", v.as_f64().unwrap_or(0.0)))
-            .collect();
-        println!("  seconds          {}", parts.join(", "));
-    }
+    let stages: Vec<String> = r
+        .seconds
+        .iter()
+        .map(|(k, v)| format!("{k} {v:.1}"))
+        .collect();
+    println!("  seconds          {}", stages.join(", "));
+    let resumed = if r.resumed {
+        " (resumed: earlier codes or frames were kept)"
+    } else {
+        ""
+    };
     println!(
-        "  real-time factor {:.2}{}, peak memory {:.0} MB",
-        field("real_time_factor")?.as_f64().unwrap_or(0.0),
-        if field("resumed")?.as_bool().unwrap_or(false) {
-            " (resumed: earlier codes or frames were kept)"
-        } else {
-            ""
-        },
-        field("peak_memory_mb")?.as_f64().unwrap_or(0.0)
+        "  real-time factor {:.2}{resumed}, peak memory {:.0} MB",
+        r.real_time_factor, r.peak_memory_mb
     );
     Ok(())
 }

@@ -2,16 +2,13 @@
 //! of a folder of measured clips (`--dataset`), or an encoder's phoneme frame accuracy
 //! (`--encoder`); the measuring is `facetalk_eval`'s.
 
+mod clip;
 mod encoder;
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-use facetalk_eval::lipsync::diversity_by_region;
-use facetalk_eval::{ClipMetrics, MouthWindow, Summary};
-use facetalk_mesh::{Mesh, sequence_files};
-use facetalk_nphm::HeadModel;
-use facetalk_pipeline::{ExpressionSequence, Head};
+use anyhow::Result;
+use facetalk_eval::Summary;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -60,13 +57,7 @@ pub struct Args {
     pub output: PathBuf,
 }
 
-fn read_meshes(dir: &Path) -> Result<Vec<Mesh>> {
-    let files = sequence_files(dir)?;
-    let all: Vec<usize> = (0..files.len()?).collect();
-    Ok(files.read(&all)?)
-}
-
-fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+pub(super) fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     let json = serde_json::to_vec_pretty(value)?;
     Ok(facetalk_tensor::atomic_write(path, |w| {
         std::io::Write::write_all(w, &json)
@@ -83,75 +74,5 @@ pub fn run(args: Args) -> Result<()> {
         let accuracy = encoder::frame_accuracy(dir, &args.speech, args.fps.unwrap_or(24.0))?;
         return write_json(&args.output, &accuracy);
     }
-    let animation = args
-        .animation
-        .as_deref()
-        .expect("required without --dataset");
-    let fps = args
-        .fps
-        .or_else(|| {
-            Some(
-                ExpressionSequence::read(animation.join("codes.safetensors"))
-                    .ok()?
-                    .fps,
-            )
-        })
-        .unwrap_or(24.0);
-    if !(fps.is_finite() && fps > 0.0) {
-        bail!("--fps must be positive");
-    }
-    let device = burn::prelude::Device::flex();
-    let head = match &args.nphm {
-        Some(path) => Head::load(path, &device)?,
-        None => facetalk_pipeline::demo::head(&device)?,
-    };
-    let mouth = head.model.mouth().with_context(|| {
-        format!(
-            "the {} head model does not say where its mouth is",
-            head.model.info().variant.name()
-        )
-    })?;
-    let meshes = read_meshes(animation)?;
-    let truth = args.truth.as_deref().map(read_meshes).transpose()?;
-    let phonemes = args
-        .phonemes
-        .as_deref()
-        .map(facetalk_synth::read_phonemes)
-        .transpose()?;
-    let window = MouthWindow::new(&mouth);
-    let mut metrics = ClipMetrics::measure(
-        &meshes,
-        &window,
-        fps,
-        truth.as_deref(),
-        phonemes.as_deref(),
-        args.closed_mm,
-    )
-    .with_context(|| format!("measuring {}", animation.display()))?;
-    if !args.samples.is_empty() {
-        let codes = args
-            .samples
-            .iter()
-            .map(|p| Ok(ExpressionSequence::read(p)?.codes))
-            .collect::<Result<Vec<_>>>()?;
-        let d =
-            diversity_by_region(&codes, &head.model.expression_regions()).context("--samples")?;
-        tracing::info!(?d, "diversity (Eq. 20)");
-        metrics.diversity = Some(d);
-    }
-    if let Some(t) = &metrics.truth {
-        tracing::info!(
-            correlation = format!("{:.3}", t.correlation),
-            lve_mm = ?t.lip_vertex_error_mm,
-            "against the truth"
-        );
-    }
-    if let Some(c) = &metrics.bilabial_closure {
-        tracing::info!(
-            closed = c.closed,
-            bilabials = c.bilabials,
-            "bilabial closure"
-        );
-    }
-    write_json(&args.output, &metrics)
+    clip::run(&args)
 }
