@@ -55,6 +55,16 @@ for part in accent speakers; do
 done
 "$ft" synth configs/demo-heldout.toml -o "$work/heldout" --subjects 1 --seed 3
 "$ft" synth configs/demo-heldout-speakers.toml -o "$work/heldout-speakers" --subjects 1 --seed 3
+# Recorded human speech (scripts/real_speech.sh, docs/demo.md "Recorded speech"), its
+# phoneme timings aligned by the encoder the build starts from (the committed bundle's, kept
+# in WORK_DIR/aligner so a rerun aligns alike): French and Russian telephone prompts and
+# English words for the encoder; an English and an Italian set held out from everything.
+if [[ ! -d $work/aligner ]]; then
+  mkdir -p "$work/aligner.tmp"
+  cp assets/demo/wav2vec2/{config.json,model.safetensors,vocab.json} "$work/aligner.tmp/"
+  mv "$work/aligner.tmp" "$work/aligner"
+fi
+FACETALK=$ft ENCODER=$work/aligner scripts/real_speech.sh "$work/real" > "$work/real.log" 2>&1
 wait "$fit_set"
 
 # 2. The audio encoder on one core (its frame accuracy on the validation speech in
@@ -63,7 +73,8 @@ wait "$fit_set"
 #    one shard per remaining core: fitting does not need the encoder.
 log "train-encoder beside fit"
 RAYON_NUM_THREADS=1 "$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
-  "$work/encoder-speech-voices" "$work/encoder-free-voices" --validate "$work/validation" \
+  "$work/encoder-speech-voices" "$work/encoder-free-voices" "$work/real/words-en" \
+  "$work/real/prompts-fr" "$work/real/prompts-ru" --validate "$work/validation" \
   --config configs/encoder.toml -o "$work/encoder" \
   > "$work/encoder.log" 2>&1 &
 encoder=$!
@@ -160,4 +171,7 @@ fi
 export FACETALK=$ft MODEL=assets/demo/diffusion.safetensors WAV2VEC2=assets/demo/wav2vec2
 scripts/evaluate_demo.sh "$work/heldout" "$work/eval"
 scripts/evaluate_demo.sh "$work/heldout-speakers" "$work/eval-speakers"
+# The held-out recordings, scored against their aligned timings (no true motion).
+KEEP_MESHES=0 scripts/evaluate_demo.sh "$work/real/heldout-en" "$work/eval-real-en"
+KEEP_MESHES=0 scripts/evaluate_demo.sh "$work/real/heldout-it" "$work/eval-real-it"
 log "done in $(( ($(date +%s) - start) / 60 )) min"

@@ -36,16 +36,21 @@ for seq in "$data"/subject_*/seq_*; do
   input=("$seq/audio.wav" "${encoder[@]}")
   if [[ -n ${FEATURES:-} ]]; then input=(--features "$FEATURES/$name.safetensors"); fi
   "$ft" sample "${input[@]}" --model "$model" --samples 5 "$@" -o "$dir/codes.safetensors"
-  # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes.
-  "$ft" mesh "$seq/truth.safetensors" "${head[@]}" --overwrite --resolution "$res" \
-    --format pc2 -o "$dir/truth"
+  # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes. Recordings
+  # (scripts/real_speech.sh) have no true motion: they are scored against their timings alone.
+  truth=()
+  if [[ -f $seq/truth.safetensors ]]; then
+    "$ft" mesh "$seq/truth.safetensors" "${head[@]}" --overwrite --resolution "$res" \
+      --format pc2 -o "$dir/truth"
+    truth=(--truth "$dir/truth")
+  fi
   rm -f "$dir"/metrics*.json
   for ((k = 0; k < measured; k++)); do
     diversity=()
     if ((k == 0)); then diversity=(--samples "$dir"/codes.?.safetensors); fi
     "$ft" mesh "$dir/codes.$k.safetensors" "${head[@]}" --overwrite --resolution "$res" \
       --format pc2 -o "$dir/mesh.$k"
-    "$ft" evaluate "$dir/mesh.$k" --phonemes "$seq/phonemes.tsv" --truth "$dir/truth" \
+    "$ft" evaluate "$dir/mesh.$k" --phonemes "$seq/phonemes.tsv" "${truth[@]}" \
       "${diversity[@]}" -o "$dir/metrics.$k.json"
     if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/mesh.$k"; fi
   done

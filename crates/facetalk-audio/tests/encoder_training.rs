@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use burn::prelude::*;
 use facetalk_audio::wav2vec2::normalize_waveform;
 use facetalk_audio::wav2vec2::{
-    EncoderTrainer, EncoderTrainingConfig, FrameAccuracy, LabelledUtterance, PhonemeHead,
-    PhonemeVocab, UNKNOWN_PHONEME, Wav2Vec2Config, hf_tensors, loader,
+    Augmentation, EncoderTrainer, EncoderTrainingConfig, FrameAccuracy, LabelledUtterance,
+    PhonemeHead, PhonemeVocab, UNKNOWN_PHONEME, Wav2Vec2Config, hf_tensors, loader,
 };
 use facetalk_audio::{FrameRate, Wav2Vec2, Waveform, WindowConfig};
 use facetalk_tensor::{HostTensor, TensorFile};
@@ -129,6 +129,7 @@ fn run_config(steps: usize) -> EncoderTrainingConfig {
         context_frames: 0,
         context_weight: 1.0,
         ema_decay: 0.0,
+        augmentation: Augmentation::default(),
     }
 }
 
@@ -508,4 +509,79 @@ fn speed_perturbation_reads_the_source_at_the_scaled_times() {
             assert!((*x as f64 - want).abs() < 1e-5, "speed {speed}, sample {j}");
         }
     }
+}
+
+/// The unseen tones as a telephone line with a noisy room would deliver them.
+fn corrupted(utterances: &[LabelledUtterance], seed: u64) -> Vec<LabelledUtterance> {
+    let line = Augmentation {
+        telephone: 1.0,
+        noise: 1.0,
+        noise_snr_db: [3.0, 3.0],
+        mu_law: 1.0,
+        ..Augmentation::default()
+    };
+    let mut rng = facetalk_tensor::SeededRng::new(seed);
+    utterances
+        .iter()
+        .map(|u| LabelledUtterance {
+            input_values: line.apply(&u.input_values, &mut rng),
+            phonemes: u.phonemes.clone(),
+        })
+        .collect()
+}
+
+#[test]
+fn augmented_training_carries_over_to_a_noisy_telephone_line_and_resumes_exactly() {
+    let augmented = EncoderTrainingConfig {
+        augmentation: Augmentation {
+            telephone: 0.5,
+            noise: 0.5,
+            noise_snr_db: [0.0, 20.0],
+            mu_law: 0.3,
+            reverb: 0.3,
+            clipping: 0.2,
+            ..Augmentation::default()
+        },
+        ..run_config(80)
+    };
+    augmented.validate().unwrap();
+    let plain = trained_on_tones(run_config(80));
+    let trained = trained_on_tones(augmented.clone());
+    let vocab = PhonemeVocab::from_symbols(["a", "s"]);
+    let unseen = corrupted(&tone_corpus(6..10, &vocab), 9);
+    let (p, a) = (plain.accuracy(&unseen), trained.accuracy(&unseen));
+    eprintln!(
+        "on the corrupted tones: plain {:.3}, augmented {:.3}",
+        p.fraction(),
+        a.fraction()
+    );
+    assert!(
+        a.fraction() >= 0.85 && a.fraction() >= p.fraction() + 0.05,
+        "{p:?} {a:?}"
+    );
+    // The augmentation draws are seeded by the step: a resumed run is the uninterrupted one.
+    let device = Device::flex().autodiff();
+    let data = tone_corpus(0..3, &vocab);
+    let short = EncoderTrainingConfig {
+        steps: 4,
+        ..augmented
+    };
+    let mut whole = EncoderTrainer::new(small(), short.clone(), vocab.clone(), &device).unwrap();
+    for _ in 0..4 {
+        whole.train_step(&data).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = EncoderTrainer::new(small(), short.clone(), vocab.clone(), &device).unwrap();
+    for _ in 0..2 {
+        first.train_step(&data).unwrap();
+    }
+    first
+        .save_checkpoint(&dir.path().join("c.safetensors"))
+        .unwrap();
+    let mut resumed = EncoderTrainer::new(small(), short, vocab, &device).unwrap();
+    resumed.resume(&dir.path().join("c.safetensors")).unwrap();
+    for _ in 0..2 {
+        resumed.train_step(&data).unwrap();
+    }
+    assert_eq!(exported(&whole), exported(&resumed));
 }

@@ -178,17 +178,18 @@ impl Summary {
             closure: String,
             lve: String,
             c: [f64; 5],
+            timing: String,
         ) {
             let _ = writeln!(
                 out,
-                "{name} | {correlation} | {closure} | {lve} | {:.3} | {:.3} | {:.2} | {:.2} / {:.2}",
+                "{name} | {correlation} | {closure} | {lve} | {:.3} | {:.3} | {:.2} | {:.2} / {:.2} | {timing}",
                 c[0], c[1], c[2], c[3], c[4]
             );
         }
         let mut out = format!("{} sample(s) measured per clip\n", self.samples_measured);
         out.push_str(
             "clip | correlation | closure | LVE mm | diversity mouth | diversity upper face | \
-             jitter mm | relative diversity mouth / upper face\n",
+             jitter mm | relative diversity mouth / upper face | correlation with the timings\n",
         );
         for c in &self.per_clip {
             let cols = [
@@ -200,7 +201,8 @@ impl Summary {
             ];
             let closure = format!("{}/{}", c.closed, c.bilabials);
             let lve = opt(c.lip_vertex_error_mm, 2);
-            row(&mut out, &c.clip, opt(c.correlation, 3), closure, lve, cols);
+            let timing = opt(c.timing_correlation, 3);
+            row(&mut out, &c.clip, opt(c.correlation, 3), closure, lve, cols, timing);
         }
         let cols = [
             self.diversity_mouth,
@@ -219,6 +221,7 @@ impl Summary {
             closure,
             lve,
             cols,
+            opt(self.timing_correlation, 3),
         );
         out
     }

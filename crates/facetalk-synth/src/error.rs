@@ -15,7 +15,9 @@ pub enum SynthError {
     EspeakMissing(String),
     #[error("espeak-ng: {0}")]
     Espeak(String),
-    #[error("espeak-ng has no voice `{0}` (see `espeak-ng --voices=en`)")]
+    #[error(
+        "espeak-ng has no voice `{0}` (`espeak-ng --voices` lists them; the name is the voice file's: en, en-us, en-gb-scotland, fr, it, ...)"
+    )]
     UnknownVoice(String),
     #[error("espeak-ng produced no speech for the sentence {0:?}")]
     Unspeakable(String),

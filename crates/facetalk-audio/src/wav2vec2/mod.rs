@@ -1,6 +1,7 @@
 //! wav2vec 2.0: the Hugging Face `Wav2Vec2Model`, its loader, and utterance encoding at the
 //! animation frame rate.
 
+pub mod augment;
 pub mod config;
 pub mod encode;
 pub mod host;
@@ -10,6 +11,7 @@ pub mod model;
 pub mod phonemes;
 pub mod train;
 
+pub use augment::Augmentation;
 pub use config::{FeatExtractNorm, Wav2Vec2Config};
 pub use encode::{AudioConfig, FrameRate, Wav2Vec2, WindowConfig, frames_in, window_starts};
 pub use interpolate::interpolate_frames;

@@ -28,6 +28,7 @@ use facetalk_tensor::{
 };
 use serde::{Deserialize, Serialize};
 
+use super::augment::Augmentation;
 use super::config::{FeatExtractNorm, Wav2Vec2Config};
 use super::encode::FrameRate;
 use super::loader;
@@ -87,6 +88,11 @@ pub struct EncoderTrainingConfig {
     /// to 0.06. 0: off, the last weights.
     #[serde(skip_serializing_if = "is_zero_f64")]
     pub ema_decay: f64,
+    /// What real recordings do to speech (reverberation, the telephone band, noise, mu-law,
+    /// clipping), each with its own probability per clip, after the speed perturbation
+    /// ([`Augmentation`]). Off by default.
+    #[serde(skip_serializing_if = "Augmentation::is_off")]
+    pub augmentation: Augmentation,
 }
 
 fn is_zero(k: &usize) -> bool {
@@ -117,6 +123,7 @@ impl Default for EncoderTrainingConfig {
             context_frames: 0,
             context_weight: 1.0,
             ema_decay: 0.0,
+            augmentation: Augmentation::default(),
         }
     }
 }
@@ -176,7 +183,7 @@ impl EncoderTrainingConfig {
                 self.context_weight
             ));
         }
-        Ok(())
+        self.augmentation.validate()
     }
 
     /// The step size at 1-based step `step`.
@@ -491,6 +498,11 @@ impl EncoderTrainer {
         let mut rng = SeededRng::new(
             self.config.seed ^ (self.step as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15),
         );
+        // A stream of its own, so that turning augmentation on leaves the clips' draws alone.
+        let mut augment_rng = SeededRng::new(
+            !self.config.seed ^ (self.step as u64 + 1).wrapping_mul(0xd1b5_4a32_d192_ed03),
+        );
+        let augmentation = &self.config.augmentation;
         let b = self.config.batch_size;
         let v = self.vocab.symbols.len();
         let mut wave = Vec::with_capacity(b * len);
@@ -501,7 +513,12 @@ impl EncoderTrainer {
             let u = usable[(rng.next_u64() % usable.len() as u64) as usize];
             let speed = slowest + (fastest - slowest) * rng.uniform();
             let start = (rng.next_u64() % (u.input_values.len() - longest + 1) as u64) as usize;
-            wave.extend(u.resampled(start, speed, len));
+            if augmentation.is_off() {
+                wave.extend(u.resampled(start, speed, len));
+            } else {
+                let clip: Vec<f32> = u.resampled(start, speed, len).collect();
+                wave.extend(augmentation.apply(&clip, &mut augment_rng));
+            }
             for (f, centre) in centres.iter().enumerate() {
                 let class = u.label_at(start as f64 + centre * speed);
                 one_hot[(i * frames + f) * v + class] = 1.0;
