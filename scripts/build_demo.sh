@@ -57,8 +57,9 @@ done
 "$ft" synth configs/demo-heldout-speakers.toml -o "$work/heldout-speakers" --subjects 1 --seed 3
 # Recorded human speech (scripts/real_speech.sh, docs/demo.md "Recorded speech"), its
 # phoneme timings aligned by the encoder the build starts from (the committed bundle's, kept
-# in WORK_DIR/aligner so a rerun aligns alike): French and Russian telephone prompts and
-# English words for the encoder; an English and an Italian set held out from everything.
+# in WORK_DIR/aligner so a rerun aligns alike). Only the held-out English and Italian sets are
+# read, to score the bundle (step 6): training on the French and Russian prompts did not help
+# (docs/demo.md).
 if [[ ! -d $work/aligner ]]; then
   mkdir -p "$work/aligner.tmp"
   cp assets/demo/wav2vec2/{config.json,model.safetensors,vocab.json} "$work/aligner.tmp/"
@@ -73,8 +74,7 @@ wait "$fit_set"
 #    one shard per remaining core: fitting does not need the encoder.
 log "train-encoder beside fit"
 RAYON_NUM_THREADS=1 "$ft" train-encoder "$work/fit" "$work/encoder-speech" "$work/encoder-free" \
-  "$work/encoder-speech-voices" "$work/encoder-free-voices" "$work/real/words-en" \
-  "$work/real/prompts-fr" "$work/real/prompts-ru" --validate "$work/validation" \
+  "$work/encoder-speech-voices" "$work/encoder-free-voices" --validate "$work/validation" \
   --config configs/encoder.toml -o "$work/encoder" \
   > "$work/encoder.log" 2>&1 &
 encoder=$!

@@ -80,8 +80,6 @@ fn synth_writes_a_dataset_that_fit_recovers() {
         .filter(|l| matches!(l.split('\t').nth(1), Some("b" | "m" | "p")))
         .count();
     assert!(bilabials >= 4, "{phonemes}");
-    // The timings cover the whole audio: the leading silence is a pause of its own.
-    assert!(phonemes.starts_with("0\t_"), "{phonemes}");
 
     // A rerun keeps the finished sequence.
     let before = std::fs::metadata(seq.join("truth.safetensors"))

@@ -7,15 +7,17 @@ use serde::Serialize;
 
 use crate::error::{EvalError, Result};
 
+/// The rows that are not pauses, stress marks dropped.
+fn spoken(rows: &[(u32, String)]) -> Vec<(u32, String)> {
+    rows.iter()
+        .map(|(ms, p)| (*ms, without_stress(p).to_string()))
+        .filter(|(_, p)| !p.starts_with('_'))
+        .collect()
+}
+
 /// The start errors of `aligned` against `truth` (both `(start_ms, phoneme)` rows of the same
 /// phonemes in order, pauses aside), ms.
 pub fn boundary_errors_ms(aligned: &[(u32, String)], truth: &[(u32, String)]) -> Result<Vec<f64>> {
-    let spoken = |rows: &[(u32, String)]| -> Vec<(u32, String)> {
-        rows.iter()
-            .map(|(ms, p)| (*ms, without_stress(p).to_string()))
-            .filter(|(_, p)| !p.starts_with('_'))
-            .collect()
-    };
     let (a, t) = (spoken(aligned), spoken(truth));
     if let Some(i) =
         (0..a.len().max(t.len())).find(|&i| a.get(i).map(|r| &r.1) != t.get(i).map(|r| &r.1))
@@ -30,6 +32,37 @@ pub fn boundary_errors_ms(aligned: &[(u32, String)], truth: &[(u32, String)]) ->
         .zip(&t)
         .map(|(x, y)| (x.0 as f64 - y.0 as f64).abs())
         .collect())
+}
+
+/// The start errors of the phonemes `aligned` and `truth` share when their sequences differ
+/// (another phoneme set or pronunciation: a reference labelled by hand or by another
+/// aligner): the phonemes are matched in order by a longest common subsequence of their names,
+/// pauses aside, and each matched pair gives |start - true start|, ms.
+pub fn matched_errors_ms(aligned: &[(u32, String)], truth: &[(u32, String)]) -> Vec<f64> {
+    let (a, t) = (spoken(aligned), spoken(truth));
+    // lcs[i][j]: the longest common subsequence of a[i..] and t[j..].
+    let mut lcs = vec![vec![0u32; t.len() + 1]; a.len() + 1];
+    for i in (0..a.len()).rev() {
+        for j in (0..t.len()).rev() {
+            lcs[i][j] = if a[i].1 == t[j].1 {
+                lcs[i + 1][j + 1] + 1
+            } else {
+                lcs[i + 1][j].max(lcs[i][j + 1])
+            };
+        }
+    }
+    let (mut i, mut j, mut errors) = (0, 0, Vec::new());
+    while i < a.len() && j < t.len() {
+        if a[i].1 == t[j].1 {
+            errors.push((a[i].0 as f64 - t[j].0 as f64).abs());
+            (i, j) = (i + 1, j + 1);
+        } else if lcs[i + 1][j] >= lcs[i][j + 1] {
+            i += 1;
+        } else {
+            j += 1;
+        }
+    }
+    errors
 }
 
 /// The median and 90th percentile of boundary errors, over however many clips.
@@ -80,6 +113,13 @@ mod tests {
         let err = boundary_errors_ms(&other, &truth).unwrap_err().to_string();
         assert!(err.contains("phoneme 2"), "{err}");
         assert!(boundary_errors_ms(&aligned[..2], &truth).is_err());
+        // Other sequences: the shared phonemes, in order.
+        let other_names = rows(&[(10, "h"), (60, "I"), (250, "t"), (300, "3:")]);
+        let reference = rows(&[(0, "_"), (0, "h"), (200, "i:"), (270, "t"), (375, "3:")]);
+        assert_eq!(
+            matched_errors_ms(&other_names, &reference),
+            vec![10.0, 20.0, 75.0]
+        );
         let e = BoundaryErrors::of(&[5.0, 1.0, 3.0, 2.0, 4.0, 100.0, 0.0, 6.0, 7.0, 8.0, 9.0]);
         assert_eq!(
             (e.phonemes, e.median_ms, e.p90_ms, e.max_ms),

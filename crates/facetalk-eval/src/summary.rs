@@ -202,7 +202,15 @@ impl Summary {
             let closure = format!("{}/{}", c.closed, c.bilabials);
             let lve = opt(c.lip_vertex_error_mm, 2);
             let timing = opt(c.timing_correlation, 3);
-            row(&mut out, &c.clip, opt(c.correlation, 3), closure, lve, cols, timing);
+            row(
+                &mut out,
+                &c.clip,
+                opt(c.correlation, 3),
+                closure,
+                lve,
+                cols,
+                timing,
+            );
         }
         let cols = [
             self.diversity_mouth,

@@ -135,12 +135,7 @@ pub fn synthesize_sequence(
     if truth.exists() {
         return finished(dir, &truth);
     }
-    let mut utterance = espeak::speak(&item.text, &item.voice)?;
-    // The silence before the first phoneme is a pause of its own: a reader of the timings
-    // labels each instant by the row it falls in, and the first row would claim it.
-    if utterance.phonemes.first().is_some_and(|(ms, _)| *ms > 0) {
-        utterance.phonemes.insert(0, (0, "_".into()));
-    }
+    let utterance = espeak::speak(&item.text, &item.voice)?;
     let seconds = utterance.seconds();
     let frames = articulation::articulate(&utterance.phonemes, seconds, FPS, seed);
     std::fs::create_dir_all(dir).map_err(|source| SynthError::Io {

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use facetalk_eval::{BoundaryErrors, boundary_errors_ms};
+use facetalk_eval::{BoundaryErrors, matched_errors_ms};
 use facetalk_pipeline::demo;
 use facetalk_pipeline::speech::{AlignOptions, SpokenText, align};
 
@@ -36,8 +36,9 @@ pub struct Args {
     /// The shortest a pause may last where there is one (pauses may be skipped), ms.
     #[arg(long, default_value_t = AlignOptions::default().min_pause_ms)]
     pub min_pause_ms: f64,
-    /// Known timings of the same phonemes (e.g. a `synth` clip's phonemes.tsv): prints how far
-    /// the aligned starts are from them (median, 90th percentile, largest).
+    /// Known timings (e.g. a `synth` clip's phonemes.tsv, or a hand-labelled reference): prints
+    /// how far the aligned starts of the phonemes both name are from them (median, 90th
+    /// percentile, largest).
     #[arg(long)]
     pub compare: Option<PathBuf>,
     #[command(flatten)]
@@ -69,11 +70,12 @@ pub fn run(args: Args) -> Result<()> {
         "aligned"
     );
     if let Some(truth) = &args.compare {
-        let errors = boundary_errors_ms(&rows, &facetalk_synth::read_phonemes(truth)?)
-            .with_context(|| format!("comparing with {}", truth.display()))?;
+        // The phonemes both name, in order: a reference may come from another phoneme set.
+        let errors = matched_errors_ms(&rows, &facetalk_synth::read_phonemes(truth)?);
         let e = BoundaryErrors::of(&errors);
         println!(
-            "{} phonemes: start error median {:.0} ms, 90th percentile {:.0} ms, largest {:.0} ms",
+            "{} phonemes matched: start error median {:.0} ms, 90th percentile {:.0} ms, \
+             largest {:.0} ms",
             e.phonemes, e.median_ms, e.p90_ms, e.max_ms
         );
     }
