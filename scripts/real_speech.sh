@@ -13,7 +13,7 @@
 #   heldout-it   held out: Italian telephone prompts, Carlo Flora (asterisk-core-sounds-it),
 #                the first HELDOUT_IT (24) prompts of at least 1.5 s
 #
-# Not read: the English telephone prompts and the ALSA channel-test voice (reserved for
+# Not read: the English telephone prompts and the sound utilities' channel-test voice (reserved for
 # acceptance checks), the Mexican Spanish prompts (the same speaker as the English ones), and
 # the French (Armelle) and Colombian Spanish prompts (GSM, no transcripts).
 #
@@ -69,7 +69,8 @@ utterance() {
 
 # ktuberling: the word is the theme name's last part (egypt_camel: camel).
 k=0
-for f in "$share"/ktuberling/sounds/en/*.ogg; do
+words=$share/ktuberling/sounds/en
+for f in "$words"/*.ogg; do
   word=$(basename "$f" .ogg)
   word=${word##*_}
   case $word in
