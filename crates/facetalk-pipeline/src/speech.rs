@@ -155,7 +155,13 @@ pub fn align(
         .collect();
     let grid = (audio.duration_s() * 1000.0 / options.resolution_ms).ceil() as usize;
     let classes = posteriors.shape[1];
-    let on_grid = resample_rows(&posteriors.data, classes, &centres_ms, grid, options);
+    let on_grid = resample_rows(
+        &posteriors.data,
+        classes,
+        &centres_ms,
+        grid,
+        options.resolution_ms,
+    );
 
     let is_pause = |p: &str| without_stress(p).starts_with('_');
     let mut sequence: Vec<String> = Vec::with_capacity(text.phonemes.len() * 2);
@@ -213,11 +219,11 @@ fn resample_rows(
     classes: usize,
     at_ms: &[f64],
     n: usize,
-    options: &AlignOptions,
+    resolution_ms: f64,
 ) -> Vec<f32> {
     let mut out = Vec::with_capacity(n * classes);
     for i in 0..n {
-        let t = (i as f64 + 0.5) * options.resolution_ms;
+        let t = (i as f64 + 0.5) * resolution_ms;
         let next = at_ms.partition_point(|&c| c <= t);
         let (a, b, w) = match next {
             0 => (0, 0, 0.0),

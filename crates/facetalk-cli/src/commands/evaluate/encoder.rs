@@ -3,8 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
-use facetalk_audio::wav2vec2::PhonemeHead;
-use facetalk_pipeline::{Encoder, speech};
+use facetalk_pipeline::{demo, speech};
 use serde::Serialize;
 
 use crate::bars::Bars;
@@ -22,8 +21,8 @@ pub fn frame_accuracy(dir: &Path, speech: &[PathBuf], fps: f64) -> Result<Vec<Sp
     if !(fps.is_finite() && fps > 0.0) {
         bail!("--fps must be positive");
     }
-    let encoder = Encoder::load(dir, &burn::prelude::Device::flex())?;
-    let head = PhonemeHead::load(dir)?;
+    let (encoder, head) =
+        demo::phoneme_encoder_or_bundled(Some(dir), &burn::prelude::Device::flex())?;
     let accuracies = speech::frame_accuracy(&encoder, &head, speech, fps, &Bars::default())?;
     Ok(speech
         .iter()
