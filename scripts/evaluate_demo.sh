@@ -15,6 +15,9 @@
 #   instead of encoding each clip's audio (scripts/probe_condition.py writes such folders).
 #   KEEP_MESHES=0: drop each clip's meshes once measured (codes and metrics stay): 24 clips
 #   keep about 2.3 GB of meshes otherwise.
+#   STREAM=1: the codes of `facetalk stream` (seeds 0-4, the SAMPLER FLAGS then being stream
+#   flags too) instead of `facetalk sample`: streamed against offline lip sync
+#   (docs/streaming.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=$1
@@ -35,7 +38,16 @@ for seq in "$data"/subject_*/seq_*; do
   mkdir -p "$dir"
   input=("$seq/audio.wav" "${encoder[@]}")
   if [[ -n ${FEATURES:-} ]]; then input=(--features "$FEATURES/$name.safetensors"); fi
-  "$ft" sample "${input[@]}" --model "$model" --samples 5 "$@" -o "$dir/codes.safetensors"
+  if [[ ${STREAM:-0} == 1 ]]; then
+    # A stream's output does not depend on the pace of its input: read as fast as it goes.
+    for ((k = 0; k < 5; k++)); do
+      "$ft" stream --input "$seq/audio.wav" "${encoder[@]}" --model "$model" "${head[@]}" \
+        --seed "$k" "$@" --format arkit-csv -o "$dir/stream.$k" > /dev/null
+      cp "$dir/stream.$k/codes.safetensors" "$dir/codes.$k.safetensors"
+    done
+  else
+    "$ft" sample "${input[@]}" --model "$model" --samples 5 "$@" -o "$dir/codes.safetensors"
+  fi
   # OUT_DIR is scratch: a rerun with other models or flags replaces its meshes. Recordings
   # (scripts/real_speech.sh) have no true motion: they are scored against their timings alone.
   truth=()

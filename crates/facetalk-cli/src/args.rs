@@ -47,6 +47,39 @@ pub struct HeadArgs {
     pub id: PathBuf,
 }
 
+/// `--nphm`, `--model`, `--wav2vec2` of the commands that run the whole pipeline, each the
+/// bundled demo's where absent.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Head model (converted safetensors) [default: the bundled demo].
+    #[arg(long)]
+    pub nphm: Option<PathBuf>,
+    /// Diffusion model (`model.safetensors` or `checkpoint.safetensors` of `facetalk train`)
+    /// [default: the bundled demo].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// wav2vec 2.0 folder the diffusion model was trained with [default: the bundled demo].
+    #[arg(long)]
+    pub wav2vec2: Option<PathBuf>,
+}
+
+impl ModelArgs {
+    /// The three models on `device`, checked to belong together, with products in `precision`.
+    pub fn animator(
+        &self,
+        precision: Precision,
+        device: burn::prelude::Device,
+    ) -> Result<facetalk_pipeline::Animator> {
+        let paths = facetalk_pipeline::ModelPaths {
+            head: self.nphm.clone(),
+            diffusion: self.model.clone(),
+            wav2vec2: self.wav2vec2.clone(),
+        };
+        let models = facetalk_pipeline::demo::load_or_bundled(&paths, precision, &device)?;
+        Ok(facetalk_pipeline::Animator::new(models, device)?)
+    }
+}
+
 /// `--precision`: the number format of the frozen networks' products on the CPU.
 #[derive(clap::Args, Debug, Clone, Copy)]
 pub struct PrecisionArgs {
@@ -118,7 +151,8 @@ pub struct MeshArgs {
     /// Output format: obj or ply (binary) per frame; pc2: one topology.obj and a point cache of
     /// the vertex positions (constant-topology models; Blender's Mesh Cache modifier); gltf:
     /// one animation.glb, the mesh with a morph target per frame keyed by an animation
-    /// (constant-topology models; Blender, three.js, Unreal).
+    /// (constant-topology models; Blender, three.js, Unreal); arkit-csv (animate): no meshes,
+    /// ARKit blendshape weights in Live Link Face's CSV layout (arkit.csv; MetaHuman, DCC tools).
     #[arg(long, default_value = "obj")]
     pub format: String,
     /// Same as --format ply.

@@ -20,6 +20,9 @@ struct Cli {
 enum Command {
     /// Speech + identity -> mesh sequence: features, diffusion sampling and meshing in one run.
     Animate(commands::animate::Args),
+    /// Live: speech as it arrives (a pipe or a file) -> one JSON line per frame as soon as it
+    /// is final, and optionally meshes or a Live Link Face CSV.
+    Stream(commands::stream::Args),
     /// Encode speech with wav2vec 2.0 into one feature vector per animation frame.
     Features(commands::features::Args),
     /// Phoneme timings of a recording whose text is known (forced alignment), as synth writes them.
@@ -79,6 +82,7 @@ fn message(e: &anyhow::Error) -> String {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Animate(args) => commands::animate::run(args),
+        Command::Stream(args) => commands::stream::run(args),
         Command::Features(args) => commands::features::run(args),
         Command::Align(args) => commands::align::run(args),
         Command::Query(args) => commands::query::run(args),

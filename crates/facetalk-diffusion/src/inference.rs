@@ -11,7 +11,7 @@ use crate::checkpoint::{Checkpoint, Normalization};
 use crate::config::{DiffusionConfig, SampleConfig};
 use crate::data::AudioEncoderId;
 use crate::model::Denoiser;
-use crate::sample::{GuidedDenoiser, run_sampler};
+use crate::sample::{Continuation, GuidedDenoiser, run_sampler};
 use crate::schedule::CosineSchedule;
 use crate::{DiffusionError, Result};
 
@@ -61,6 +61,17 @@ impl DiffusionModel {
         })
     }
 
+    fn check_audio(&self, audio: &HostTensor) -> Result<()> {
+        let expected = self.config.model.audio_dim;
+        if audio.shape.len() != 2 || audio.shape[1] != expected || audio.shape[0] == 0 {
+            return Err(DiffusionError::Shape(format!(
+                "audio features are {:?}, the model expects [frames, {expected}]",
+                audio.shape
+            )));
+        }
+        Ok(())
+    }
+
     /// `samples` expression sequences [N, d_exp] for audio features [N, d_audio].
     pub fn sample(
         &self,
@@ -70,13 +81,7 @@ impl DiffusionModel {
         device: &Device,
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Vec<HostTensor>> {
-        let expected = self.config.model.audio_dim;
-        if audio.shape.len() != 2 || audio.shape[1] != expected {
-            return Err(DiffusionError::Shape(format!(
-                "audio features are {:?}, the model expects [frames, {expected}]",
-                audio.shape
-            )));
-        }
+        self.check_audio(audio)?;
         let d = self.config.model.expression_dim;
         let guided = GuidedDenoiser::new(&self.denoiser, audio, d, samples, config, device)?;
         let mut x0 = run_sampler(&guided, &self.schedule, config, progress)?;
@@ -86,5 +91,35 @@ impl DiffusionModel {
             .chunks_exact(n * d)
             .map(|c| HostTensor::new(vec![n, d], c.to_vec()))
             .collect())
+    }
+
+    /// One expression sequence [N, d_exp] for audio features [N, d_audio] whose first frames
+    /// are `known` [P, d_exp] (codes already shown): the rest is drawn as their continuation
+    /// ([`Continuation`]); the first P frames of the result are `known`.
+    pub fn continue_sequence(
+        &self,
+        audio: &HostTensor,
+        known: &HostTensor,
+        config: &SampleConfig,
+        device: &Device,
+    ) -> Result<HostTensor> {
+        self.check_audio(audio)?;
+        let (n, d) = (audio.shape[0], self.config.model.expression_dim);
+        let known_frames = known.shape.first().copied().unwrap_or(0);
+        if known.shape.len() != 2 || known.shape[1] != d || known_frames > n {
+            return Err(DiffusionError::Shape(format!(
+                "known codes are {:?}, expected [at most {n}, {d}]",
+                known.shape
+            )));
+        }
+        let mut prefix = known.data.clone();
+        self.normalization.normalize(&mut prefix);
+        let guided = GuidedDenoiser::new(&self.denoiser, audio, d, 1, config, device)?;
+        let continued = Continuation::new(&guided, &prefix, known_frames, n, d)?;
+        let mut x0 = run_sampler(&continued, &self.schedule, config, &mut |_, _| {})?;
+        self.normalization.denormalize(&mut x0);
+        // Exactly the codes given, not their round trip through the normalisation.
+        x0[..known.data.len()].copy_from_slice(&known.data);
+        Ok(HostTensor::new(vec![n, d], x0))
     }
 }

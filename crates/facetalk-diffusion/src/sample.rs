@@ -321,6 +321,72 @@ impl Predictor for GuidedDenoiser<'_> {
     }
 }
 
+/// A prediction whose first frames are known: each sample's x0 over its first `known_frames`
+/// frames is replaced by the given clean values (inpainting by replacement). With the
+/// deterministic samplers (DDIM with eta 0, DPM-Solver++) those frames then follow q(x_t | x0)
+/// with the noise they started from, the network sees them at every step's noise level, and
+/// the frames after them are drawn as their continuation: how a stream carries the motion
+/// across windows without a seam.
+pub struct Continuation<'a, P> {
+    inner: &'a P,
+    /// [K, known_frames, d], in the model's (normalised) space.
+    known: &'a [f32],
+    /// Values per sample: known and all.
+    known_len: usize,
+    sample_len: usize,
+}
+
+impl<'a, P: Predictor> Continuation<'a, P> {
+    /// `known` [K, known_frames, dim] for a predictor of K sequences of `frames` frames.
+    pub fn new(
+        inner: &'a P,
+        known: &'a [f32],
+        known_frames: usize,
+        frames: usize,
+        dim: usize,
+    ) -> Result<Self> {
+        let sample_len = frames * dim;
+        let samples = inner.state_len().checked_div(sample_len).unwrap_or(0);
+        if samples == 0
+            || samples * sample_len != inner.state_len()
+            || known_frames > frames
+            || known.len() != samples * known_frames * dim
+        {
+            return Err(DiffusionError::Shape(format!(
+                "known frames: {} values for {known_frames} of {frames} frames of {dim} values \
+                 in a state of {}",
+                known.len(),
+                inner.state_len()
+            )));
+        }
+        Ok(Self {
+            inner,
+            known,
+            known_len: known_frames * dim,
+            sample_len,
+        })
+    }
+}
+
+impl<P: Predictor> Predictor for Continuation<'_, P> {
+    fn state_len(&self) -> usize {
+        self.inner.state_len()
+    }
+
+    fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>> {
+        let mut x0 = self.inner.x0(x, t)?;
+        if self.known_len > 0 {
+            for (sample, known) in x0
+                .chunks_exact_mut(self.sample_len)
+                .zip(self.known.chunks_exact(self.known_len))
+            {
+                sample[..self.known_len].copy_from_slice(known);
+            }
+        }
+        Ok(x0)
+    }
+}
+
 /// Runs the configured sampler from seeded noise; returns x0 [K, N, d] in the model's
 /// (normalised) space. `progress(done, total)` after every network call.
 pub fn run_sampler(
@@ -565,5 +631,78 @@ mod tests {
             assert!(p * 3.5 < *d, "DPM-Solver++ {p} vs DDIM {d}");
         }
         assert!(dpm[3] < 5e-4, "{}", dpm[3]);
+    }
+
+    /// Records the state each call sees at its timestep.
+    struct Recording<'a> {
+        inner: &'a Gaussian,
+        seen: std::cell::RefCell<Vec<(usize, Vec<f32>)>>,
+    }
+
+    impl Predictor for Recording<'_> {
+        fn state_len(&self) -> usize {
+            self.inner.state_len()
+        }
+
+        fn x0(&self, x: &[f32], t: usize) -> Result<Vec<f32>> {
+            self.seen.borrow_mut().push((t, x.to_vec()));
+            self.inner.x0(x, t)
+        }
+    }
+
+    #[test]
+    fn a_continuation_carries_its_known_frames_along_the_forward_process() {
+        let schedule = CosineSchedule::new(&crate::config::ScheduleConfig::default());
+        // Two sequences of 6 frames of 4 values; the first 2 frames of each are known.
+        let (samples, frames, dim, known_frames) = (2, 6, 4, 2);
+        let data = Gaussian {
+            mu: 0.5,
+            s: 0.3,
+            schedule: schedule.clone(),
+            len: samples * frames * dim,
+        };
+        let known: Vec<f32> = (0..samples * known_frames * dim)
+            .map(|i| -1.0 + 0.1 * i as f32)
+            .collect();
+        for sampler in [SamplerKind::Ddim, SamplerKind::Dpm] {
+            let config = SampleConfig {
+                sampler,
+                steps: 20,
+                eta: 0.0,
+                seed: 3,
+                ..SampleConfig::default()
+            };
+            let noise = SeededRng::new(config.seed).normal_vec(data.len, 1.0);
+            let recording = Recording {
+                inner: &data,
+                seen: Default::default(),
+            };
+            let continued = Continuation::new(&recording, &known, known_frames, frames, dim)
+                .expect("consistent shapes");
+            let x0 = run_sampler(&continued, &schedule, &config, &mut |_, _| {}).unwrap();
+            let seen = recording.seen.borrow();
+            assert_eq!(seen.len(), 20);
+            // At every step the known values are sqrt(abar) x0 + sqrt(1 - abar) eps with the
+            // initial noise eps: the state the forward process gives them.
+            let (prefix, sequence) = (known_frames * dim, frames * dim);
+            for (t, x) in seen.iter() {
+                let abar = schedule.alpha_bar(*t as i64);
+                for s in 0..samples {
+                    for i in 0..prefix {
+                        let (k, at) = (known[s * prefix + i] as f64, s * sequence + i);
+                        let expected = abar.sqrt() * k + (1.0 - abar).sqrt() * noise[at] as f64;
+                        let error = (x[at] as f64 - expected).abs();
+                        assert!(error < 1e-4, "{sampler:?} t {t}: {} vs {expected}", x[at]);
+                    }
+                }
+            }
+            for s in 0..samples {
+                let got = &x0[s * sequence..s * sequence + prefix];
+                assert_eq!(got, &known[s * prefix..(s + 1) * prefix]);
+            }
+        }
+        // Shapes that do not add up are refused.
+        assert!(Continuation::new(&data, &known[1..], known_frames, frames, dim).is_err());
+        assert!(Continuation::new(&data, &known, frames + 1, frames, dim).is_err());
     }
 }

@@ -9,6 +9,7 @@ use std::time::Instant;
 use facetalk_diffusion::SampleConfig;
 use facetalk_kernels::Precision;
 use facetalk_mesh::HeadMeshConfig;
+use facetalk_nphm::HeadModel as _;
 use facetalk_render::PreviewOptions;
 
 use crate::animate::{AnimateOptions, Animator};
@@ -18,6 +19,7 @@ use crate::fingerprint::{self, Claim, Fingerprint};
 use crate::meshing::{MeshRun, mesh_frames};
 use crate::preview::write_preview;
 use crate::progress::Progress;
+use crate::rig::{ArkitMapping, ArkitRig, LIVE_LINK_FILE, write_live_link_csv};
 use crate::source::Source;
 
 /// Sample `k` of several written to one file name: `NAME.EXT` -> `NAME.k.EXT` (`sample`'s codes,
@@ -48,7 +50,8 @@ fn fingerprint(animator: &Animator, job: &Job, mesh: &HeadMeshConfig) -> Result<
         .setting("samples", &o.samples)?
         .setting("mesh settings", mesh)?
         .setting("mesh format", &o.format.name())?
-        .setting_unless_default("precision", &o.precision)
+        .setting_unless_default("precision", &o.precision)?
+        .setting_unless_default("rig", &job.rig)
 }
 
 impl Animator {
@@ -62,8 +65,20 @@ impl Animator {
         if let Some((path, _)) = &job.preview {
             // Checked before any work: a run of minutes must not fail at its last step.
             facetalk_render::check_preview_path(path)?;
+            if job.rig.is_some() {
+                return Err(PipelineError::Invalid(
+                    "a preview draws meshes; an animation written as ARKit weights has none".into(),
+                ));
+            }
         }
         let identity = animator.identity_file(&job.identity)?;
+        let rig = match &job.rig {
+            Some(mapping) => Some(ArkitRig::new(
+                mapping,
+                animator.models.head.model.expression_names(),
+            )?),
+            None => None,
+        };
         let mesh_config = options
             .mesh
             .unwrap_or_else(|| animator.default_mesh_config());
@@ -118,7 +133,13 @@ impl Animator {
         });
         let mut runs = Vec::new();
         let mut kept = Vec::new();
-        for (k, (folder, c)) in folders.iter().zip(&codes).enumerate() {
+        if let Some(rig) = &rig {
+            for (folder, c) in folders.iter().zip(&codes) {
+                write_live_link_csv(&folder.join(LIVE_LINK_FILE), c, rig)?;
+            }
+        }
+        let meshed = if rig.is_some() { &[][..] } else { &folders[..] };
+        for (k, (folder, c)) in meshed.iter().zip(&codes).enumerate() {
             // A contact sheet's frames stay in memory for the preview; a video reads them back.
             let keep = match &preview {
                 Some((path, o)) => {
@@ -174,7 +195,10 @@ impl Animator {
             samples,
             sampler: animator.sample_config(options),
             mesh_resolution: mesh_config.grid.resolution,
-            mesh_format: options.format.name().to_string(),
+            mesh_format: match job.rig {
+                Some(_) => "arkit-csv".into(),
+                None => options.format.name().to_string(),
+            },
             precision: options.precision,
             seconds,
             real_time_factor: total / audio_seconds.max(1e-9),
@@ -206,6 +230,8 @@ pub struct Job {
     pub options: AnimateOptions,
     /// A preview to write at the end (`.png` contact sheet, `.gif`, `.mp4`) and its look.
     pub preview: Option<(PathBuf, PreviewOptions)>,
+    /// ARKit weights instead of meshes: `arkit.csv` (Live Link Face's layout) beside the codes.
+    pub rig: Option<ArkitMapping>,
 }
 
 /// `report.json`: what went in, what came out, where the time went.

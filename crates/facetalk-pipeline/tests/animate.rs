@@ -91,6 +91,7 @@ fn a_job_resumes_its_own_folder_and_refuses_another_run() {
         overwrite: false,
         options: quick(1),
         preview: None,
+        rig: None,
     };
     let first = animator.run(&job, &Silent).unwrap();
     assert!(!first.resumed);

@@ -9,14 +9,16 @@ pub mod interpolate;
 pub mod loader;
 pub mod model;
 pub mod phonemes;
+pub mod stream;
 pub mod train;
 
 pub use augment::Augmentation;
 pub use config::{FeatExtractNorm, Wav2Vec2Config};
 pub use encode::{AudioConfig, FrameRate, Wav2Vec2, WindowConfig, frames_in, window_starts};
-pub use interpolate::interpolate_frames;
+pub use interpolate::{interpolate_at, interpolate_frames};
 pub use model::{Wav2Vec2Model, normalize_waveform};
 pub use phonemes::PhonemeHead;
+pub use stream::FeatureStream;
 pub use train::{
     EncoderRunConfig, EncoderTrainer, EncoderTrainingConfig, FrameAccuracy, LabelledUtterance,
     PhonemeVocab, UNKNOWN_PHONEME, hf_tensors,

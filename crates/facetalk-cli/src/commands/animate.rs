@@ -5,9 +5,13 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use facetalk_pipeline::{AnimateOptions, Animator, Job, ModelPaths};
+use facetalk_mesh::SequenceFormat;
+use facetalk_pipeline::{AnimateOptions, ArkitMapping, Job};
+use facetalk_tensor::load_toml;
 
-use crate::args::{DeviceArgs, MeshArgs, OverwriteArgs, PrecisionArgs, PreviewArgs, SamplerArgs};
+use crate::args::{
+    DeviceArgs, MeshArgs, ModelArgs, OverwriteArgs, PrecisionArgs, PreviewArgs, SamplerArgs,
+};
 use crate::bars::Bars;
 
 #[derive(clap::Args, Debug)]
@@ -17,16 +21,8 @@ pub struct Args {
     /// Identity code of the head (`.bin`, `.npy` or `.safetensors` with tensor `identity`).
     #[arg(long)]
     pub id: PathBuf,
-    /// Head model (converted safetensors) [default: the bundled demo].
-    #[arg(long)]
-    pub nphm: Option<PathBuf>,
-    /// Diffusion model (`model.safetensors` or `checkpoint.safetensors` of `facetalk train`)
-    /// [default: the bundled demo].
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// wav2vec 2.0 folder the diffusion model was trained with [default: the bundled demo].
-    #[arg(long)]
-    pub wav2vec2: Option<PathBuf>,
+    #[command(flatten)]
+    pub models: ModelArgs,
     #[command(flatten)]
     pub precision: PrecisionArgs,
     #[command(flatten)]
@@ -49,24 +45,32 @@ pub struct Args {
     pub preview: Option<PathBuf>,
     #[command(flatten)]
     pub preview_look: PreviewArgs,
+    /// With --format arkit-csv: the mapping of the head's parameters to ARKit weights (TOML,
+    /// see configs/arkit.toml) [default: the parametric head's].
+    #[arg(long)]
+    pub arkit_config: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
     args.sampler.validate()?;
-    let format = args.mesh.format()?;
+    // ARKit weights instead of meshes: the mesh format does not matter then.
+    let rig = match args.mesh.format.as_str() {
+        "arkit-csv" => Some(match &args.arkit_config {
+            Some(path) => load_toml(path)?,
+            None => ArkitMapping::default(),
+        }),
+        _ => None,
+    };
+    let format = match rig {
+        Some(_) => SequenceFormat::Obj,
+        None => args.mesh.format()?,
+    };
     let preview = match &args.preview {
         Some(path) => Some((path.clone(), args.preview_look.options()?)),
         None => None,
     };
-    let device = args.device.device();
-    let paths = ModelPaths {
-        head: args.nphm.clone(),
-        diffusion: args.model.clone(),
-        wav2vec2: args.wav2vec2.clone(),
-    };
     let precision = args.precision.precision;
-    let models = facetalk_pipeline::demo::load_or_bundled(&paths, precision, &device)?;
-    let animator = Animator::new(models, device)?;
+    let animator = args.models.animator(precision, args.device.device())?;
     let job = Job {
         audio: args.audio,
         identity: args.id,
@@ -81,6 +85,7 @@ pub fn run(args: Args) -> Result<()> {
             producer: format!("facetalk {} animate", env!("CARGO_PKG_VERSION")),
         },
         preview,
+        rig,
     };
     animator.run(&job, &Bars::default())?;
     Ok(())

@@ -13,6 +13,7 @@ pub mod mesh;
 pub mod query;
 pub mod render;
 pub mod sample;
+pub mod stream;
 pub mod synth;
 pub mod train;
 pub mod train_encoder;
