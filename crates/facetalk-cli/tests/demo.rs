@@ -177,3 +177,19 @@ fn seeds_give_different_samples_and_repeat_exactly() {
         "blinks differ {ratio:.2} times as much as the mouth between seeds: they barely differ"
     );
 }
+
+#[test]
+fn sample_without_a_model_samples_with_the_bundled_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = root().join("examples/heldout/clip1.wav");
+    let model = root().join("assets/demo/diffusion.safetensors");
+    let run = |extra: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        let mut args = vec!["sample", s(&wav), "--steps", "5", "-o", s(&out)];
+        args.extend(extra);
+        ok(&facetalk(&args));
+        TensorFile::open(&out).unwrap().tensors["expression"].clone()
+    };
+    let given = run(&["--model", s(&model)], "given.safetensors");
+    assert_eq!(run(&[], "bundled.safetensors"), given);
+}

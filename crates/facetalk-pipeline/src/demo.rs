@@ -117,13 +117,7 @@ pub fn load_or_bundled(
             head(device)?
         }
     };
-    let diffusion = match &paths.diffusion {
-        Some(p) => Diffusion::load(p, device)?,
-        None => {
-            tracing::warn!("no --model given: using the {DIFFUSION_NAME}");
-            self::diffusion(device)?
-        }
-    };
+    let diffusion = diffusion_or_bundled(paths.diffusion.as_deref(), device)?;
     let encoder =
         encoder_or_bundled(paths.wav2vec2.as_deref(), device)?.with_precision(precision)?;
     Ok(Models {
@@ -151,6 +145,17 @@ pub fn phoneme_encoder_or_bundled(
     match dir {
         Some(dir) => Ok((Encoder::load(dir, device)?, PhonemeHead::load(dir)?)),
         None => Ok((encoder_or_bundled(None, device)?, phoneme_head()?)),
+    }
+}
+
+/// The diffusion model given, or the bundled demo's.
+pub fn diffusion_or_bundled(path: Option<&Path>, device: &Device) -> Result<Diffusion> {
+    match path {
+        Some(path) => Diffusion::load(path, device),
+        None => {
+            tracing::warn!("no --model given: using the {DIFFUSION_NAME}");
+            diffusion(device)
+        }
     }
 }
 

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use facetalk_pipeline::demo;
 use facetalk_pipeline::job::numbered;
-use facetalk_pipeline::{Diffusion, demo};
 use facetalk_tensor::TensorFile;
 
 use crate::args::{DeviceArgs, PrecisionArgs, SamplerArgs};
@@ -16,9 +16,10 @@ pub struct Args {
     /// Speech recording (WAV). Not needed with --features.
     #[arg(required_unless_present = "features")]
     pub audio: Option<PathBuf>,
-    /// Diffusion checkpoint (`checkpoint.safetensors` of a `facetalk train` run).
+    /// Diffusion model (`model.safetensors` or `checkpoint.safetensors` of a `facetalk train`
+    /// run) [default: the bundled demo].
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// wav2vec 2.0 folder: must be the encoder the model was trained with [default: the
     /// bundled demo].
     #[arg(long)]
@@ -40,7 +41,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     args.sampler.validate()?;
     let device = args.device.device();
-    let model = Diffusion::load(&args.model, &device)?;
+    let model = demo::diffusion_or_bundled(args.model.as_deref(), &device)?;
     let precision = args.precision.precision;
     let bars = Bars::default();
     let (features, source) = match (&args.features, &args.audio) {
