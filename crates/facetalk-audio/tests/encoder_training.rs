@@ -259,14 +259,15 @@ fn a_classifier_trained_at_24_fps_learns_and_is_scored_at_24_fps() {
         let centres = rate.centres(&encoder.config, wav.samples.len());
         assert_eq!(centres, trainer.frame_centres(wav.samples.len()));
         let predicted = head.most_likely(&features).unwrap();
-        inference = inference.add(FrameAccuracy {
+        let scored = FrameAccuracy {
             correct: predicted
                 .iter()
                 .zip(&centres)
                 .filter(|&(&p, &c)| u.label_at(c) == p)
                 .count(),
             frames: centres.len(),
-        });
+        };
+        inference = inference + scored;
     }
     assert_eq!(inference, held_out);
     // Too short a clip for the rate is refused with the setting named.

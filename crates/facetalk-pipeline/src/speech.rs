@@ -81,17 +81,16 @@ pub fn frame_accuracy(
                 .encode(&wav, rate, &WindowConfig::default())
                 .context(|| format!("encoding {}", dir.display()))?;
             let config = &encoder.model.config;
-            accuracy = accuracy.add(
-                facetalk_eval::frame_accuracy(
-                    head,
-                    config,
-                    rate,
-                    &wav.samples,
-                    &features,
-                    &phonemes,
-                )
-                .context(|| format!("scoring {}", dir.display()))?,
-            );
+            let scored = facetalk_eval::frame_accuracy(
+                head,
+                config,
+                rate,
+                &wav.samples,
+                &features,
+                &phonemes,
+            )
+            .context(|| format!("scoring {}", dir.display()))?;
+            accuracy = accuracy + scored;
             done += 1;
             progress.update(Stage::Encode, done, total);
         }

@@ -139,11 +139,11 @@ fn train_fingerprint(
     let validation: Vec<bool> = manifest.sequences.iter().map(|e| e.validation).collect();
     let mut settings = config.clone();
     settings.training.steps = 0;
-    Ok(wav2vec2
+    wav2vec2
         .inputs("sequences", &files)?
         .setting("validation sequences", &validation)?
         .setting("settings", &settings)?
-        .setting_unless_default("wav2vec2 precision", &precision)?)
+        .setting_unless_default("wav2vec2 precision", &precision)
 }
 
 /// Features of `wav` at exactly `frames` frames, from the run's cache when there (keyed by the

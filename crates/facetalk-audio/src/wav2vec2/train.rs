@@ -367,9 +367,13 @@ impl FrameAccuracy {
     pub fn fraction(&self) -> f64 {
         self.correct as f64 / self.frames.max(1) as f64
     }
+}
 
-    /// The accuracy over the frames of `self` and `other` together.
-    pub fn add(self, other: Self) -> Self {
+/// The accuracy over the frames of both together.
+impl std::ops::Add for FrameAccuracy {
+    type Output = Self;
+
+    fn add(self, other: Self) -> Self {
         Self {
             correct: self.correct + other.correct,
             frames: self.frames + other.frames,
