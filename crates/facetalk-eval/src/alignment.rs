@@ -78,18 +78,20 @@ impl BoundaryErrors {
     pub fn of(errors: &[f64]) -> Self {
         let mut sorted = errors.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let at = |q: f64| {
-            if sorted.is_empty() {
-                return f64::NAN;
-            }
-            sorted[((q * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
-        };
         Self {
             phonemes: sorted.len(),
-            median_ms: at(0.5),
-            p90_ms: at(0.9),
-            max_ms: sorted.last().copied().unwrap_or(f64::NAN),
+            median_ms: quantile(&sorted, 0.5),
+            p90_ms: quantile(&sorted, 0.9),
+            max_ms: quantile(&sorted, 1.0),
         }
+    }
+}
+
+/// The value at fraction `q` of ascending `sorted` values, by nearest rank (NaN for none).
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    match sorted.len() {
+        0 => f64::NAN,
+        n => sorted[((q * (n - 1) as f64).round() as usize).min(n - 1)],
     }
 }
 

@@ -14,7 +14,7 @@ pub mod lipsync;
 pub mod mouth;
 pub mod summary;
 
-pub use alignment::{BoundaryErrors, boundary_errors_ms, matched_errors_ms};
+pub use alignment::{BoundaryErrors, boundary_errors_ms, matched_errors_ms, quantile};
 pub use codes::CodeError;
 pub use diversity::{diversity, relative_diversity};
 pub use encoder::{FrameAccuracy, frame_accuracy};

@@ -97,6 +97,13 @@ pub struct StreamFrame {
     pub update: u64,
 }
 
+impl StreamFrame {
+    /// The 16 kHz sample at the frame's instant.
+    pub fn sample(&self) -> usize {
+        (self.time_s * WAV2VEC2_RATE as f64).round() as usize
+    }
+}
+
 /// A live animation of one voice: push audio, receive final frames.
 pub struct Streamer<'a> {
     animator: &'a Animator,
@@ -152,11 +159,6 @@ impl<'a> Streamer<'a> {
     /// The compute time of each update since the last call, seconds.
     pub fn take_update_seconds(&mut self) -> Vec<f64> {
         std::mem::take(&mut self.update_seconds)
-    }
-
-    /// The 16 kHz sample that frame `f` stands for.
-    fn frame_sample(&self, f: usize) -> f64 {
-        f as f64 * WAV2VEC2_RATE as f64 / self.animator.fps()
     }
 
     /// Appends 16 kHz samples; returns the frames that became final, in order.
@@ -252,7 +254,7 @@ impl<'a> Streamer<'a> {
             }
             out.push(StreamFrame {
                 index: f,
-                time_s: self.frame_sample(f) / WAV2VEC2_RATE as f64,
+                time_s: f as f64 / self.animator.fps(),
                 code,
                 update,
             });
@@ -285,12 +287,5 @@ impl Arrivals {
             self.marks.pop_front();
         }
         self.marks.front().map(|m| m.1)
-    }
-}
-
-impl StreamFrame {
-    /// The 16 kHz sample at the frame's instant.
-    pub fn sample(&self) -> usize {
-        (self.time_s * WAV2VEC2_RATE as f64).round() as usize
     }
 }

@@ -10,6 +10,7 @@ use facetalk_audio::{FrameRate, WAV2VEC2_RATE, WindowConfig, load_wav_16k};
 use facetalk_diffusion::SamplerKind;
 use facetalk_pipeline::stream::{StreamConfig, StreamFrame, Streamer};
 use facetalk_pipeline::{AnimateOptions, Animator, Job, SamplerOverrides, Silent};
+use facetalk_tensor::HostTensor;
 
 fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -27,12 +28,6 @@ fn options(steps: usize) -> AnimateOptions {
         },
         ..AnimateOptions::default()
     }
-}
-
-fn relative_rms(a: &[f32], b: &[f32]) -> f64 {
-    let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
-    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
-    (num / den).sqrt()
 }
 
 #[test]
@@ -53,7 +48,7 @@ fn streamed_features_are_the_offline_ones_where_the_window_is_the_clip() {
     assert_eq!(stream.available(), 25);
     let streamed = stream.features(0..25).unwrap();
     assert_eq!(streamed.shape, offline.shape);
-    let error = relative_rms(&streamed.data, &offline.data);
+    let error = streamed.relative_rms(&offline);
     assert!(error < 1e-5, "relative RMS {error}");
 
     // A longer clip. Offline interpolation stretches the 50 Hz frames over the clip's length
@@ -88,7 +83,7 @@ fn streamed_features_are_the_offline_ones_where_the_window_is_the_clip() {
         if next > 48 + ahead {
             assert!(stream.features(0..2).is_err());
         }
-        relative_rms(&features, &whole.data)
+        HostTensor::new(whole.shape.clone(), features).relative_rms(&whole)
     };
     let errors: Vec<f64> = [2, 5, 12, 24, 48].iter().map(|&a| streamed(a)).collect();
     println!("look-ahead of 2, 5, 12, 24, 48 frames: relative RMS {errors:.3?}");

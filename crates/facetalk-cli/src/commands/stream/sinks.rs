@@ -268,23 +268,36 @@ impl Report {
     }
 }
 
-fn percentile(values: &[f64], q: f64) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
+/// Median, 95th percentile and largest of some values.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+struct Spread {
+    median: f64,
+    p95: f64,
+    max: f64,
+}
+
+impl Spread {
+    fn of(values: &[f64]) -> Self {
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let at = |q| facetalk_eval::quantile(&sorted, q);
+        Self {
+            median: at(0.5),
+            p95: at(0.95),
+            max: at(1.0),
+        }
     }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 impl Report {
     pub fn log(&self) {
+        let (latency, update) = (Spread::of(&self.latencies_ms), Spread::of(&self.update_ms));
         tracing::info!(
             frames = self.latencies_ms.len(),
             seconds = format!("{:.2}", self.seconds),
-            latency_median_ms = format!("{:.0}", percentile(&self.latencies_ms, 0.5)),
-            latency_p95_ms = format!("{:.0}", percentile(&self.latencies_ms, 0.95)),
-            update_median_ms = format!("{:.0}", percentile(&self.update_ms, 0.5)),
+            latency_median_ms = format!("{:.0}", latency.median),
+            latency_p95_ms = format!("{:.0}", latency.p95),
+            update_median_ms = format!("{:.0}", update.median),
             jitter_at_seams = format!("{:.4}", self.seams.mean()),
             jitter_elsewhere = format!("{:.4}", self.elsewhere.mean()),
             "streamed"
@@ -292,21 +305,14 @@ impl Report {
     }
 
     pub fn write(&self, path: &Path, config: &StreamConfig, fps: f64) -> Result<()> {
-        let summary = |v: &[f64]| {
-            json!({
-                "median": percentile(v, 0.5),
-                "p95": percentile(v, 0.95),
-                "max": percentile(v, 1.0),
-            })
-        };
         let value = json!({
             "frames": self.latencies_ms.len(),
             "fps": fps,
             "seconds": self.seconds,
             "threads": rayon::current_num_threads(),
             "config": config,
-            "latency_ms": summary(&self.latencies_ms),
-            "update_ms": summary(&self.update_ms),
+            "latency_ms": Spread::of(&self.latencies_ms),
+            "update_ms": Spread::of(&self.update_ms),
             "updates": self.update_ms.len(),
             "jitter": {
                 "seams": self.seams.mean(),
