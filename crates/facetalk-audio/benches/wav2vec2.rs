@@ -234,7 +234,7 @@ fn nphm_mlp(dev: &Device, repeats: usize) {
 fn main() {
     facetalk_bench_support::bench_allocator();
     let o = options();
-    let dev = o.device.device();
+    let dev = o.device.device().expect("--device");
     println!("CPU: {}; device {:?}", cpu_description(), o.device);
     matmul(&dev, o.repeats);
     nphm_mlp(&dev, o.repeats);

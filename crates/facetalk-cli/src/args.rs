@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use facetalk_diffusion::SamplerKind;
 use facetalk_kernels::Precision;
-use facetalk_mesh::{HeadMeshConfig, SequenceFormat};
+use facetalk_mesh::{HeadMeshConfig, SequenceFormat, Tracking};
 use facetalk_pipeline::SamplerOverrides;
 use facetalk_render::{PreviewOptions, View};
 use facetalk_tensor::{DeviceChoice, load_toml};
@@ -20,8 +20,8 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
-    pub fn device(&self) -> burn::prelude::Device {
-        self.choice.device()
+    pub fn device(&self) -> Result<burn::prelude::Device> {
+        Ok(self.choice.device()?)
     }
 }
 
@@ -135,6 +135,12 @@ impl SamplerArgs {
     }
 }
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum TrackArg {
+    Correspondence,
+    Isosurface,
+}
+
 /// The meshing flags of `mesh` and `animate`.
 #[derive(clap::Args, Debug)]
 pub struct MeshArgs {
@@ -145,13 +151,23 @@ pub struct MeshArgs {
     #[arg(long)]
     pub resolution: Option<usize>,
     /// Backward models: a coarse-to-fine keyframe every N frames, the frames between follow
-    /// the previous frame's surface (1: every frame coarse to fine) [config default: 24].
+    /// the previous frame's surface (1: every frame coarse to fine); under correspondence
+    /// tracking, where the tracker's state is saved for a resume [config default: 24].
     #[arg(long, value_name = "N")]
     pub keyframe_every: Option<usize>,
+    /// Backward models: correspondence (the identity's canonical surface meshed once and its
+    /// vertices found again in every frame: one topology, every format) or isosurface (marching
+    /// cubes of every frame, each its own topology) [config default: correspondence].
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub track: Option<TrackArg>,
+    /// Correspondence tracking: the template's vertex budget (quadric simplification of the
+    /// canonical surface; 0 keeps every marching-cubes vertex) [config default: 40000].
+    #[arg(long, value_name = "N")]
+    pub vertices: Option<usize>,
     /// Output format: obj or ply (binary) per frame; pc2: one topology.obj and a point cache of
-    /// the vertex positions (constant-topology models; Blender's Mesh Cache modifier); gltf:
-    /// one animation.glb, the mesh with a morph target per frame keyed by an animation
-    /// (constant-topology models; Blender, three.js, Unreal); arkit-csv (animate): no meshes,
+    /// the vertex positions (Blender's Mesh Cache modifier); gltf: one animation.glb, the mesh
+    /// with a morph target per frame keyed by an animation (Blender, three.js, Unreal); both
+    /// need one topology (every model but a backward one meshed by isosurfaces); arkit-csv (animate): no meshes,
     /// ARKit blendshape weights in Live Link Face's CSV layout (arkit.csv; MetaHuman, DCC tools).
     #[arg(long, default_value = "obj")]
     pub format: String,
@@ -172,6 +188,15 @@ impl MeshArgs {
         }
         if let Some(n) = self.keyframe_every {
             config.keyframe_every = n;
+        }
+        if let Some(t) = self.track {
+            config.track = match t {
+                TrackArg::Correspondence => Tracking::Correspondence,
+                TrackArg::Isosurface => Tracking::Isosurface,
+            };
+        }
+        if let Some(n) = self.vertices {
+            config.correspondence.vertices = n;
         }
         Ok(config)
     }

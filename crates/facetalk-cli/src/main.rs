@@ -29,6 +29,8 @@ enum Command {
     Align(commands::align::Args),
     /// Fit expression codes to point-cloud sequences (checkpointed per window, resumable).
     Fit(commands::fit::Args),
+    /// Fit an identity code to scans of a new person (the file --id reads), with a report.
+    FitIdentity(commands::fit_identity::Args),
     /// Evaluate a head model (anchors, deformation, SDF) at given points.
     Query(commands::query::Args),
     /// Original NPHM / DPHM checkpoints (torch.save files) to our head-model safetensors.
@@ -39,6 +41,8 @@ enum Command {
     Train(commands::train::Args),
     /// Train a wav2vec 2.0 audio encoder as a phoneme classifier on phoneme-timed speech.
     TrainEncoder(commands::train_encoder::Args),
+    /// Train a backward NPHM (identity and expression networks, auto-decoded) on synth datasets.
+    TrainNphm(commands::train_nphm::Args),
     /// Sample expression-code sequences for speech with a trained diffusion model.
     Sample(commands::sample::Args),
     /// Mesh an expression-code sequence, one file per frame (resumes where it stopped).
@@ -87,12 +91,14 @@ fn run(cli: Cli) -> Result<()> {
         Command::Align(args) => commands::align::run(args),
         Command::Query(args) => commands::query::run(args),
         Command::Fit(args) => commands::fit::run(args),
+        Command::FitIdentity(args) => commands::fit_identity::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::ConvertNphm(args) => commands::convert_nphm::run(args),
         Command::Isosurface(args) => commands::isosurface::run(args),
         Command::Mesh(args) => commands::mesh::run(args),
         Command::Train(args) => commands::train::run(args),
         Command::TrainEncoder(args) => commands::train_encoder::run(args),
+        Command::TrainNphm(args) => commands::train_nphm::run(args),
         Command::Sample(args) => commands::sample::run(args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Render(args) => commands::render::run(args),

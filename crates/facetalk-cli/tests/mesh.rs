@@ -87,7 +87,8 @@ fn meshes_every_frame_and_resumes() {
             "fingerprint.json",
             "frame_00000.obj",
             "frame_00001.obj",
-            "frame_00002.obj"
+            "frame_00002.obj",
+            "mesh.json"
         ]
     );
     // Resume: delete one frame; only it is written again, the others are left untouched.
@@ -128,13 +129,15 @@ fn meshes_every_frame_and_resumes() {
 }
 
 #[test]
-fn tracked_frames_equal_keyframes_through_the_binary() {
+fn isosurface_tracked_frames_equal_keyframes_through_the_binary() {
     let dir = tempfile::tempdir().unwrap();
     // Codes changing smoothly, as in an animation.
     let files = sequence(dir.path(), &[1.0, 0.97, 0.94]);
     let (tracked, keyframes) = (dir.path().join("tracked"), dir.path().join("keyframes"));
-    assert_eq!(mesh(&files, &tracked, &[]), 2, "frames 1 and 2 tracked");
-    assert_eq!(mesh(&files, &keyframes, &["--keyframe-every", "1"]), 0);
+    let iso = ["--track", "isosurface"];
+    assert_eq!(mesh(&files, &tracked, &iso), 2, "frames 1 and 2 tracked");
+    let every = ["--track", "isosurface", "--keyframe-every", "1"];
+    assert_eq!(mesh(&files, &keyframes, &every), 0);
     for f in 0..3 {
         let name = format!("frame_{f:05}.obj");
         let (a, b) = (load(&tracked.join(&name)), load(&keyframes.join(&name)));
@@ -158,18 +161,121 @@ fn a_resumed_run_writes_the_bytes_of_an_uninterrupted_one() {
     let extra = ["--keyframe-every", "3"];
     mesh(&files, &whole, &extra);
     mesh(&files, &resumed, &extra);
-    // What an interrupted run leaves: frames are renamed into place whole, so some are there
-    // and others are missing (writer threads finish out of order).
+    // A finished run keeps no tracking state.
+    assert!(!resumed.join(".tracking").exists());
+    // Frames missing from a finished run (frames are renamed into place whole, so some are
+    // there and others missing): correspondence tracking carries its vertices through
+    // keyframes, and with no state saved it replays from frame 0 (frames 1-4 tracked).
     for f in [1, 4] {
         std::fs::remove_file(resumed.join(format!("frame_{f:05}.obj"))).unwrap();
     }
-    // Frame 1 follows keyframe 0's surface, frame 4 keyframe 3's: both are tracked again.
-    assert_eq!(mesh(&files, &resumed, &extra), 2);
+    assert_eq!(mesh(&files, &resumed, &extra), 4);
+    // Isosurface tracking restarts at the keyframe before each missing frame: frames 1 and 4
+    // are tracked again.
+    let iso = [
+        "--keyframe-every",
+        "3",
+        "--track",
+        "isosurface",
+        "--overwrite",
+    ];
+    mesh(&files, &whole, &iso);
+    mesh(&files, &resumed, &iso);
+    for f in [1, 4] {
+        std::fs::remove_file(resumed.join(format!("frame_{f:05}.obj"))).unwrap();
+    }
+    assert_eq!(mesh(&files, &resumed, &iso[..4]), 2);
     for f in 0..5 {
         let name = format!("frame_{f:05}.obj");
         let (a, b) = (
             std::fs::read(whole.join(&name)).unwrap(),
             std::fs::read(resumed.join(&name)).unwrap(),
+        );
+        assert!(a == b, "{name} differs from the uninterrupted run's");
+    }
+}
+
+#[test]
+fn a_killed_correspondence_run_resumes_from_its_saved_state_to_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let scales: Vec<f32> = (0..40).map(|f| 1.0 - 0.01 * f as f32).collect();
+    let files = sequence(dir.path(), &scales);
+    let (whole, killed) = (dir.path().join("whole"), dir.path().join("killed"));
+    let extra = ["--keyframe-every", "4"];
+    mesh(&files, &whole, &extra);
+    // Killed (as by a crash) once a state past frame 0 is saved and frames after it are
+    // written.
+    let [model, seq, id] = files.each_ref().map(|p| p.to_str().unwrap());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_facetalk"))
+        .args([
+            "mesh",
+            seq,
+            "--nphm",
+            model,
+            "--id",
+            id,
+            "--resolution",
+            "33",
+        ])
+        .args(extra)
+        .args(["-o", killed.to_str().unwrap()])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let saved = |dir: &Path| -> Vec<usize> {
+        let mut frames: Vec<usize> = std::fs::read_dir(dir.join(".tracking"))
+            .into_iter()
+            .flatten()
+            .filter_map(|e| {
+                let name = e.ok()?.file_name().to_string_lossy().into_owned();
+                name.strip_prefix("keyframe_")?
+                    .strip_suffix(".safetensors")?
+                    .parse()
+                    .ok()
+            })
+            .collect();
+        frames.sort();
+        frames
+    };
+    let frame = |f: usize| killed.join(format!("frame_{f:05}.obj"));
+    let killed_in_time = loop {
+        if let Some(&k) = saved(&killed).last()
+            && (0..=k + 1).all(|f| frame(f).exists())
+        {
+            child.kill().unwrap();
+            break true;
+        }
+        if child.try_wait().unwrap().is_some() {
+            break false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    };
+    child.wait().unwrap();
+    assert!(killed_in_time, "the run finished before it was killed");
+    let n = scales.len();
+    let missing: Vec<usize> = (0..n).filter(|&f| !frame(f).exists()).collect();
+    assert!(!missing.is_empty(), "killed with frames left to mesh");
+    // The first missing frame restarts at the latest state before it (a state is kept until
+    // every frame from it to the next state is written): not at frame 0.
+    let restart = saved(&killed)
+        .into_iter()
+        .filter(|&k| k <= missing[0])
+        .max()
+        .expect("a state before the first missing frame");
+    let tracked = mesh(&files, &killed, &extra);
+    assert!(
+        restart >= 4 && tracked >= missing.len() && tracked <= n - restart,
+        "restart {restart}, {tracked} frames tracked, missing {missing:?}"
+    );
+    assert!(
+        !killed.join(".tracking").exists(),
+        "states removed at the end"
+    );
+    for f in 0..scales.len() {
+        let name = format!("frame_{f:05}.obj");
+        let (a, b) = (
+            std::fs::read(whole.join(&name)).unwrap(),
+            std::fs::read(killed.join(&name)).unwrap(),
         );
         assert!(a == b, "{name} differs from the uninterrupted run's");
     }

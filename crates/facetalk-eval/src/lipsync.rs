@@ -17,6 +17,7 @@ use crate::error::{EvalError, Result};
 use crate::mouth::{
     MouthWindow, jitter, lip_vertex_error_mm, lip_vertices, mouth_opening_mm, pearson,
 };
+use crate::surface::distances_to_mesh;
 
 /// `metrics.json` of `facetalk evaluate`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -47,6 +48,61 @@ pub struct TruthMetrics {
     /// FaceFormer's lip vertex error (mm), where the two share a topology.
     pub lip_vertex_error_mm: Option<f32>,
     pub jitter_mm: [f32; 2],
+    /// The whole surface against the truth's, frame by frame (vertices to vertices); absent
+    /// in files written before it was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub surface: Option<SurfaceMetrics>,
+}
+
+/// Chamfer distance (mm; each mesh's vertices to the other's triangles) and normal consistency
+/// (nearest vertices) of each frame's mesh against the truth's.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SurfaceMetrics {
+    pub chamfer_mm: Vec<f32>,
+    pub normal_consistency: Vec<f32>,
+    pub mean_chamfer_mm: f32,
+    pub max_chamfer_mm: f32,
+    pub mean_normal_consistency: f32,
+}
+
+impl SurfaceMetrics {
+    pub fn measure(meshes: &[Mesh], truth: &[Mesh], mm: f32) -> Self {
+        let (chamfer_mm, normal_consistency): (Vec<f32>, Vec<f32>) = meshes
+            .iter()
+            .zip(truth)
+            .map(|(m, t)| {
+                let c = crate::surface::chamfer(
+                    &m.positions,
+                    &t.positions,
+                    Some((&m.normals, &t.normals)),
+                );
+                // Distances to the other's triangles where there are any (vertex to vertex
+                // counts the vertex spacing as error).
+                let chamfer = if m.faces.is_empty() || t.faces.is_empty() {
+                    c.mean
+                } else {
+                    let mean = |v: Vec<f32>| {
+                        v.iter().map(|&x| x as f64).sum::<f64>() / v.len().max(1) as f64
+                    };
+                    let there = mean(distances_to_mesh(&m.positions, &t.positions, &t.faces));
+                    let back = mean(distances_to_mesh(&t.positions, &m.positions, &m.faces));
+                    0.5 * (there + back)
+                };
+                (
+                    (chamfer / mm as f64) as f32,
+                    c.normal_consistency.unwrap_or(f64::NAN) as f32,
+                )
+            })
+            .unzip();
+        let n = chamfer_mm.len().max(1) as f32;
+        Self {
+            mean_chamfer_mm: chamfer_mm.iter().sum::<f32>() / n,
+            max_chamfer_mm: chamfer_mm.iter().copied().fold(0.0, f32::max),
+            mean_normal_consistency: normal_consistency.iter().sum::<f32>() / n,
+            chamfer_mm,
+            normal_consistency,
+        }
+    }
 }
 
 /// The mouth opening measured against the jaw opening the synthetic world's articulation rule
@@ -152,6 +208,7 @@ impl ClipMetrics {
                     mouth_opening_mm: t_open,
                     lip_vertex_error_mm: lve,
                     jitter_mm: [a, r],
+                    surface: Some(SurfaceMetrics::measure(meshes, t, window.mm)),
                 })
             }
         };
@@ -222,6 +279,33 @@ pub fn diversity_by_region(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_surface_one_millimetre_out_is_one_millimetre_away() {
+        // A dense sphere of radius 0.4 (NPHM units: 1 mm = 0.004), and the same sphere 1 mm
+        // larger: every vertex's nearest neighbour is about 1 mm away, normals agree.
+        let sphere = |r: f32| {
+            let mut rng = facetalk_tensor::SeededRng::new(3);
+            let normals: Vec<[f32; 3]> = (0..40_000)
+                .map(|_| {
+                    let v = [rng.normal(), rng.normal(), rng.normal()].map(|x| x as f32);
+                    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                    v.map(|x| x / n)
+                })
+                .collect();
+            Mesh {
+                positions: normals.iter().map(|n| n.map(|x| r * x)).collect(),
+                normals,
+                faces: Vec::new(),
+            }
+        };
+        let (a, b) = (sphere(0.4), sphere(0.404));
+        let m = SurfaceMetrics::measure(&[a.clone(), a.clone()], &[b, a], 0.004);
+        assert!((m.chamfer_mm[0] - 1.0).abs() < 0.05, "{m:?}");
+        assert_eq!(m.chamfer_mm[1], 0.0);
+        assert!(m.mean_normal_consistency > 0.999, "{m:?}");
+        assert_eq!(m.max_chamfer_mm, m.chamfer_mm[0]);
+    }
 
     #[test]
     fn a_bilabial_counts_as_closed_when_the_opening_shuts_within_its_frames() {

@@ -29,6 +29,8 @@ pub enum FitError {
     Landmarks { path: PathBuf, message: String },
     #[error("the head model cannot map landmarks to canonical space (set lambda_landmarks = 0)")]
     NoLandmarkMap,
+    #[error("the fit diverged at iteration {iteration} (loss {value}); lower the learning rate")]
+    Diverged { iteration: usize, value: f64 },
     #[error("{path}: invalid transform: {message}")]
     Transform { path: PathBuf, message: String },
 }

@@ -8,17 +8,23 @@
 //! head-like surface with the full-size backward model evaluated at its queries (what a frame
 //! of a trained model costs: its surface, not a random field's, decides which points are
 //! queried); then the full-size backward head model (random weights, real anchors) at 128^3, two
-//! frames (the second tracked, reusing the identity-only SDF). `--analytic-only` stops before
-//! the random model's frames.
+//! frames (the second tracked, reusing the identity-only SDF); correspondence tracking of the
+//! moving head-like surface on a 40,000-vertex template, with the full-size backward model
+//! evaluated wherever the tracker queries (its deformation with the Jacobian, its SDF with the
+//! gradient, where the tracker asks for them), on one and two threads. `--analytic-only` stops
+//! before the random model's frames.
 
 use std::convert::Infallible;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use burn::prelude::*;
 use facetalk_mesh::{
-    FacialSmoothing, Grid, HeadMeshConfig, HeadMesher, NarrowBand, crossing_cells, evaluate_dense,
-    evaluate_narrow_band, evaluate_tracked, marching_cubes,
+    BackwardFrame, CorrespondenceConfig, CorrespondenceTracker, FacialSmoothing, Grid,
+    HeadMeshConfig, HeadMesher, NarrowBand, crossing_cells, evaluate_dense, evaluate_narrow_band,
+    evaluate_tracked, marching_cubes, simplify,
 };
+use facetalk_nphm::host::HostPosedSdf;
 use facetalk_nphm::loader::random;
 use facetalk_nphm::{Architecture, HeadModel, IdentityState, NphmModel};
 use facetalk_tensor::{SeededRng, TensorFile};
@@ -47,25 +53,26 @@ const SMOOTHING: FacialSmoothing = FacialSmoothing {
     sigma: [0.31, 0.46, 0.18],
 };
 
-/// Frame `t` of the analytic head: the jaw opens and closes (period 12 frames, up to 0.03 =
-/// 7.5 mm, ~3 cells per frame at 256^3) and the brows rise (period 8), through the smoothing
-/// weight like a backward model: F(x + w(x) d_t(x)).
-fn moving_head(grid: &Grid, t: usize, p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
+/// The analytic head's vertical deformation in frame `t`: the jaw opens and closes (period 12
+/// frames, up to 0.03 = 7.5 mm, ~3 cells per frame at 256^3) and the brows rise (period 8).
+fn head_offset(t: usize, q: &[f32; 3]) -> f32 {
     let phase = |period: f32| (std::f32::consts::TAU * t as f32 / period).sin();
     let (jaw, brow) = (0.03 * phase(12.0), 0.01 * phase(8.0));
-    let bump = |q: &[f32; 3], c: [f32; 3], s: f32| {
+    let bump = |c: [f32; 3], s: f32| {
         (-((q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) + (q[2] - c[2]).powi(2)) / (2.0 * s * s))
             .exp()
     };
+    jaw * bump([0.0, -0.12, 0.22], 0.07) + brow * bump([0.0, 0.15, 0.2], 0.06)
+}
+
+/// Frame `t` of the analytic head through the smoothing weight like a backward model:
+/// F(x + w(x) d_t(x)).
+fn moving_head(grid: &Grid, t: usize, p: &[[f32; 3]]) -> Result<Vec<f32>, Infallible> {
     let w = SMOOTHING.weights(grid, p);
     let moved: Vec<[f32; 3]> = p
         .iter()
         .zip(&w)
-        .map(|(q, &w)| {
-            let dy =
-                jaw * bump(q, [0.0, -0.12, 0.22], 0.07) + brow * bump(q, [0.0, 0.15, 0.2], 0.06);
-            [q[0], q[1] + w * dy, q[2]]
-        })
+        .map(|(q, &w)| [q[0], q[1] + w * head_offset(t, q), q[2]])
         .collect();
     head_like(&moved)
 }
@@ -215,6 +222,7 @@ fn main() {
     let dev = Device::flex();
     let (model, id) = full_size_backward(&dev);
     tracked_frame_of_a_head(&Grid::default(), &model, &id);
+    corresponded_frames_of_a_head(&Grid::default(), &model, &id);
     if std::env::args().any(|a| a == "--analytic-only") {
         return;
     }
@@ -309,6 +317,180 @@ fn tracked_frame_of_a_head(grid: &Grid, model: &NphmModel, id: &IdentityState) {
         total - model_seconds,
         mesh.faces.len()
     );
+}
+
+/// Frame `t` of the moving analytic head as correspondence tracking queries it (its
+/// convergence), with the full-size model evaluated at the same points the same way (its cost).
+struct CostedHead<'a> {
+    t: usize,
+    model: &'a HostPosedSdf,
+    code: &'a [f32],
+    /// Seconds in the model's calls, and in the analytic stand-in (not a cost of tracking a
+    /// real model: there the model's outputs are the answers).
+    model_seconds: &'a Mutex<f64>,
+    stand_in_seconds: &'a Mutex<f64>,
+}
+
+fn add_seconds(into: &Mutex<f64>, since: Instant) {
+    *into.lock().unwrap() += since.elapsed().as_secs_f64();
+}
+
+impl BackwardFrame for CostedHead<'_> {
+    fn n_hyper(&self) -> usize {
+        0
+    }
+
+    fn deform(&self, points: &[f32], jacobian: bool) -> (Vec<f32>, Option<Vec<f32>>) {
+        let clock = Instant::now();
+        if jacobian {
+            std::hint::black_box(self.model.deform_with_jacobian(points, self.code));
+        } else {
+            std::hint::black_box(
+                self.model
+                    .deform(points, &vec![0; points.len() / 3], self.code),
+            );
+        }
+        add_seconds(self.model_seconds, clock);
+        let clock = Instant::now();
+        let (mut out, mut jac) = (Vec::new(), Vec::new());
+        for p in points.chunks_exact(3) {
+            let p = [p[0], p[1], p[2]];
+            out.extend([0.0, head_offset(self.t, &p), 0.0]);
+            if jacobian {
+                let e = 1e-3;
+                let d = [0, 1, 2].map(|a| {
+                    let (mut hi, mut lo) = (p, p);
+                    hi[a] += e;
+                    lo[a] -= e;
+                    (head_offset(self.t, &hi) - head_offset(self.t, &lo)) / (2.0 * e)
+                });
+                jac.extend([[0.0; 3], d, [0.0; 3]].into_iter().flatten());
+            }
+        }
+        add_seconds(self.stand_in_seconds, clock);
+        (out, jacobian.then_some(jac))
+    }
+
+    fn canonical_sdf(&self, queries: &[f32], gradient: bool) -> (Vec<f32>, Option<Vec<f32>>) {
+        // The model's queries carry its hyper coordinates (zero here).
+        let d = 3 + self.model.n_hyper();
+        let padded: Vec<f32> = queries
+            .chunks_exact(3)
+            .flat_map(|q| q.iter().copied().chain(std::iter::repeat_n(0.0, d - 3)))
+            .collect();
+        let clock = Instant::now();
+        if gradient {
+            std::hint::black_box(self.model.canonical_sdf_with_gradient(&padded));
+        } else {
+            std::hint::black_box(self.model.canonical_sdf(&padded));
+        }
+        add_seconds(self.model_seconds, clock);
+        let clock = Instant::now();
+        let points: Vec<[f32; 3]> = queries
+            .chunks_exact(3)
+            .map(|q| [q[0], q[1], q[2]])
+            .collect();
+        let sdf = head_like(&points).unwrap();
+        let grad = gradient.then(|| {
+            let e = 1e-3;
+            points
+                .iter()
+                .flat_map(|p| {
+                    [0, 1, 2].map(|a| {
+                        let (mut hi, mut lo) = (*p, *p);
+                        hi[a] += e;
+                        lo[a] -= e;
+                        let f = head_like(&[hi, lo]).unwrap();
+                        (f[0] - f[1]) / (2.0 * e)
+                    })
+                })
+                .collect()
+        });
+        add_seconds(self.stand_in_seconds, clock);
+        (sdf, grad)
+    }
+}
+
+/// Correspondence tracking of the moving analytic head on a template of the default vertex
+/// budget: 13 frames (one jaw period) from the template, with the full-size model evaluated at
+/// every query, on one and two threads.
+fn corresponded_frames_of_a_head(grid: &Grid, model: &NphmModel, id: &IdentityState) {
+    let host = model
+        .host_posed_sdf(id)
+        .unwrap()
+        .expect("the backward model has a host path on the CPU");
+    let code = SeededRng::new(4).normal_vec(model.info().expression_dim, 0.1);
+    let (values, _) =
+        evaluate_narrow_band(grid, &NarrowBand::default(), &mut |p| head_like(p)).unwrap();
+    let canonical = marching_cubes(grid, &values).unwrap();
+    let config = CorrespondenceConfig::default();
+    let (template, _) = simplify(&canonical, config.vertices);
+    let weights = SMOOTHING.weights_with_gradient(grid, &template.positions);
+    let h = grid.spacing()[0];
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut tracker = CorrespondenceTracker::new(
+                template.clone(),
+                weights.clone(),
+                HeadMeshConfig::default().reuse_below,
+                0,
+                config,
+                h,
+            );
+            let (mut seconds, mut queries, mut jacobians, mut worst) = (0.0, 0, 0, 0.0f32);
+            let (mut failed, mut flipped) = (0, 0);
+            let (mut model_seconds, mut stand_in_seconds) = (0.0, 0.0);
+            for t in 0..=12 {
+                let (in_model, in_stand_in) = (Mutex::new(0.0), Mutex::new(0.0));
+                let clock = Instant::now();
+                let (_, stats) = tracker.track(&CostedHead {
+                    t,
+                    model: &host,
+                    code: &code,
+                    model_seconds: &in_model,
+                    stand_in_seconds: &in_stand_in,
+                });
+                let in_stand_in = in_stand_in.into_inner().unwrap();
+                let in_model = in_model.into_inner().unwrap();
+                let elapsed = clock.elapsed().as_secs_f64() - in_stand_in;
+                if t == 0 {
+                    println!(
+                        "correspondence, {threads} thread(s): template {} vertices ({} moving, from {}); \
+                         first frame {elapsed:.2} s, {} queries ({} with derivatives)",
+                        stats.vertices,
+                        stats.active,
+                        canonical.positions.len(),
+                        stats.deformations,
+                        stats.jacobians
+                    );
+                    continue;
+                }
+                seconds += elapsed;
+                model_seconds += in_model;
+                stand_in_seconds += in_stand_in;
+                queries += stats.deformations;
+                jacobians += stats.jacobians;
+                worst = worst.max(stats.max_abs_sdf);
+                failed += stats.failed;
+                flipped += stats.flipped_faces;
+            }
+            println!(
+                "  tracked frames: {:.2} s a frame ({:.2} s the model; the analytic stand-in's \
+                 {:.2} s not counted), {} queries ({} with derivatives) a frame; max |SDF| {:.3} \
+                 cells, {failed} failed vertices, {flipped} flipped faces in 12 frames",
+                seconds / 12.0,
+                model_seconds / 12.0,
+                stand_in_seconds / 12.0,
+                queries / 12,
+                jacobians / 12,
+                worst / h
+            );
+        });
+    }
 }
 
 /// The full-size backward model with random weights and the NPHM mean anchors, and an identity.

@@ -6,17 +6,46 @@
 //! F_id([x, 0]) is used: it does not change between frames, so it is cached per grid point.
 //! Between keyframes only the cells the surface crosses are evaluated, found by tracking it from
 //! the previous frame ([`crate::tracking`]).
+//! Or, the default for backward models on the CPU, correspondence tracking
+//! ([`crate::correspondence`]): the identity's canonical surface meshed once, simplified to a
+//! vertex budget, and each of its vertices found again in every frame, so every frame shares
+//! its faces.
 //! Forward models: the canonical mesh once per identity, then each frame moves its vertices by
 //! w(v) x E(v) (constant topology: every frame shares the faces).
 
 use burn::prelude::*;
 use facetalk_nphm::{ExpressionState, HeadModel, HostPosedSdf, IdentityState, NphmError};
+use facetalk_tensor::{HostTensor, TensorFile};
 use serde::{Deserialize, Serialize};
 
 use crate::{
+    BackwardFrame, CorrespondenceConfig, CorrespondenceStats, CorrespondenceTracker,
     FacialSmoothing, Grid, Mesh, MeshError, NarrowBand, crossing_cells, evaluate_narrow_band,
-    evaluate_tracked, marching_cubes,
+    evaluate_tracked, marching_cubes, simplify,
 };
+
+/// How the frames of a backward model are meshed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Tracking {
+    /// One template, the identity's canonical surface, whose vertices are found again in every
+    /// frame ([`crate::correspondence`]): one topology for every frame and every format. Needs
+    /// the model on host slices (the CPU); elsewhere meshing falls back to `isosurface`.
+    #[default]
+    Correspondence,
+    /// Marching cubes of every frame, each with its own topology; between keyframes only the
+    /// cells near the previous frame's surface are evaluated ([`crate::tracking`]).
+    Isosurface,
+}
+
+impl Tracking {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Correspondence => "correspondence",
+            Self::Isosurface => "isosurface",
+        }
+    }
+}
 
 /// Settings of head meshing (`configs/mesh.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -33,7 +62,13 @@ pub struct HeadMeshConfig {
     /// between follow the previous frame's surface (or are meshed coarse to fine where tracking
     /// loses it). 1: every frame coarse to fine; 0: only the first frame. The schedule is by
     /// frame index, so a run resumed from a keyframe meshes what an uninterrupted run does.
+    /// Under correspondence tracking the vertices follow through keyframes (only the first
+    /// frame starts from the template); a keyframe is where the tracker's state is saved, so a
+    /// run resumed there continues as the uninterrupted one did ([`HeadMesher::tracking_state`]).
     pub keyframe_every: usize,
+    /// Backward models: correspondence tracking (one topology) or per-frame isosurfaces.
+    pub track: Tracking,
+    pub correspondence: CorrespondenceConfig,
 }
 
 impl HeadMeshConfig {
@@ -55,6 +90,8 @@ impl Default for HeadMeshConfig {
             smoothing: None,
             reuse_below: 1e-5,
             keyframe_every: 24,
+            track: Tracking::default(),
+            correspondence: CorrespondenceConfig::default(),
         }
     }
 }
@@ -111,18 +148,56 @@ pub struct HeadMesher<'m, M: HeadModel> {
     /// frame.
     crossing: Vec<usize>,
     next_frame: usize,
+    /// Backward models under correspondence tracking: the template and its vertices (made at
+    /// the first frame), and whether the next frame starts from the template.
+    correspondence: Option<CorrespondenceTracker>,
+    restart: bool,
+}
+
+/// A backward NPHM under one expression code, on host slices, as correspondence tracking
+/// queries it.
+struct HostFrame<'a> {
+    model: &'a HostPosedSdf,
+    code: &'a [f32],
+}
+
+impl BackwardFrame for HostFrame<'_> {
+    fn n_hyper(&self) -> usize {
+        self.model.n_hyper()
+    }
+
+    fn deform(&self, points: &[f32], jacobian: bool) -> (Vec<f32>, Option<Vec<f32>>) {
+        if jacobian {
+            let (out, j) = self.model.deform_with_jacobian(points, self.code);
+            (out, Some(j))
+        } else {
+            let frame = vec![0; points.len() / 3];
+            (self.model.deform(points, &frame, self.code), None)
+        }
+    }
+
+    fn canonical_sdf(&self, queries: &[f32], gradient: bool) -> (Vec<f32>, Option<Vec<f32>>) {
+        if gradient {
+            let (sdf, g) = self.model.canonical_sdf_with_gradient(queries);
+            (sdf, Some(g))
+        } else {
+            (self.model.canonical_sdf(queries), None)
+        }
+    }
 }
 
 /// Per-frame cost.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameStats {
     /// Points the full model (deformation + identity) was evaluated at.
     pub deformed_queries: usize,
     /// Identity-only queries (cached afterwards).
     pub identity_queries: usize,
     pub grid_points: usize,
-    /// The frame followed the previous frame's surface (not a coarse-to-fine keyframe).
+    /// The frame followed the previous frame's surface or vertices (not a keyframe).
     pub tracked: bool,
+    /// Correspondence tracking's account of the frame.
+    pub correspondence: Option<CorrespondenceStats>,
 }
 
 impl<'m, M: HeadModel> HeadMesher<'m, M> {
@@ -143,6 +218,16 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 .then(|| smoothing_from_anchors(&anchors))
         });
         let host = model.host_posed_sdf(&identity)?;
+        let variant = model.info().variant;
+        if !variant.constant_topology()
+            && config.track == Tracking::Correspondence
+            && host.is_none()
+        {
+            tracing::warn!(
+                "correspondence tracking needs the model on host slices (the CPU): meshing \
+                 each frame's isosurface instead"
+            );
+        }
         Ok(Self {
             model,
             identity,
@@ -154,7 +239,19 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
             canonical: None,
             crossing: Vec::new(),
             next_frame: 0,
+            correspondence: None,
+            restart: true,
         })
+    }
+
+    /// Whether every frame shares one topology (the faces of the first): forward and
+    /// parametric models, and backward models under correspondence tracking.
+    pub fn constant_topology(&self) -> bool {
+        self.model.info().variant.constant_topology() || self.tracks_correspondence()
+    }
+
+    fn tracks_correspondence(&self) -> bool {
+        self.config.track == Tracking::Correspondence && self.host.is_some()
     }
 
     pub fn smoothing(&self) -> Option<FacialSmoothing> {
@@ -174,10 +271,44 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
     }
 
     /// Continues at frame `index`, as if the frames before it had been meshed: a keyframe, or
-    /// a frame whose predecessors since [`HeadMeshConfig::keyframe_before`] follow.
+    /// a frame whose predecessors since [`HeadMeshConfig::keyframe_before`] follow. Under
+    /// correspondence tracking that is frame 0, or a keyframe with its saved state
+    /// ([`Self::seek_restored`]).
     pub fn seek(&mut self, index: usize) {
         self.next_frame = index;
         self.crossing.clear();
+        self.restart = true;
+    }
+
+    /// Whether the mesher carries state across keyframes (correspondence tracking), which
+    /// [`Self::tracking_state`] saves and [`Self::seek_restored`] restores.
+    pub fn carries_state(&self) -> bool {
+        self.tracks_correspondence()
+    }
+
+    /// The state to continue from at the next frame, as named tensors (None before the
+    /// first frame, or without correspondence tracking).
+    pub fn tracking_state(&self) -> Option<Vec<(&'static str, HostTensor)>> {
+        self.correspondence.as_ref().map(|t| t.state())
+    }
+
+    /// Continues at frame `index` from `state`, a [`Self::tracking_state`] saved before that
+    /// frame by a run of the same model, identity and config.
+    pub fn seek_restored(&mut self, index: usize, state: &TensorFile) -> Result<(), MeshError> {
+        if !self.tracks_correspondence() {
+            self.seek(index);
+            return Ok(());
+        }
+        if self.correspondence.is_none() {
+            self.correspondence = Some(self.template()?);
+        }
+        self.correspondence
+            .as_mut()
+            .expect("made above")
+            .restore(state)?;
+        self.next_frame = index;
+        self.restart = false;
+        Ok(())
     }
 
     /// The mesh of the next frame (frame 0 first, or where [`Self::seek`] put it), with
@@ -193,9 +324,75 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
         let expression = self.model.expression(&self.identity, code)?;
         if self.model.info().variant.constant_topology() {
             self.forward_frame(&expression)
+        } else if self.tracks_correspondence() {
+            self.correspondence_frame(&code_values)
         } else {
             self.backward_frame(&expression, &code_values)
         }
+    }
+
+    /// The identity's canonical surface, F_id([x, 0]) = 0, coarse to fine (the forward path's
+    /// canonical mesh), simplified, as correspondence tracking's template.
+    fn template(&mut self) -> Result<CorrespondenceTracker, MeshError> {
+        let grid = self.config.grid;
+        let mut sdf = |points: &[[f32; 3]]| self.identity_only_sdf(points);
+        let (values, _) = evaluate_narrow_band(&grid, &self.config.band, &mut sdf)?;
+        let canonical = marching_cubes(&grid, &values)?;
+        let (template, _) = simplify(&canonical, self.config.correspondence.vertices);
+        tracing::info!(
+            vertices = template.positions.len(),
+            from = canonical.positions.len(),
+            "correspondence template: the canonical surface"
+        );
+        let weights = match &self.smoothing {
+            Some(s) => s.weights_with_gradient(&grid, &template.positions),
+            None => vec![(1.0, [0.0; 3]); template.positions.len()],
+        };
+        let spacing = grid.spacing().into_iter().fold(f32::INFINITY, f32::min);
+        let n_hyper = self.model.info().n_hyper;
+        Ok(CorrespondenceTracker::new(
+            template,
+            weights,
+            self.config.reuse_below,
+            n_hyper,
+            self.config.correspondence,
+            spacing,
+        ))
+    }
+
+    fn correspondence_frame(&mut self, code: &[f32]) -> Result<(Mesh, FrameStats), MeshError> {
+        if self.correspondence.is_none() {
+            self.correspondence = Some(self.template()?);
+        }
+        // Only a restart starts from the template: keyframes follow too (their state saved).
+        let keyframe = self.restart;
+        self.restart = false;
+        let host = self
+            .host
+            .as_ref()
+            .expect("correspondence tracking runs on host slices");
+        let tracker = self.correspondence.as_mut().expect("made above");
+        if keyframe {
+            tracker.reset();
+        }
+        let (mesh, stats) = tracker.track(&HostFrame { model: host, code });
+        if stats.failed > 0 {
+            tracing::debug!(
+                frame = self.next_frame,
+                failed = stats.failed,
+                "correspondence: vertices moved with their neighbours"
+            );
+        }
+        Ok((
+            mesh,
+            FrameStats {
+                deformed_queries: stats.deformations,
+                identity_queries: 0,
+                grid_points: self.config.grid.len(),
+                tracked: !keyframe,
+                correspondence: Some(stats),
+            },
+        ))
     }
 
     /// SDF of the smoothed posed head at `points`: F_id([x + w d, w h]), `code` the
@@ -338,6 +535,7 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 identity_queries,
                 grid_points: grid.len(),
                 tracked,
+                correspondence: None,
             },
         ))
     }
@@ -379,6 +577,7 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
                 identity_queries,
                 grid_points: grid.len(),
                 tracked: false,
+                correspondence: None,
             },
         ))
     }

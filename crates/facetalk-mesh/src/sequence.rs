@@ -54,6 +54,9 @@ impl SequenceFormat {
 pub const TOPOLOGY: &str = "topology.obj";
 pub const POINT_CACHE: &str = "animation.pc2";
 pub const ANIMATION_GLB: &str = "animation.glb";
+/// The folder of correspondence tracking's saved states (one per keyframe, while a run is
+/// under way), inside a sequence folder.
+pub const TRACKING_STATES: &str = ".tracking";
 const GLB_TOPOLOGY: &str = "animation.glb.topology.partial";
 const MAGIC: &[u8; 12] = b"POINTCACHE2\0";
 const HEADER: u64 = 32;
@@ -339,6 +342,9 @@ pub fn clear_sequence(dir: &Path) -> Result<(), MeshError> {
             || name == format!("{ANIMATION_GLB}.partial");
         if (frame || cache) && path.is_file() {
             std::fs::remove_file(&path).map_err(|e| io(&path, e))?;
+        }
+        if name == TRACKING_STATES && path.is_dir() {
+            std::fs::remove_dir_all(&path).map_err(|e| io(&path, e))?;
         }
     }
     Ok(())

@@ -57,6 +57,30 @@ impl FacialSmoothing {
             .map(|&p| ((self.raw(p) - lo) / span).clamp(0.0, 1.0) as f32)
             .collect()
     }
+
+    /// The weights at `points` and their gradients w.r.t. the points (zero where the weight is
+    /// clamped): correspondence tracking inverts x + w(x) d(x), whose Jacobian has a
+    /// d (grad w)^T term.
+    pub fn weights_with_gradient(&self, grid: &Grid, points: &[[f32; 3]]) -> Vec<(f32, [f32; 3])> {
+        let (lo, hi) = self.range(grid);
+        let span = (hi - lo).max(f64::MIN_POSITIVE);
+        points
+            .iter()
+            .map(|&p| {
+                let raw = self.raw(p);
+                let w = (raw - lo) / span;
+                if !(0.0..=1.0).contains(&w) {
+                    return (w.clamp(0.0, 1.0) as f32, [0.0; 3]);
+                }
+                // d raw / dp_a = -raw (p_a - c_a) / sigma_a^2.
+                let g = [0, 1, 2].map(|a| {
+                    let s = self.sigma[a] as f64;
+                    (-raw * (p[a] - self.center[a]) as f64 / (s * s) / span) as f32
+                });
+                (w as f32, g)
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]
@@ -99,6 +123,37 @@ mod tests {
             let max = w.iter().copied().fold(0.0f32, f32::max);
             let min = w.iter().copied().fold(1.0f32, f32::min);
             assert_eq!((min, max), (0.0, 1.0), "centre {center:?}");
+        }
+    }
+
+    #[test]
+    fn weight_gradients_match_central_differences() {
+        let grid = Grid::default();
+        let s = FacialSmoothing {
+            center: [0.0, -0.06, 0.16],
+            sigma: [0.31, 0.46, 0.18],
+        };
+        let points = [
+            [0.1, -0.2, 0.3],
+            [-0.2, 0.1, 0.05],
+            [0.0, -0.06, 0.16],
+            [0.3, 0.4, -0.5],
+        ];
+        let h = 1e-3f32;
+        for (p, (w, g)) in points.iter().zip(s.weights_with_gradient(&grid, &points)) {
+            assert_eq!(w, s.weights(&grid, &[*p])[0]);
+            for a in 0..3 {
+                let (mut plus, mut minus) = (*p, *p);
+                plus[a] += h;
+                minus[a] -= h;
+                let numeric =
+                    (s.weights(&grid, &[plus])[0] - s.weights(&grid, &[minus])[0]) / (2.0 * h);
+                assert!(
+                    (numeric - g[a]).abs() < 2e-3,
+                    "{p:?} axis {a}: {numeric} vs {}",
+                    g[a]
+                );
+            }
         }
     }
 }

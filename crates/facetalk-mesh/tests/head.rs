@@ -2,9 +2,9 @@
 
 use burn::prelude::*;
 use facetalk_mesh::head::smoothing_from_anchors;
-use facetalk_mesh::{Grid, HeadMeshConfig, HeadMesher};
+use facetalk_mesh::{CorrespondenceConfig, Grid, HeadMeshConfig, HeadMesher, Tracking};
 use facetalk_nphm::{HeadModel, IdentityState, NphmModel, load};
-use facetalk_tensor::TensorFile;
+use facetalk_tensor::{HostTensor, TensorFile, write_safetensors};
 use facetalk_test_support::max_point_diff;
 
 fn fixture(name: &str) -> (NphmModel, TensorFile) {
@@ -35,6 +35,7 @@ fn config(reuse_below: f32) -> HeadMeshConfig {
             ..Grid::default()
         },
         reuse_below,
+        track: Tracking::Isosurface,
         ..HeadMeshConfig::default()
     }
 }
@@ -98,6 +99,121 @@ fn tracked_frames_equal_coarse_to_fine_frames_on_the_backward_fixture() {
         }
     }
     assert_eq!(tracked_frames, 3);
+}
+
+/// Distance from each of `points` to the nearest of `cloud` (brute force).
+fn nearest_distances(points: &[[f32; 3]], cloud: &[[f32; 3]]) -> Vec<f32> {
+    points
+        .iter()
+        .map(|p| {
+            cloud
+                .iter()
+                .map(|q| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>())
+                .fold(f32::INFINITY, f32::min)
+                .sqrt()
+        })
+        .collect()
+}
+
+#[test]
+fn correspondence_tracking_keeps_one_topology_on_each_frames_isosurface() {
+    let dev = Device::flex();
+    let (model, id, code) = backward(&dev);
+    let tracked_config = HeadMeshConfig {
+        track: Tracking::Correspondence,
+        correspondence: CorrespondenceConfig {
+            vertices: 2000,
+            ..Default::default()
+        },
+        keyframe_every: 3,
+        ..config(1e-5)
+    };
+    let mut tracked = HeadMesher::new(&model, id.clone(), tracked_config, &dev).unwrap();
+    let mut isosurface = HeadMesher::new(&model, id, config(1e-5), &dev).unwrap();
+    assert!(tracked.constant_topology() && !isosurface.constant_topology());
+    let h = tracked_config.grid.spacing()[0];
+    let mut faces = None;
+    for (t, scale) in [1.0f32, 0.97, 0.94, 0.91].into_iter().enumerate() {
+        let (mesh, stats) = tracked.frame(code.clone() * scale).unwrap();
+        let (truth, _) = isosurface.frame(code.clone() * scale).unwrap();
+        let c = stats.correspondence.expect("tracked by correspondence");
+        eprintln!("frame {t}: {c:?}");
+        assert_eq!(
+            stats.tracked,
+            t != 0,
+            "only the first frame from the template"
+        );
+        assert_eq!(&mesh.faces, faces.get_or_insert_with(|| mesh.faces.clone()));
+        // The random fixture's surface has many borders where the box cuts it, which the
+        // simplification keeps: it stops short of the budget.
+        assert!(c.vertices <= 3000 && c.active > c.vertices / 2, "{c:?}");
+        // Random weights fold space here and there: a few vertices fail or turn a face over
+        // (25 of 2,111 in frame 0, 24 of them by turning a face against the template's) and
+        // move with their neighbours; a few faces around them still turn over.
+        assert!(c.failed <= c.active / 50, "{c:?}");
+        assert!(c.max_abs_sdf <= 0.5 * h || c.failed > 0, "{c:?}");
+        assert!(c.mean_abs_sdf <= 0.02 * h, "{c:?}");
+        assert!(c.flipped_faces <= mesh.faces.len() / 100, "{c:?}");
+        // Vertices near this frame's marching-cubes surface. Vertices where the box cuts the
+        // random surface may leave the box, where marching cubes has none: only those inside
+        // by a cell count. The random field also has folds and bubbles under a cell that
+        // marching cubes at 49^3 does not see (60 of 1,443 vertices are 1-1.9 cells from its
+        // vertices, with |SDF| < 0.02 cells).
+        let grid = tracked_config.grid;
+        let inside: Vec<[f32; 3]> = mesh
+            .positions
+            .iter()
+            .copied()
+            .filter(|p| (0..3).all(|a| p[a] > grid.min[a] + h && p[a] < grid.max[a] - h))
+            .collect();
+        let distances = nearest_distances(&inside, &truth.positions);
+        let far = distances.iter().filter(|&&d| d > h).count();
+        let farthest = distances.iter().fold(0.0f32, |a, &b| a.max(b));
+        assert!(
+            far * 20 <= inside.len(),
+            "{far} of {} over a cell away",
+            inside.len()
+        );
+        assert!(farthest <= 2.5 * h, "a vertex {} cells away", farthest / h);
+    }
+}
+
+#[test]
+fn a_correspondence_run_resumed_at_a_keyframe_meshes_what_the_uninterrupted_run_did() {
+    let dev = Device::flex();
+    let (model, id, code) = backward(&dev);
+    let config = HeadMeshConfig {
+        track: Tracking::Correspondence,
+        correspondence: CorrespondenceConfig {
+            vertices: 2000,
+            ..Default::default()
+        },
+        keyframe_every: 2,
+        ..config(1e-5)
+    };
+    let scales = [1.0f32, 0.95, 0.9, 0.85];
+    let mut whole = HeadMesher::new(&model, id.clone(), config, &dev).unwrap();
+    assert!(whole.carries_state() && whole.tracking_state().is_none());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("keyframe_000002.safetensors");
+    let mut meshes = Vec::new();
+    for (f, scale) in scales.into_iter().enumerate() {
+        if f == 2 {
+            let state = whole.tracking_state().expect("tracked frames before");
+            let named: Vec<(&str, &HostTensor)> = state.iter().map(|(k, t)| (*k, t)).collect();
+            write_safetensors(&path, &named, Default::default()).unwrap();
+        }
+        meshes.push(whole.frame(code.clone() * scale).unwrap().0);
+    }
+    let mut resumed = HeadMesher::new(&model, id, config, &dev).unwrap();
+    resumed
+        .seek_restored(2, &TensorFile::open(&path).unwrap())
+        .unwrap();
+    for (f, scale) in scales.into_iter().enumerate().skip(2) {
+        let (mesh, stats) = resumed.frame(code.clone() * scale).unwrap();
+        assert!(stats.tracked);
+        assert_eq!(mesh, meshes[f], "frame {f}");
+    }
 }
 
 #[test]

@@ -4,8 +4,10 @@
 //!
 //! Per-query times and achieved GFLOP/s (FLOPs of the original's computation: all 40 members for the forward identity net) for
 //! the forward identity net (every member, and with negligible members skipped), the forward
-//! deformation net, and the full backward model (on host slices, and through Burn ops); plus the kNN search alone and a dense matmul of
-//! the same width as a ceiling. `scripts/bench_nphm_torch.py` times the same in PyTorch.
+//! deformation net, and the full backward model (on host slices, and through Burn ops); the
+//! backward model's parts that correspondence tracking evaluates (deformation with and without
+//! its Jacobian, canonical SDF with and without its gradient); plus the kNN search alone and a
+//! dense matmul of the same width as a ceiling. `scripts/bench_nphm_torch.py` times the same in PyTorch.
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
@@ -145,6 +147,46 @@ fn main() {
         sync(burn_ops.posed_sdf(x.clone(), &id, &ex).unwrap())
     });
     report("  the same through Burn ops", s, points, flop);
+    // What correspondence tracking evaluates (facetalk-mesh `correspondence`), on host slices:
+    // the deformation alone and with its Jacobian w.r.t. the points, the canonical SDF alone
+    // and with its gradient. A tracked frame's cost is its counts of each times these.
+    let host = bwd
+        .host_posed_sdf(&id)
+        .unwrap()
+        .expect("a host path on the CPU");
+    let code: Vec<f32> = rng.normal_vec(binfo.expression_dim, 0.1);
+    let frame = vec![0u32; points];
+    let deformed = host.deform(&xyz, &frame, &code);
+    let deform_flop = 2.0 * binfo.expression_macs as f64;
+    let s = median_seconds(repeats, || {
+        std::hint::black_box(host.deform(&xyz, &frame, &code));
+    });
+    report("host deformation", s, points, deform_flop);
+    let s = median_seconds(repeats, || {
+        std::hint::black_box(host.deform_with_jacobian(&xyz, &code));
+    });
+    let outputs = 3 + binfo.n_hyper;
+    // Forward plus one backward pass (about twice the forward's products) per output.
+    report(
+        "  with its Jacobian (one backward pass per output)",
+        s,
+        points,
+        deform_flop * (1 + 2 * outputs) as f64,
+    );
+    let id_flop = 2.0 * binfo.identity_macs as f64;
+    let s = median_seconds(repeats, || {
+        std::hint::black_box(host.canonical_sdf(&deformed));
+    });
+    report("host canonical SDF (kNN identity)", s, points, id_flop);
+    let s = median_seconds(repeats, || {
+        std::hint::black_box(host.canonical_sdf_with_gradient(&deformed));
+    });
+    report(
+        "  with its gradient w.r.t. the query",
+        s,
+        points,
+        3.0 * id_flop,
+    );
     let anchors: Vec<f32> = id.anchors.clone().into_data().try_to_vec().unwrap();
     let s = median_seconds(repeats, || {
         std::hint::black_box(nearest_anchors(&xyz, &anchors, 8));

@@ -17,6 +17,8 @@ pub enum NphmError {
     },
     #[error("points must be [P, {expected}], got {found:?}")]
     PointShape { expected: usize, found: Vec<usize> },
+    #[error("training: {0}")]
+    Training(String),
     #[error("the {0} head model does not define this: {1}")]
     Unsupported(&'static str, &'static str),
 }

@@ -664,6 +664,53 @@ impl HostPosedSdf {
         .concat()
     }
 
+    /// Hyper coordinates per canonical query (the deformation's outputs after the offset).
+    pub fn n_hyper(&self) -> usize {
+        self.identity.d_pos - 3
+    }
+
+    /// The deformation's output [P, 3 + n_hyper] at `points` [P, 3] under one expression
+    /// `code`, and its Jacobian w.r.t. the points, [P, (3 + n_hyper) x 3] row-major (row k:
+    /// d output_k / dx): what inverting the deformation solves with (correspondence
+    /// tracking). One backward pass per output.
+    pub fn deform_with_jacobian(&self, points: &[f32], code: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let frame = vec![0u32; points.len() / 3];
+        let constants = self.frame_constants(code, points, &frame);
+        let d_pos = self.identity.d_pos;
+        let parts = self.in_chunks(frame.len(), |rows| {
+            let (x, f) = (&points[rows.start * 3..rows.end * 3], &frame[rows]);
+            let mut tape = Tape::default();
+            let out = self.deformation.forward(x, f, &constants, Some(&mut tape));
+            let n = f.len();
+            let mut jacobian = vec![0.0f32; n * d_pos * 3];
+            for k in 0..d_pos {
+                let mut d = vec![0.0f32; n * d_pos];
+                d.iter_mut().skip(k).step_by(d_pos).for_each(|v| *v = 1.0);
+                let mut dx = vec![0.0f32; n * 3];
+                self.deformation.backward(&tape, f, d, Some(&mut dx), None);
+                for (row, g) in jacobian.chunks_exact_mut(d_pos * 3).zip(dx.chunks_exact(3)) {
+                    row[k * 3..k * 3 + 3].copy_from_slice(g);
+                }
+            }
+            (out, jacobian)
+        });
+        let (out, jacobian): (Vec<_>, Vec<_>) = parts.into_iter().unzip();
+        (out.concat(), jacobian.concat())
+    }
+
+    /// The identity network's SDF at canonical `queries` [P, 3 + n_hyper] and its gradient
+    /// w.r.t. the queries, [P, 3 + n_hyper].
+    pub fn canonical_sdf_with_gradient(&self, queries: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let d = self.identity.d_pos;
+        let unit = |_: f32| 1.0f32;
+        let parts = self.in_chunks(queries.len() / d, |rows| {
+            self.identity
+                .evaluate(&queries[rows.start * d..rows.end * d], Some(&unit))
+        });
+        let (sdf, gradient): (Vec<_>, Vec<_>) = parts.into_iter().unzip();
+        (sdf.concat(), gradient.concat())
+    }
+
     /// The identity network's SDF at canonical `queries` [P, 3 + n_hyper].
     pub fn canonical_sdf(&self, queries: &[f32]) -> Vec<f32> {
         let d = self.identity.d_pos;

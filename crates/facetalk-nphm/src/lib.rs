@@ -24,6 +24,8 @@ pub mod loader;
 pub mod model;
 pub mod open;
 pub mod parametric;
+pub mod save;
+pub mod train;
 
 pub use config::Architecture;
 pub use error::{NphmError, Result};

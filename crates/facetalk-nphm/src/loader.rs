@@ -15,7 +15,7 @@ use crate::deep_sdf::DeepSdf;
 use crate::deformation::DeformationNetwork;
 use crate::ensemble::{DenseEnsemble, KnnEnsemble};
 use crate::error::{NphmError, Result};
-use crate::head::{EvalOptions, ModelInfo, Variant};
+use crate::head::{EvalOptions, ModelInfo, MouthGeometry, Variant};
 use crate::model::{BackwardNphm, ForwardNphm, NphmModel};
 
 /// `(in, out)` of each linear layer of a DeepSDF MLP with a skip before layer `skip`.
@@ -56,6 +56,18 @@ struct MetadataConfig {
     nneigh: Option<usize>,
     blend_std: Option<f64>,
     n_hyper: Option<usize>,
+    /// Written by `train-nphm`: the mouth of the space the model was learned in.
+    mouth: Option<MouthGeometry>,
+}
+
+fn metadata_config(file: &TensorFile) -> Result<MetadataConfig> {
+    match file.metadata.get("config") {
+        Some(text) => serde_json::from_str(text).map_err(|e| NphmError::Config {
+            path: file.path.clone(),
+            message: e.to_string(),
+        }),
+        None => Ok(MetadataConfig::default()),
+    }
 }
 
 fn shape<'f>(file: &'f TensorFile, key: &str) -> Result<&'f [usize]> {
@@ -95,13 +107,7 @@ pub fn infer_architecture(file: &TensorFile) -> Result<Architecture> {
             "no identity network (`id.ensembled_deep_sdf.*` or `id.deepSDFensemble.*`)".into(),
         ));
     };
-    let meta: MetadataConfig = match file.metadata.get("config") {
-        Some(text) => serde_json::from_str(text).map_err(|e| NphmError::Config {
-            path: file.path.clone(),
-            message: e.to_string(),
-        })?,
-        None => MetadataConfig::default(),
-    };
+    let meta = metadata_config(file)?;
     let anchors = shape(file, "mean_anchors")?;
     let n_anchors = match anchors {
         [n, 3] => *n,
@@ -324,6 +330,7 @@ fn build(params: &mut ParamSource, a: &Architecture, options: EvalOptions) -> Np
                 expression_net,
                 info,
                 options,
+                mouth: None,
             })
         }
         Variant::Backward | Variant::Parametric => {
@@ -354,6 +361,7 @@ fn build(params: &mut ParamSource, a: &Architecture, options: EvalOptions) -> Np
                 expression_net,
                 info,
                 options,
+                mouth: None,
             })
         }
     }
@@ -370,8 +378,14 @@ pub fn from_tensor_file(file: &TensorFile, device: &Device) -> Result<NphmModel>
     }
     let arch = infer_architecture(file)?;
     let mut params = ParamSource::file(file, "", device);
-    let model = build(&mut params, &arch, EvalOptions::default());
+    let mut model = build(&mut params, &arch, EvalOptions::default());
     params.finish(&["id.", "ex.", "mean_anchors"])?;
+    let mouth = metadata_config(file)?.mouth;
+    match &mut model {
+        NphmModel::Forward(m) => m.mouth = mouth,
+        NphmModel::Backward(m) => m.mouth = mouth,
+        NphmModel::Parametric(_) => {}
+    }
     Ok(model)
 }
 

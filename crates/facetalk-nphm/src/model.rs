@@ -73,6 +73,9 @@ pub struct Nphm<I: Module + IdentityNetwork> {
     pub info: ModelInfo,
     #[module(skip)]
     pub options: EvalOptions,
+    /// Where the mouth is, where the file says (models learned in the parametric head's space).
+    #[module(skip)]
+    pub mouth: Option<MouthGeometry>,
 }
 
 impl<I: Module + IdentityNetwork> Nphm<I> {
@@ -122,6 +125,10 @@ pub type BackwardNphm = Nphm<KnnEnsemble>;
 impl<I: Module + IdentityNetwork> HeadModel for Nphm<I> {
     fn info(&self) -> &ModelInfo {
         &self.info
+    }
+
+    fn mouth(&self) -> Option<MouthGeometry> {
+        self.mouth
     }
 
     fn identity(&self, code: Tensor<1>) -> Result<IdentityState> {

@@ -317,3 +317,79 @@ fn parametric_head_results_do_not_depend_on_the_number_of_threads() {
     tape_head.options.host = false;
     assert!(tape_head.host_sdf_term(&id).unwrap().is_none());
 }
+
+/// Central differences of `f` [P, width] at `x` [P, 3] along each axis: [P, width x 3], row k
+/// of a point's block d f_k / dx.
+fn central_differences(f: impl Fn(&[f32]) -> Vec<f32>, x: &[f32], width: usize) -> Vec<f32> {
+    let (h, n) = (2e-4f32, x.len() / 3);
+    let mut jacobian = vec![0.0f32; n * width * 3];
+    for axis in 0..3 {
+        let shifted = |s: f32| -> Vec<f32> {
+            let mut y = x.to_vec();
+            y.iter_mut().skip(axis).step_by(3).for_each(|v| *v += s);
+            f(&y)
+        };
+        let (plus, minus) = (shifted(h), shifted(-h));
+        for p in 0..n {
+            for k in 0..width {
+                jacobian[p * width * 3 + k * 3 + axis] =
+                    (plus[p * width + k] - minus[p * width + k]) / (2.0 * h);
+            }
+        }
+    }
+    jacobian
+}
+
+/// Correspondence tracking's derivatives w.r.t. the points: the deformation's Jacobian and the
+/// canonical SDF's gradient, against central differences on the fixture.
+#[test]
+fn host_point_derivatives_match_central_differences() {
+    let (model, io, id) = small_fixture();
+    let host = host_path(&model, &id);
+    let x: Vec<f32> = io.tensors["in.x_posed"].data[..3 * 64].to_vec();
+    let code = &io.tensors["in.z_exp"].data;
+    let code = &code[..host.expression_dim()];
+    let d_pos = 3 + host.n_hyper();
+    let (out, jacobian) = host.deform_with_jacobian(&x, code);
+    let frame = vec![0u32; x.len() / 3];
+    assert_eq!(out, host.deform(&x, &frame, code), "the same forward pass");
+    let deform = |y: &[f32]| host.deform(y, &frame, code);
+    let numeric = central_differences(deform, &x, d_pos);
+    let scale = numeric.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let err = max_abs_diff(&jacobian, &numeric);
+    eprintln!("deformation Jacobian: max abs error {err:.2e} of {scale:.2e}");
+    assert!(err <= 2e-2 * scale, "{err} of {scale}");
+
+    // Canonical queries: the deformed points, moved along the three spatial axes only.
+    let (sdf, gradient) = host.canonical_sdf_with_gradient(&out);
+    assert_eq!(sdf, host.canonical_sdf(&out));
+    let spatial = |q: &[f32]| -> Vec<f32> {
+        let full: Vec<f32> = q
+            .chunks_exact(3)
+            .zip(out.chunks_exact(d_pos))
+            .flat_map(|(xyz, o)| xyz.iter().chain(&o[3..]).copied().collect::<Vec<_>>())
+            .collect();
+        host.canonical_sdf(&full)
+    };
+    let xyz: Vec<f32> = out
+        .chunks_exact(d_pos)
+        .flat_map(|o| o[..3].to_vec())
+        .collect();
+    let numeric = central_differences(spatial, &xyz, 1);
+    let analytic: Vec<f32> = gradient
+        .chunks_exact(d_pos)
+        .flat_map(|g| g[..3].to_vec())
+        .collect();
+    // The kNN blend is smooth only between switches of the neighbour set (and of the widest
+    // neighbour, which sets its width): a difference across one is off (13 of the 64 points
+    // with a step of 1e-3, 3 with 2e-4), so most points, not all, must agree.
+    let scale = numeric.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let agree = analytic
+        .chunks_exact(3)
+        .zip(numeric.chunks_exact(3))
+        .filter(|(a, n)| max_abs_diff(a, n) <= 1e-3 * scale)
+        .count();
+    let points = analytic.len() / 3;
+    eprintln!("canonical SDF gradient: {agree} of {points} points within 1e-3 of {scale:.2e}");
+    assert!(agree * 10 >= points * 8, "{agree} of {points}");
+}

@@ -83,6 +83,13 @@ pub fn read_code(
     Ok(t.data)
 }
 
+/// Writes one latent code as `.bin` (raw little-endian f32, what [`read_code`] and every `--id`
+/// read), atomically.
+pub fn write_code(path: impl AsRef<Path>, code: &[f32]) -> Result<(), TensorError> {
+    let bytes: Vec<u8> = code.iter().flat_map(|v| v.to_le_bytes()).collect();
+    facetalk_tensor::atomic_write(path, |w| std::io::Write::write_all(w, &bytes))
+}
+
 /// The codes file of an animation folder.
 pub const CODES_FILE: &str = "codes.safetensors";
 

@@ -178,7 +178,7 @@ fn load_utterances(
 const LOSS_HEADER: &str = "step,loss,accuracy\n";
 
 /// Appends `lines` to `path`, writing `header` first when the file is new.
-fn append_lines(path: &Path, header: &str, lines: &str) -> Result<()> {
+pub(crate) fn append_lines(path: &Path, header: &str, lines: &str) -> Result<()> {
     let new = !path.exists();
     let mut f = std::fs::OpenOptions::new()
         .create(true)

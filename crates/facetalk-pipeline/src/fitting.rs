@@ -231,7 +231,11 @@ impl FitJob {
         ]);
         write_json(&out.with_extension("report.json"), &report)?;
         let truth = dir.join("truth.safetensors");
-        if truth.exists() {
+        // The truth is in the parametric head's named parameters: a learned code space
+        // (entangled, unnamed) has nothing to compare it with.
+        if truth.exists() && model.expression_names().is_none() {
+            tracing::info!(sequence = %dir.display(), "truth.safetensors left out: the model's codes are not named parameters");
+        } else if truth.exists() {
             let file = facetalk_tensor::TensorFile::open(&truth)?;
             let error = CodeError::measure(
                 codes,

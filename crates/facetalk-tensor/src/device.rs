@@ -26,16 +26,33 @@ impl DeviceChoice {
         "ndarray",
     ];
 
-    pub fn device(self) -> Device {
+    /// The device, started: for wgpu that finds an adapter, so a machine without one gets an
+    /// error here rather than a panic at the first tensor.
+    pub fn device(self) -> Result<Device, TensorError> {
         match self {
-            Self::Flex => Device::flex(),
+            Self::Flex => Ok(Device::flex()),
             #[cfg(feature = "wgpu")]
-            Self::Wgpu => Device::wgpu(burn::prelude::DeviceKind::DefaultDevice),
+            Self::Wgpu => wgpu_device(),
             #[cfg(feature = "ndarray")]
             #[allow(deprecated)]
-            Self::NdArray => Device::ndarray(),
+            Self::NdArray => Ok(Device::ndarray()),
         }
     }
+}
+
+/// The default wgpu adapter, started once per process (a started runtime cannot be started
+/// again, so the outcome is kept).
+#[cfg(feature = "wgpu")]
+fn wgpu_device() -> Result<Device, TensorError> {
+    static DEVICE: std::sync::OnceLock<Result<Device, String>> = std::sync::OnceLock::new();
+    DEVICE
+        .get_or_init(|| {
+            Device::wgpu_options()
+                .init()
+                .map_err(|error| error.to_string())
+        })
+        .clone()
+        .map_err(TensorError::NoAdapter)
 }
 
 impl std::str::FromStr for DeviceChoice {

@@ -50,6 +50,11 @@ pub enum TensorError {
     Code { path: PathBuf, message: String },
     #[error("unknown device `{0}` (available: {1})")]
     UnknownDevice(String, String),
+    #[error(
+        "--device wgpu: no usable graphics adapter ({0}); on a machine without a GPU, Mesa's \
+         software Vulkan (Debian package mesa-vulkan-drivers) provides one, or use --device flex"
+    )]
+    NoAdapter(String),
 }
 
 impl TensorError {

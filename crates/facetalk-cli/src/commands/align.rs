@@ -50,7 +50,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let (encoder, head) =
-        demo::phoneme_encoder_or_bundled(args.wav2vec2.as_deref(), &args.device.device())?;
+        demo::phoneme_encoder_or_bundled(args.wav2vec2.as_deref(), &args.device.device()?)?;
     let text = SpokenText::new(&args.text, &args.voice)
         .with_context(|| format!("phonemes of {:?} in voice {}", args.text, args.voice))?;
     let options = AlignOptions {

@@ -70,7 +70,7 @@ pub fn run(args: Args) -> Result<()> {
         None => None,
     };
     let precision = args.precision.precision;
-    let animator = args.models.animator(precision, args.device.device())?;
+    let animator = args.models.animator(precision, args.device.device()?)?;
     let job = Job {
         audio: args.audio,
         identity: args.id,

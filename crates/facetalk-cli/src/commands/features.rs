@@ -75,7 +75,7 @@ fn settings(args: &Args) -> Result<AudioConfig> {
 
 pub fn run(args: Args) -> Result<()> {
     let config = settings(&args)?;
-    let device = args.device.device();
+    let device = args.device.device()?;
     let encoder = facetalk_pipeline::demo::encoder_or_bundled(args.wav2vec2.as_deref(), &device)?
         .with_precision(args.precision.precision)?;
     let rate = match (args.native, args.frames) {

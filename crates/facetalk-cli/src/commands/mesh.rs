@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use facetalk_mesh::HeadMeshConfig;
 use facetalk_nphm::HeadModel;
 use facetalk_pipeline::{CodeKind, ExpressionSequence, Fingerprint, Head, mesh_frames};
@@ -16,8 +16,9 @@ pub struct Args {
     pub codes: PathBuf,
     #[command(flatten)]
     pub head: HeadArgs,
-    /// Output folder for frame_00000.obj, ...; rerunning the same command skips the frames
-    /// already there (resume); a folder holding another run's frames is refused.
+    /// Output folder for frame_00000.obj, ... and `mesh.json` (what the run did: frames, time,
+    /// queries, correspondence tracking's residuals); rerunning the same command skips the
+    /// frames already there (resume); a folder holding another run's frames is refused.
     #[arg(short, long)]
     pub output: PathBuf,
     #[command(flatten)]
@@ -30,7 +31,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     let config = args.mesh.settings(HeadMeshConfig::default())?;
-    let device = args.device.device();
+    let device = args.device.device()?;
     let head = Head::load(&args.head.nphm, &device)?;
     // `sample` and `animate` record the rate in the codes file; 24 fps otherwise.
     let codes = ExpressionSequence::read(&args.codes)?;
@@ -58,7 +59,7 @@ pub fn run(args: Args) -> Result<()> {
             facetalk_mesh::clear_sequence,
         )?;
     let output = &args.output;
-    mesh_frames(
+    let (run, _) = mesh_frames(
         &head.model,
         identity,
         &codes,
@@ -69,5 +70,23 @@ pub fn run(args: Args) -> Result<()> {
         &[],
         &Bars::default(),
     )?;
+    let report = output.join("mesh.json");
+    let json = serde_json::to_vec_pretty(&run)?;
+    facetalk_tensor::atomic_write(&report, |w| std::io::Write::write_all(w, &json))
+        .with_context(|| format!("writing {}", report.display()))?;
+    if let Some(c) = &run.correspondence {
+        println!(
+            "{} frames, one topology of {} vertices ({} move): |SDF| at the vertices max {:.2e}, \
+             mean {:.2e}; {} vertex failures, {} flipped faces, smallest angle {:.1} degrees",
+            run.frames,
+            c.vertices,
+            c.active,
+            c.max_abs_sdf,
+            c.mean_abs_sdf,
+            c.failed,
+            c.flipped_faces,
+            c.min_angle_degrees
+        );
+    }
     Ok(())
 }

@@ -40,7 +40,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let device = args.device.device();
+    let device = args.device.device()?;
     let head = Head::load(&args.head.nphm, &device)?;
     let id_code = head.code(&args.head.id, CodeKind::Identity, &device)?;
     let ex_code = head.code(&args.expression, CodeKind::Expression, &device)?;

@@ -40,7 +40,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     args.sampler.validate()?;
-    let device = args.device.device();
+    let device = args.device.device()?;
     let model = demo::diffusion_or_bundled(args.model.as_deref(), &device)?;
     let precision = args.precision.precision;
     let bars = Bars::default();

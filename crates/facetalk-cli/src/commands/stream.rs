@@ -100,7 +100,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let config = args.stream_config()?;
     let precision = args.precision.precision;
-    let animator = args.models.animator(precision, args.device.device())?;
+    let animator = args.models.animator(precision, args.device.device()?)?;
     let options = AnimateOptions {
         sampler: args.sampler.overrides(),
         precision,

@@ -87,7 +87,7 @@ pub fn run(args: Args) -> Result<()> {
         overwrite: args.overwrite.overwrite,
         wav2vec2: args.wav2vec2,
         precision: args.precision.precision,
-        device: args.device.device(),
+        device: args.device.device()?,
     };
     let trainer = job.run(&Bars::default(), &mut report)?;
     bar.finish_and_clear();

@@ -63,7 +63,7 @@ pub fn run(args: Args) -> Result<()> {
         run,
         output: args.output,
         overwrite: args.overwrite.overwrite,
-        device: args.device.device(),
+        device: args.device.device()?,
     };
     job.run(&Bars::default())
         .with_context(|| format!("training the encoder of {}", args.config.display()))

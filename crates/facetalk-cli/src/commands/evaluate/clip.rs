@@ -78,6 +78,8 @@ pub fn run(args: &Args) -> Result<()> {
         tracing::info!(
             correlation = format!("{:.3}", t.correlation),
             lve_mm = ?t.lip_vertex_error_mm,
+            chamfer_mm = ?t.surface.as_ref().map(|s| s.mean_chamfer_mm),
+            normal_consistency = ?t.surface.as_ref().map(|s| s.mean_normal_consistency),
             "against the truth"
         );
     }
