@@ -113,7 +113,7 @@ dist = sorted(math.dist(p, q) * 250.0 for p, q in zip(a, b))
 c = json.load(open(f"{d}/mesh.json"))["correspondence"]
 print(f"drift over {samples} frames, {points} vertices: max {dist[-1]:.4f} mm, "
       f"mean {sum(dist) / len(dist):.4f} mm; flipped faces {c['flipped_faces']}, "
-      f"smallest angle {c['min_angle_degrees']:.2f} degrees, failed {c['failed']}, "
-      f"max |SDF| {c['max_abs_sdf'] * 250:.3f} mm")
+      f"smallest angle {c['min_angle_degrees']:.2f} degrees, failed {c['failed']} "
+      f"(held {c.get('held', 0)}), max |SDF| {c['max_abs_sdf'] * 250:.3f} mm")
 PY
 column -t "$summary"

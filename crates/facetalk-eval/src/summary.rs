@@ -25,12 +25,12 @@ pub struct ClipSummary {
     pub closed: usize,
     pub bilabials: usize,
     pub lip_vertex_error_mm: Option<f64>,
-    pub diversity_mouth: f64,
-    pub diversity_upper_face: f64,
+    pub diversity_mouth: Option<f64>,
+    pub diversity_upper_face: Option<f64>,
     /// Mean absolute change of the opening between frames.
     pub jitter_mm: f64,
-    pub relative_diversity_mouth: f64,
-    pub relative_diversity_upper_face: f64,
+    pub relative_diversity_mouth: Option<f64>,
+    pub relative_diversity_upper_face: Option<f64>,
 }
 
 /// Means over clips (closures pooled), and the clips.
@@ -39,11 +39,11 @@ pub struct Summary {
     pub correlation: Option<f64>,
     pub timing_correlation: Option<f64>,
     pub lip_vertex_error_mm: Option<f64>,
-    pub diversity_mouth: f64,
-    pub diversity_upper_face: f64,
+    pub diversity_mouth: Option<f64>,
+    pub diversity_upper_face: Option<f64>,
     pub jitter_mm: f64,
-    pub relative_diversity_mouth: f64,
-    pub relative_diversity_upper_face: f64,
+    pub relative_diversity_mouth: Option<f64>,
+    pub relative_diversity_upper_face: Option<f64>,
     pub clips: usize,
     pub samples_measured: usize,
     pub closed: usize,
@@ -80,7 +80,7 @@ impl ClipSummary {
             .map(|k| read(&dir.join(format!("metrics.{k}.json"))))
             .collect::<Result<Vec<_>>>()?;
         let d = metrics[0].diversity.clone().unwrap_or_default();
-        let get = |k: &str| f64::from(d.get(k).copied().unwrap_or(0.0));
+        let get = |k: &str| d.get(k).copied().map(f64::from);
         let closures = metrics.iter().filter_map(|m| m.bilabial_closure.as_ref());
         Ok(Self {
             clip: dir
@@ -154,11 +154,13 @@ impl Summary {
             correlation: mean_all(per_clip.iter().map(|c| c.correlation)),
             timing_correlation: mean_all(per_clip.iter().map(|c| c.timing_correlation)),
             lip_vertex_error_mm: mean_all(per_clip.iter().map(|c| c.lip_vertex_error_mm)),
-            diversity_mouth: over(|c| c.diversity_mouth),
-            diversity_upper_face: over(|c| c.diversity_upper_face),
+            diversity_mouth: mean_all(per_clip.iter().map(|c| c.diversity_mouth)),
+            diversity_upper_face: mean_all(per_clip.iter().map(|c| c.diversity_upper_face)),
             jitter_mm: over(|c| c.jitter_mm),
-            relative_diversity_mouth: over(|c| c.relative_diversity_mouth),
-            relative_diversity_upper_face: over(|c| c.relative_diversity_upper_face),
+            relative_diversity_mouth: mean_all(per_clip.iter().map(|c| c.relative_diversity_mouth)),
+            relative_diversity_upper_face: mean_all(
+                per_clip.iter().map(|c| c.relative_diversity_upper_face),
+            ),
             clips: per_clip.len(),
             samples_measured: measured,
             closed: per_clip.iter().map(|c| c.closed).sum(),
@@ -177,13 +179,20 @@ impl Summary {
             correlation: String,
             closure: String,
             lve: String,
-            c: [f64; 5],
+            c: [Option<f64>; 5],
             timing: String,
         ) {
+            // Diversity per region: "-" where the head model names no face regions.
+            let f =
+                |v: Option<f64>, digits: usize| v.map_or("-".into(), |v| format!("{v:.digits$}"));
             let _ = writeln!(
                 out,
-                "{name} | {correlation} | {closure} | {lve} | {:.3} | {:.3} | {:.2} | {:.2} / {:.2} | {timing}",
-                c[0], c[1], c[2], c[3], c[4]
+                "{name} | {correlation} | {closure} | {lve} | {} | {} | {} | {} / {} | {timing}",
+                f(c[0], 3),
+                f(c[1], 3),
+                f(c[2], 2),
+                f(c[3], 2),
+                f(c[4], 2)
             );
         }
         let mut out = format!("{} sample(s) measured per clip\n", self.samples_measured);
@@ -195,7 +204,7 @@ impl Summary {
             let cols = [
                 c.diversity_mouth,
                 c.diversity_upper_face,
-                c.jitter_mm,
+                Some(c.jitter_mm),
                 c.relative_diversity_mouth,
                 c.relative_diversity_upper_face,
             ];
@@ -215,7 +224,7 @@ impl Summary {
         let cols = [
             self.diversity_mouth,
             self.diversity_upper_face,
-            self.jitter_mm,
+            Some(self.jitter_mm),
             self.relative_diversity_mouth,
             self.relative_diversity_upper_face,
         ];

@@ -47,16 +47,31 @@ fn clips_average_their_samples_and_closures_pool() {
     assert_eq!((a.closed, a.bilabials), (7, 8));
     assert!((a.jitter_mm - 2.0).abs() < 1e-9);
     assert!(
-        (a.diversity_upper_face - 0.4).abs() < 1e-6,
+        (a.diversity_upper_face.unwrap() - 0.4).abs() < 1e-6,
         "from metrics.0.json"
     );
     assert!((s.correlation.unwrap() - 0.6).abs() < 1e-6);
     assert_eq!((s.closed, s.bilabials), (10, 16));
-    assert!((s.diversity_mouth - 0.3).abs() < 1e-6);
+    assert!((s.diversity_mouth.unwrap() - 0.3).abs() < 1e-6);
     assert!((s.lip_vertex_error_mm.unwrap() - 2.0).abs() < 1e-6);
     let table = s.table();
     assert!(table.contains("a | 0.700 | 7/8 | 2.00"), "{table}");
     assert!(table.contains("mean | 0.600 | 10/16 ("), "{table}");
+
+    // A head model that names no face regions (a learned NPHM) has no diversity per region:
+    // shown as "-", not as zero.
+    let plain = tempfile::tempdir().unwrap();
+    let mut m = metrics(0.6, 3, 1.0, None);
+    m["diversity"] = json!({"all": 1.0, "all_relative": 0.5});
+    write(plain.path(), "c", 0, m);
+    let s = Summary::read(plain.path(), None).unwrap();
+    assert_eq!(s.diversity_mouth, None);
+    assert!(
+        s.table()
+            .contains("c | 0.600 | 3/4 | 2.00 | - | - | 1.00 | - / - |"),
+        "{}",
+        s.table()
+    );
 
     // A clip with fewer samples than asked for names the missing file.
     let e = Summary::read(dir.path(), Some(3)).unwrap_err().to_string();

@@ -100,6 +100,10 @@ pub struct CorrespondenceStats {
     /// turning a face over: the other lip, where the lips touch); they moved with their
     /// neighbours. Part of `failed`.
     pub discontinuous: usize,
+    /// Vertices kept where they were in the frame before, as the corners of faces the fills
+    /// left turned over (a contact at the lip corners). Part of `failed`.
+    #[serde(default)]
+    pub held: usize,
     /// Faces whose normal turned against the frame before's (the template's in a first frame):
     /// triangles that folded over (not counting the template's slivers). And the smallest
     /// angle of any face.
@@ -155,6 +159,9 @@ struct LastFrame {
 /// frames: the jaw of the moving head in the bench ~3; another root of the inverse, the other
 /// lip, was 13-20 away).
 const MAX_STEP_CELLS: f32 = 8.0;
+
+/// How many rings of held vertices the last resort against turned-over faces grows.
+const HOLD_PASSES: usize = 4;
 
 /// Template faces with an angle below this are slivers (marching cubes makes some, and
 /// simplification keeps a few: 38 of 80,000 faces on a learned head): their normal turns with
@@ -815,6 +822,20 @@ impl CorrespondenceTracker {
                 break;
             }
         }
+        if let Some(last) = &last {
+            let held = self.hold_turned_over(&mut positions, last, &reference);
+            if !held.is_empty() {
+                stats.held = held.len();
+                residual.retain(|&(i, _)| held.binary_search(&i).is_err());
+                residual.extend(self.residual_at(frame, &held, &positions, &mut stats));
+                for &i in &held {
+                    if !rejected[i] {
+                        rejected[i] = true;
+                        failed.push(i);
+                    }
+                }
+            }
+        }
         stats.failed = failed.len();
         stats.max_abs_sdf = residual.iter().fold(0.0f32, |m, &(_, f)| m.max(f));
         stats.mean_abs_sdf = residual.iter().map(|&(_, f)| f as f64).sum::<f64>() as f32
@@ -865,6 +886,56 @@ impl CorrespondenceTracker {
         }
         self.turned_over(positions, reference, &mut suspect);
         (0..self.x.len()).filter(|&i| suspect[i]).collect()
+    }
+
+    /// The last resort where the lips touch at a corner: faces still turned over after the
+    /// fills keep their corners where they were in the `last` frame, grown over the faces that
+    /// turns over, up to HOLD_PASSES times. Returns the vertices held (sorted); they start
+    /// from the template in the next frame.
+    fn hold_turned_over(
+        &mut self,
+        positions: &mut [[f32; 3]],
+        last: &LastFrame,
+        reference: &[[f32; 3]],
+    ) -> Vec<usize> {
+        let n = self.x.len();
+        let mut held = vec![false; n];
+        for _ in 0..HOLD_PASSES {
+            let mut marks = vec![false; n];
+            self.turned_over(positions, reference, &mut marks);
+            let found: Vec<usize> = (0..n).filter(|&i| marks[i] && !held[i]).collect();
+            if found.is_empty() {
+                break;
+            }
+            for i in found {
+                held[i] = true;
+                let v = self.active[i] as usize;
+                positions[v] = last.positions[v];
+                self.x[i] = self.canonical[i];
+                self.jacobian[i] = None;
+            }
+        }
+        (0..n).filter(|&i| held[i]).collect()
+    }
+
+    /// |posed SDF| of the moving vertices `which` at `positions` (their x left as it is).
+    fn residual_at(
+        &mut self,
+        frame: &impl BackwardFrame,
+        which: &[usize],
+        positions: &[[f32; 3]],
+        stats: &mut CorrespondenceStats,
+    ) -> Vec<(usize, f32)> {
+        let kept: Vec<[f32; 3]> = which.iter().map(|&i| self.x[i]).collect();
+        for &i in which {
+            self.x[i] = positions[self.active[i] as usize];
+        }
+        self.deform(frame, which, false, stats);
+        self.canonical_sdf(frame, which, false, stats);
+        for (&i, x) in which.iter().zip(kept) {
+            self.x[i] = x;
+        }
+        which.iter().map(|&i| (i, self.sdf[i].abs())).collect()
     }
 
     /// Marks the moving corners of the faces turned against their `reference` normals.
@@ -928,8 +999,29 @@ impl CorrespondenceTracker {
             self.x[i] = positions[self.active[i] as usize];
             self.jacobian[i] = None;
         }
-        // Then onto the posed surface along its gradient (fresh derivatives every step: these
-        // are few).
+        // Then onto the posed surface.
+        self.project_onto_surface(frame, which, stats);
+        for &i in which {
+            positions[self.active[i] as usize] = self.x[i];
+        }
+        self.deform(frame, which, false, stats);
+        self.canonical_sdf(frame, which, false, stats);
+        let residual = which.iter().map(|&i| (i, self.sdf[i].abs())).collect();
+        // Solved from the template next frame.
+        for &i in which {
+            self.x[i] = self.canonical[i];
+        }
+        residual
+    }
+
+    /// Moves the vertices `which` (their x) onto the posed surface along its gradient: Newton
+    /// steps on the SDF, fresh derivatives every step (these are few).
+    fn project_onto_surface(
+        &mut self,
+        frame: &impl BackwardFrame,
+        which: &[usize],
+        stats: &mut CorrespondenceStats,
+    ) {
         let Bounds { tolerance, .. } = self.bounds();
         let (d, dj) = (self.d_pos, self.d_pos * 3);
         let mut todo = which.to_vec();
@@ -960,17 +1052,6 @@ impl CorrespondenceTracker {
             }
             todo = next;
         }
-        for &i in which {
-            positions[self.active[i] as usize] = self.x[i];
-        }
-        self.deform(frame, which, false, stats);
-        self.canonical_sdf(frame, which, false, stats);
-        let residual = which.iter().map(|&i| (i, self.sdf[i].abs())).collect();
-        // Solved from the template next frame.
-        for &i in which {
-            self.x[i] = self.canonical[i];
-        }
-        residual
     }
 }
 
@@ -1250,6 +1331,41 @@ mod tests {
             found.contains(&folded) && !found.contains(&far),
             "{found:?}"
         );
+    }
+
+    #[test]
+    fn faces_left_turned_over_keep_their_corners_where_they_were() {
+        let mut tracker = tracker();
+        let (mesh, _) = tracker.track(&Sphere { t: 0.5 });
+        let last = tracker.last.clone().expect("a frame was tracked");
+        let folded = tracker.x.len() / 2;
+        let v = tracker.active[folded] as usize;
+        // Pulled through the sphere, and its neighbours pushed 0.3 cells along their normal.
+        let mut positions = mesh.positions.clone();
+        positions[v] = positions[v].map(|c| -c);
+        let ring: Vec<usize> = tracker.adjacency
+            [tracker.offsets[v] as usize..tracker.offsets[v + 1] as usize]
+            .iter()
+            .map(|&u| u as usize)
+            .collect();
+        let h = tracker.spacing;
+        for &u in &ring {
+            let p = positions[u];
+            positions[u] = p.map(|c| c * (1.0 + 0.3 * h / norm(p)));
+        }
+        let held = tracker.hold_turned_over(&mut positions, &last, &last.normals);
+        assert!(held.contains(&folded), "{held:?}");
+        let mut still = vec![false; tracker.x.len()];
+        tracker.turned_over(&positions, &last.normals, &mut still);
+        assert!(still.iter().all(|s| !s), "no face turned over");
+        assert_eq!(positions[v], last.positions[v]);
+        // Only the folded vertex and the ring around it were held.
+        assert!(
+            held.iter()
+                .all(|&i| i == folded || ring.contains(&(tracker.active[i] as usize))),
+            "{held:?}"
+        );
+        assert!(held.iter().all(|&i| tracker.jacobian[i].is_none()));
     }
 
     #[test]

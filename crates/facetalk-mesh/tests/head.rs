@@ -149,11 +149,14 @@ fn correspondence_tracking_keeps_one_topology_on_each_frames_isosurface() {
         assert!(c.vertices <= 3000 && c.active > c.vertices / 2, "{c:?}");
         // Random weights fold space here and there: a few vertices fail or turn a face over
         // (25 of 2,111 in frame 0, 24 of them by turning a face against the template's) and
-        // move with their neighbours; a few faces around them still turn over.
+        // move with their neighbours; in the first frame a few faces around them still turn
+        // over (7), in the next ones their corners keep the frame before's place (4 held)
+        // and none does.
         assert!(c.failed <= c.active / 50, "{c:?}");
         assert!(c.max_abs_sdf <= 0.5 * h || c.failed > 0, "{c:?}");
         assert!(c.mean_abs_sdf <= 0.02 * h, "{c:?}");
         assert!(c.flipped_faces <= mesh.faces.len() / 100, "{c:?}");
+        assert!(t == 0 || c.flipped_faces == 0, "{c:?}");
         // Vertices near this frame's marching-cubes surface. Vertices where the box cuts the
         // random surface may leave the box, where marching cubes has none: only those inside
         // by a cell count. The random field also has folds and bubbles under a cell that

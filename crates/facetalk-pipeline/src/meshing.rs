@@ -54,6 +54,10 @@ pub struct CorrespondenceRun {
     pub failed: usize,
     #[serde(default)]
     pub discontinuous: usize,
+    /// Summed over frames: vertices kept where they were in the frame before (the corners of
+    /// faces the fills left turned over; part of `failed`).
+    #[serde(default)]
+    pub held: usize,
     pub flipped_faces: usize,
     /// Over all frames: the largest |SDF| at a moving vertex, the mean of the frames' mean
     /// |SDF|, the smallest face angle.
@@ -72,6 +76,7 @@ impl CorrespondenceRun {
         self.restarted += s.restarted;
         self.failed += s.failed;
         self.discontinuous += s.discontinuous;
+        self.held += s.held;
         self.flipped_faces += s.flipped_faces;
         self.max_abs_sdf = self.max_abs_sdf.max(s.max_abs_sdf);
         self.mean_abs_sdf = (self.mean_abs_sdf * n as f32 + s.mean_abs_sdf) / (n as f32 + 1.0);
