@@ -18,6 +18,10 @@
 #   STREAM=1: the codes of `facetalk stream` (seeds 0-4, the SAMPLER FLAGS then being stream
 #   flags too) instead of `facetalk sample`: streamed against offline lip sync
 #   (docs/streaming.md).
+#   TRUTH_HEAD=dataset: the truth meshed with the dataset's own head and each subject's own
+#   identity instead of NPHM / IDENTITY, for a head model whose codes are not the synthetic
+#   world's (the NPHM demo, scripts/build_demo_nphm.sh; no lip vertex error then, the
+#   topologies differ).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=$1
@@ -52,7 +56,11 @@ for seq in "$data"/subject_*/seq_*; do
   # (scripts/real_speech.sh) have no true motion: they are scored against their timings alone.
   truth=()
   if [[ -f $seq/truth.safetensors ]]; then
-    "$ft" mesh "$seq/truth.safetensors" "${head[@]}" --overwrite --resolution "$res" \
+    truth_head=("${head[@]}")
+    if [[ ${TRUTH_HEAD:-} == dataset ]]; then
+      truth_head=(--nphm "$data/head.safetensors" --id "$(dirname "$seq")/identity.bin")
+    fi
+    "$ft" mesh "$seq/truth.safetensors" "${truth_head[@]}" --overwrite --resolution "$res" \
       --format pc2 -o "$dir/truth"
     truth=(--truth "$dir/truth")
   fi
@@ -62,7 +70,7 @@ for seq in "$data"/subject_*/seq_*; do
     if ((k == 0)); then diversity=(--samples "$dir"/codes.?.safetensors); fi
     "$ft" mesh "$dir/codes.$k.safetensors" "${head[@]}" --overwrite --resolution "$res" \
       --format pc2 -o "$dir/mesh.$k"
-    "$ft" evaluate "$dir/mesh.$k" --phonemes "$seq/phonemes.tsv" "${truth[@]}" \
+    "$ft" evaluate "$dir/mesh.$k" --nphm "${head[1]}" --phonemes "$seq/phonemes.tsv" "${truth[@]}" \
       "${diversity[@]}" -o "$dir/metrics.$k.json"
     if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/mesh.$k"; fi
   done
