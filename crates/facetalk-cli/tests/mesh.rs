@@ -33,10 +33,11 @@ fn sequence(dir: &Path, scales: &[f32]) -> [PathBuf; 3] {
     [model, seq, id]
 }
 
-/// Runs `facetalk mesh` at 33^3 (unless `extra` says otherwise) with debug logging.
-fn run_mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> std::process::Output {
+/// `facetalk mesh` at 33^3 (unless `extra` says otherwise) with debug logging.
+fn mesh_command(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> Command {
     let [model, seq, id] = files.each_ref().map(|p| p.to_str().unwrap());
-    Command::new(env!("CARGO_BIN_EXE_facetalk"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_facetalk"));
+    command
         .args([
             "mesh",
             seq,
@@ -49,9 +50,13 @@ fn run_mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> std::process::O
         ])
         .args(extra)
         .args(["-o", out.to_str().unwrap()])
-        .env("RUST_LOG", "facetalk=debug")
-        .output()
-        .unwrap()
+        .env("RUST_LOG", "facetalk=debug");
+    command
+}
+
+/// Runs [`mesh_command`].
+fn run_mesh(files: &[PathBuf; 3], out: &Path, extra: &[&str]) -> std::process::Output {
+    mesh_command(files, out, extra).output().unwrap()
 }
 
 /// [`run_mesh`], which must succeed; returns how many frames were tracked.
@@ -205,20 +210,7 @@ fn a_killed_correspondence_run_resumes_from_its_saved_state_to_the_same_bytes() 
     mesh(&files, &whole, &extra);
     // Killed (as by a crash) once a state past frame 0 is saved and frames after it are
     // written.
-    let [model, seq, id] = files.each_ref().map(|p| p.to_str().unwrap());
-    let mut child = Command::new(env!("CARGO_BIN_EXE_facetalk"))
-        .args([
-            "mesh",
-            seq,
-            "--nphm",
-            model,
-            "--id",
-            id,
-            "--resolution",
-            "33",
-        ])
-        .args(extra)
-        .args(["-o", killed.to_str().unwrap()])
+    let mut child = mesh_command(&files, &killed, &extra)
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
