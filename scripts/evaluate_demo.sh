@@ -18,6 +18,9 @@
 #   STREAM=1: the codes of `facetalk stream` (seeds 0-4, the SAMPLER FLAGS then being stream
 #   flags too) instead of `facetalk sample`: streamed against offline lip sync
 #   (docs/streaming.md).
+#   MESH_DIVERSITY=1: the diversity on the measured samples' mesh vertices, mouth and upper
+#   face (`evaluate --sample-meshes`), instead of on the codes: for a head model whose code
+#   names no face regions (a learned NPHM); needs MEASURED >= 2.
 #   TRUTH_HEAD=dataset: the truth meshed with the dataset's own head and each subject's own
 #   identity instead of NPHM / IDENTITY, for a head model whose codes are not the synthetic
 #   world's (the NPHM demo, scripts/build_demo_nphm.sh; no lip vertex error then, the
@@ -66,14 +69,22 @@ for seq in "$data"/subject_*/seq_*; do
   fi
   rm -f "$dir"/metrics*.json
   for ((k = 0; k < measured; k++)); do
-    diversity=()
-    if ((k == 0)); then diversity=(--samples "$dir"/codes.?.safetensors); fi
     "$ft" mesh "$dir/codes.$k.safetensors" "${head[@]}" --overwrite --resolution "$res" \
       --format pc2 -o "$dir/mesh.$k"
+  done
+  for ((k = 0; k < measured; k++)); do
+    diversity=()
+    if ((k == 0)); then
+      if [[ ${MESH_DIVERSITY:-0} == 1 ]]; then
+        diversity=(--sample-meshes "$dir"/mesh.?)
+      else
+        diversity=(--samples "$dir"/codes.?.safetensors)
+      fi
+    fi
     "$ft" evaluate "$dir/mesh.$k" --nphm "${head[1]}" --phonemes "$seq/phonemes.tsv" "${truth[@]}" \
       "${diversity[@]}" -o "$dir/metrics.$k.json"
-    if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/mesh.$k"; fi
   done
+  if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir"/mesh.?; fi
   if [[ ${KEEP_MESHES:-1} == 0 ]]; then rm -rf "$dir/truth"; fi
 done
 # One line per clip and the mean: correlation, closure, LVE and jitter over the measured samples,

@@ -67,4 +67,44 @@ fn the_nphm_demo_animates_held_out_speech_with_one_topology() {
         mean >= TIMING_CORRELATION,
         "correlation with the timings {correlations:?}"
     );
+
+    // A second seed of clip1: the diversity on the vertices of the mouth and the upper face
+    // (the learned code names no regions).
+    let clip1 = dir.path().join("clip1");
+    let seed1 = dir.path().join("clip1-seed1");
+    ok(&facetalk(&[
+        "animate",
+        s(&root().join("examples/heldout/clip1.wav")),
+        "--id",
+        s(&bundle.join("identity.bin")),
+        "--nphm",
+        s(&nphm),
+        "--model",
+        s(&bundle.join("diffusion.safetensors")),
+        "--seed",
+        "1",
+        "--resolution",
+        "64",
+        "--format",
+        "pc2",
+        "-o",
+        s(&seed1),
+    ]));
+    let metrics = dir.path().join("diversity.json");
+    ok(&facetalk(&[
+        "evaluate",
+        s(&clip1),
+        "--nphm",
+        s(&nphm),
+        "--sample-meshes",
+        s(&clip1),
+        s(&seed1),
+        "-o",
+        s(&metrics),
+    ]));
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&metrics).unwrap()).unwrap();
+    for key in ["mouth_relative", "upper_face_relative"] {
+        let d = m["diversity"][key].as_f64().unwrap();
+        assert!(d > 0.05 && d < 2.0, "{key}: {d}");
+    }
 }

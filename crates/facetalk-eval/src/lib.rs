@@ -21,7 +21,7 @@ pub use codes::CodeError;
 pub use diversity::{diversity, relative_diversity};
 pub use encoder::{FrameAccuracy, frame_accuracy};
 pub use error::{EvalError, Result};
-pub use lipsync::{ClipMetrics, bilabials, closed_at};
+pub use lipsync::{ClipMetrics, bilabials, closed_at, vertex_diversity_by_region};
 pub use mouth::{
     MouthWindow, jitter, lip_vertex_error_mm, lip_vertices, mouth_opening_mm, pearson,
 };

@@ -276,9 +276,127 @@ pub fn diversity_by_region(
     Ok(out)
 }
 
+/// Where the face regions of [`vertex_diversity_by_region`] lie, from the mouth centre (mm):
+/// the mouth within MOUTH_RADIUS_MM of it; the upper face (eyes, lids, brows) from
+/// UPPER_FACE_MM.0 to UPPER_FACE_MM.1 above it, no further behind it than UPPER_FACE_BEHIND_MM
+/// and within UPPER_FACE_HALF_WIDTH_MM of the midline.
+const MOUTH_RADIUS_MM: f32 = 25.0;
+const UPPER_FACE_MM: (f32, f32) = (45.0, 110.0);
+const UPPER_FACE_BEHIND_MM: f32 = 40.0;
+const UPPER_FACE_HALF_WIDTH_MM: f32 = 60.0;
+
+/// Eq. 20 over mesh sequences of one topology (samples of one audio; for a head model whose
+/// code names no face regions, e.g. a learned NPHM meshed by correspondence tracking): each
+/// frame's "code" is its vertices' positions in millimetres, over the mouth and the upper face
+/// (regions by the mouth geometry, see MOUTH_RADIUS_MM). Keys as [`diversity_by_region`]:
+/// `all` (both regions), `mouth`, `upper_face`, each with `_relative`.
+pub fn vertex_diversity_by_region(
+    samples: &[Vec<Mesh>],
+    mouth: &facetalk_nphm::MouthGeometry,
+) -> Result<BTreeMap<String, f32>> {
+    let first = samples
+        .first()
+        .and_then(|s| s.first())
+        .ok_or_else(|| EvalError::Invalid("diversity needs sample meshes".into()))?;
+    let (frames, vertices) = (samples[0].len(), first.positions.len());
+    if let Some((k, s)) = samples
+        .iter()
+        .enumerate()
+        .find(|(_, s)| s.len() != frames || s.iter().any(|m| m.positions.len() != vertices))
+    {
+        return Err(EvalError::Invalid(format!(
+            "diversity on meshes needs one topology and the same frames in every sample: \
+             sample 0 has {frames} frames of {vertices} vertices, sample {k} {} frames of {:?}",
+            s.len(),
+            s.first().map(|m| m.positions.len())
+        )));
+    }
+    let c = mouth.centre;
+    let mm = |p: [f32; 3]| [0, 1, 2].map(|a| (p[a] - c[a]) / mouth.mm);
+    let relative: Vec<[f32; 3]> = first.positions.iter().map(|&p| mm(p)).collect();
+    let in_mouth = |d: &[f32; 3]| d.iter().map(|v| v * v).sum::<f32>().sqrt() <= MOUTH_RADIUS_MM;
+    let in_upper_face = |d: &[f32; 3]| {
+        d[1] >= UPPER_FACE_MM.0
+            && d[1] <= UPPER_FACE_MM.1
+            && d[2] >= -UPPER_FACE_BEHIND_MM
+            && d[0].abs() <= UPPER_FACE_HALF_WIDTH_MM
+    };
+    let mouth_vertices: Vec<usize> = (0..vertices).filter(|&v| in_mouth(&relative[v])).collect();
+    let upper_vertices: Vec<usize> = (0..vertices)
+        .filter(|&v| in_upper_face(&relative[v]))
+        .collect();
+    let order: Vec<usize> = mouth_vertices
+        .iter()
+        .chain(&upper_vertices)
+        .copied()
+        .collect();
+    let d = 3 * order.len();
+    let codes: Vec<HostTensor> = samples
+        .iter()
+        .map(|s| {
+            let data = s
+                .iter()
+                .flat_map(|m| {
+                    order
+                        .iter()
+                        .flat_map(|&v| m.positions[v].map(|x| x / mouth.mm))
+                })
+                .collect();
+            HostTensor::new(vec![frames, d], data)
+        })
+        .collect();
+    let m = 3 * mouth_vertices.len();
+    diversity_by_region(&codes, &[("mouth", 0..m), ("upper_face", m..d)])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn samples_that_differ_at_the_brows_are_diverse_there_and_not_at_the_mouth() {
+        let mouth = facetalk_nphm::MouthGeometry {
+            hinge: [0.0, -0.1],
+            centre: [0.0, -0.2, 0.3],
+            mm: 0.004,
+        };
+        // Three vertices (model units): at the mouth, at a brow (80 mm above, 20 mm behind),
+        // at the back of the head.
+        let at = |mm: [f32; 3]| [0, 1, 2].map(|a| mouth.centre[a] + mm[a] * mouth.mm);
+        let template = [
+            at([5.0, 0.0, 0.0]),
+            at([30.0, 80.0, -20.0]),
+            at([0.0, 50.0, -150.0]),
+        ];
+        // The jaw moves alike in both samples; the brow rises in one of them; the back of the
+        // head differs too, but lies in no region.
+        let sample = |brow: f32, back: f32| -> Vec<Mesh> {
+            (0..4)
+                .map(|f| {
+                    let t = f as f32;
+                    let mut p = template;
+                    p[0][1] -= 2.0 * t * mouth.mm;
+                    p[1][1] += brow * t * mouth.mm;
+                    p[2][0] += back * mouth.mm;
+                    Mesh {
+                        positions: p.to_vec(),
+                        normals: Vec::new(),
+                        faces: Vec::new(),
+                    }
+                })
+                .collect()
+        };
+        let d = vertex_diversity_by_region(&[sample(0.0, 0.0), sample(1.0, 9.0)], &mouth).unwrap();
+        assert!(d["mouth"].abs() < 1e-4, "{d:?}");
+        // Per frame the brows are t mm apart (0, 1, 2, 3), both orders of the pair, over K = 2.
+        assert!((d["upper_face"] - 1.5).abs() < 1e-3, "{d:?}");
+        assert!((d["all"] - 1.5).abs() < 1e-3, "{d:?}");
+        let other = vec![sample(0.0, 0.0)[..3].to_vec(), sample(1.0, 0.0)];
+        let e = vertex_diversity_by_region(&other, &mouth)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("one topology and the same frames"), "{e}");
+    }
 
     #[test]
     fn a_surface_one_millimetre_out_is_one_millimetre_away() {

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use facetalk_eval::lipsync::diversity_by_region;
+use facetalk_eval::vertex_diversity_by_region;
 use facetalk_eval::{ClipMetrics, MouthWindow};
 use facetalk_mesh::{Mesh, sequence_files};
 use facetalk_nphm::HeadModel;
@@ -72,6 +73,16 @@ pub fn run(args: &Args) -> Result<()> {
         let d =
             diversity_by_region(&codes, &head.model.expression_regions()).context("--samples")?;
         tracing::info!(?d, "diversity (Eq. 20)");
+        metrics.diversity = Some(d);
+    }
+    if !args.sample_meshes.is_empty() {
+        let samples = args
+            .sample_meshes
+            .iter()
+            .map(|p| read_meshes(p).with_context(|| format!("--sample-meshes {}", p.display())))
+            .collect::<Result<Vec<_>>>()?;
+        let d = vertex_diversity_by_region(&samples, &mouth).context("--sample-meshes")?;
+        tracing::info!(?d, "diversity on the vertices (Eq. 20)");
         metrics.diversity = Some(d);
     }
     if let Some(t) = &metrics.truth {

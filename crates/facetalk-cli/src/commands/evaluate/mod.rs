@@ -18,14 +18,14 @@ pub struct Args {
     /// Summarise a folder of measured clips instead: one sub-folder per clip with
     /// metrics.0.json, metrics.1.json, ... (one per sample, as scripts/evaluate_demo.sh writes
     /// them); prints a table and writes the means per clip and overall.
-    #[arg(long, conflicts_with_all = ["animation", "phonemes", "truth", "samples", "encoder"])]
+    #[arg(long, conflicts_with_all = ["animation", "phonemes", "truth", "samples", "sample_meshes", "encoder"])]
     pub dataset: Option<PathBuf>,
     /// With --dataset: samples measured per clip [default: as many as the first clip has].
     #[arg(long, requires = "dataset")]
     pub measured: Option<usize>,
     /// The frame accuracy of this encoder's phoneme classifier (a `train-encoder` output) on
     /// the speech under each --speech folder instead, at --fps [24].
-    #[arg(long, requires = "speech", conflicts_with_all = ["animation", "phonemes", "truth", "samples"])]
+    #[arg(long, requires = "speech", conflicts_with_all = ["animation", "phonemes", "truth", "samples", "sample_meshes"])]
     pub encoder: Option<PathBuf>,
     /// With --encoder: folders searched for utterances (every folder below with audio.wav and
     /// phonemes.tsv, as `synth` writes them); one accuracy per folder.
@@ -52,6 +52,11 @@ pub struct Args {
     /// overall and per face region where the head model names them (mouth, upper face).
     #[arg(long, num_args = 2..)]
     pub samples: Vec<PathBuf>,
+    /// Mesh sequences of samples of the same audio, one topology (e.g. a learned NPHM meshed
+    /// by correspondence tracking): the diversity of paper Eq. 20 on the vertices of the mouth
+    /// and of the upper face, for head models whose code names no face regions.
+    #[arg(long, num_args = 2.., conflicts_with = "samples")]
+    pub sample_meshes: Vec<PathBuf>,
     /// Output JSON.
     #[arg(short, long)]
     pub output: PathBuf,
