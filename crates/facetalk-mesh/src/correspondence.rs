@@ -404,14 +404,29 @@ impl CorrespondenceTracker {
             self.template.positions.len(),
             self.template.faces.len(),
         );
+        // Every tensor of the shape this template needs, every value finite.
+        let get = |key: &str, shape: &[usize]| -> Result<&[f32], MeshError> {
+            let t = file.get(key, shape)?;
+            match t.data.iter().position(|v| !v.is_finite()) {
+                Some(index) => Err(TensorError::NotFinite {
+                    path: file.path.clone(),
+                    key: key.into(),
+                    index,
+                }
+                .into()),
+                None => Ok(&t.data),
+            }
+        };
         let rows = |key: &str, count: usize| -> Result<Vec<[f32; 3]>, MeshError> {
-            let t = file.get(key, &[count, 3])?;
-            Ok(t.data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+            Ok(get(key, &[count, 3])?
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect())
         };
         let x = rows("x", m)?;
         let anchor = rows("anchor", m)?;
-        let tangents = file.get("tangents", &[m, 6])?;
-        let jacobian = file.get("jacobian", &[m, 10])?;
+        let tangents = get("tangents", &[m, 6])?;
+        let jacobian = get("jacobian", &[m, 10])?;
         let last = match file.tensors.contains_key("last_positions") {
             true => Some(LastFrame {
                 positions: rows("last_positions", n)?,
@@ -419,30 +434,13 @@ impl CorrespondenceTracker {
             }),
             false => None,
         };
-        if let Some(index) = [&x, &anchor]
-            .into_iter()
-            .flatten()
-            .flatten()
-            .chain(&tangents.data)
-            .chain(&jacobian.data)
-            .position(|v| !v.is_finite())
-        {
-            return Err(TensorError::NotFinite {
-                path: file.path.clone(),
-                key: "state".into(),
-                index,
-            }
-            .into());
-        }
         self.x = x;
         self.anchor = anchor;
         self.tangents = tangents
-            .data
             .chunks_exact(6)
             .map(|t| [[t[0], t[1], t[2]], [t[3], t[4], t[5]]])
             .collect();
         self.jacobian = jacobian
-            .data
             .chunks_exact(10)
             .map(|j| {
                 (j[0] != 0.0).then(|| [[j[1], j[2], j[3]], [j[4], j[5], j[6]], [j[7], j[8], j[9]]])
@@ -1240,6 +1238,18 @@ mod tests {
         let file = TensorFile::open(&path).unwrap();
         let error = other.restore(&file).unwrap_err().to_string();
         assert!(error.contains("`x`") && error.contains("[0, 3]"), "{error}");
+
+        // A value that is not finite is refused, naming the tensor.
+        let mut state = whole.state();
+        state[1].1.data[4] = f32::NAN;
+        let named: Vec<(&str, &HostTensor)> = state.iter().map(|(k, t)| (*k, t)).collect();
+        facetalk_tensor::write_safetensors(&path, &named, Default::default()).unwrap();
+        let file = TensorFile::open(&path).unwrap();
+        let error = resumed.restore(&file).unwrap_err().to_string();
+        assert!(
+            error.contains("`anchor`") && error.contains("not finite"),
+            "{error}"
+        );
     }
 
     #[test]
