@@ -18,6 +18,7 @@
 #   STREAM=1: the codes of `facetalk stream` (seeds 0-4, the SAMPLER FLAGS then being stream
 #   flags too) instead of `facetalk sample`: streamed against offline lip sync
 #   (docs/streaming.md).
+#   MESH_FLAGS: more flags for meshing the samples (not the truth), e.g. "--no-smoothing".
 #   MESH_DIVERSITY=1: the diversity on the measured samples' mesh vertices, mouth and upper
 #   face (`evaluate --sample-meshes`), instead of on the codes: for a head model whose code
 #   names no face regions (a learned NPHM); needs MEASURED >= 2.
@@ -69,8 +70,9 @@ for seq in "$data"/subject_*/seq_*; do
   fi
   rm -f "$dir"/metrics*.json
   for ((k = 0; k < measured; k++)); do
+    # shellcheck disable=SC2086 # MESH_FLAGS is a list of flags
     "$ft" mesh "$dir/codes.$k.safetensors" "${head[@]}" --overwrite --resolution "$res" \
-      --format pc2 -o "$dir/mesh.$k"
+      --format pc2 ${MESH_FLAGS:-} -o "$dir/mesh.$k"
   done
   for ((k = 0; k < measured; k++)); do
     diversity=()

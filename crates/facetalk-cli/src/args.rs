@@ -174,6 +174,10 @@ pub struct MeshArgs {
     /// Same as --format ply.
     #[arg(long)]
     pub ply: bool,
+    /// No facial smoothing (paper Eq. 11-15) even where the head model wants it: the
+    /// deformation at full weight everywhere (the paper's ablation).
+    #[arg(long)]
+    pub no_smoothing: bool,
 }
 
 impl MeshArgs {
@@ -197,6 +201,9 @@ impl MeshArgs {
         }
         if let Some(n) = self.vertices {
             config.correspondence.vertices = n;
+        }
+        if self.no_smoothing {
+            config.facial_smoothing = false;
         }
         Ok(config)
     }

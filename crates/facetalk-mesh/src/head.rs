@@ -47,6 +47,11 @@ impl Tracking {
     }
 }
 
+// Left out of the settings' serialisation at its default, so fingerprints of earlier runs hold.
+fn is_true(b: &bool) -> bool {
+    *b
+}
+
 /// Settings of head meshing (`configs/mesh.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -56,6 +61,10 @@ pub struct HeadMeshConfig {
     /// Facial smoothing; `None`: derived from the identity's anchors ([`smoothing_from_anchors`])
     /// where the model wants it ([`HeadModel::wants_facial_smoothing`]), else none.
     pub smoothing: Option<FacialSmoothing>,
+    /// false: no facial smoothing even where the model wants it, the deformation at full
+    /// weight everywhere (the paper's "without smoothing" ablation, Table 2).
+    #[serde(skip_serializing_if = "is_true")]
+    pub facial_smoothing: bool,
     /// Backward models: below this smoothing weight the identity-only SDF is reused (0: never).
     pub reuse_below: f32,
     /// Backward models: frames 0, N, 2N, ... are keyframes, meshed coarse to fine; the frames
@@ -88,6 +97,7 @@ impl Default for HeadMeshConfig {
             grid: Grid::default(),
             band: NarrowBand::default(),
             smoothing: None,
+            facial_smoothing: true,
             reuse_below: 1e-5,
             keyframe_every: 24,
             track: Tracking::default(),
@@ -212,11 +222,14 @@ impl<'m, M: HeadModel> HeadMesher<'m, M> {
             .chunks_exact(3)
             .map(|c| [c[0], c[1], c[2]])
             .collect();
-        let smoothing = config.smoothing.or_else(|| {
-            model
-                .wants_facial_smoothing()
-                .then(|| smoothing_from_anchors(&anchors))
-        });
+        let smoothing = config
+            .smoothing
+            .or_else(|| {
+                model
+                    .wants_facial_smoothing()
+                    .then(|| smoothing_from_anchors(&anchors))
+            })
+            .filter(|_| config.facial_smoothing);
         let host = model.host_posed_sdf(&identity)?;
         let variant = model.info().variant;
         if !variant.constant_topology()

@@ -266,3 +266,34 @@ fn default_smoothing_keeps_the_face_and_not_the_back_of_the_head() {
     assert!(min_front > 0.5, "{min_front}");
     assert!(back.iter().all(|&v| v < 0.05), "{back:?}");
 }
+
+#[test]
+fn without_facial_smoothing_the_deformation_has_full_weight_everywhere() {
+    let dev = Device::flex();
+    let (model, id, code) = backward(&dev);
+    let smoothed = HeadMesher::new(&model, id.clone(), config(1e-5), &dev).unwrap();
+    assert!(
+        smoothed.smoothing().is_some(),
+        "the backward model wants smoothing"
+    );
+    let off = HeadMeshConfig {
+        facial_smoothing: false,
+        ..config(1e-5)
+    };
+    let mut plain = HeadMesher::new(&model, id.clone(), off, &dev).unwrap();
+    assert!(plain.smoothing().is_none());
+    // Every vertex moves with the model's deformation: the mesh differs from the smoothed one
+    // where the smoothing weight is below 1.
+    let mut smoothed = HeadMesher::new(&model, id, config(1e-5), &dev).unwrap();
+    let (a, _) = plain.frame(code.clone()).unwrap();
+    let (b, _) = smoothed.frame(code).unwrap();
+    assert_ne!(a.positions, b.positions);
+    // The default is left out of the settings' serialisation (earlier runs' fingerprints).
+    let json = serde_json::to_string(&config(1e-5)).unwrap();
+    assert!(!json.contains("facial_smoothing"), "{json}");
+    assert!(
+        serde_json::to_string(&off)
+            .unwrap()
+            .contains("\"facial_smoothing\":false")
+    );
+}
