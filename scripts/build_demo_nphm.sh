@@ -77,10 +77,11 @@ du -sh assets/demo-nphm
 log "built in $(( ($(date +%s) - start) / 60 )) min"
 
 # 6. Held-out speech, both demos on the same clips (the truth meshed with each subject's own
-#    parametric head).
+#    parametric head; the diversity of the mouth and the upper face on the mesh vertices, as
+#    the learned code names no regions).
 log "evaluate"
+export MESH_DIVERSITY=1 TRUTH_HEAD=dataset FACETALK=$ft
 MODEL=assets/demo-nphm/diffusion.safetensors NPHM=assets/demo-nphm/nphm.safetensors \
-  IDENTITY=assets/demo-nphm/identity.bin TRUTH_HEAD=dataset FACETALK=$ft \
-  scripts/evaluate_demo.sh "$work/heldout" "$work/eval-nphm"
-TRUTH_HEAD=dataset FACETALK=$ft scripts/evaluate_demo.sh "$work/heldout" "$work/eval-parametric"
+  IDENTITY=assets/demo-nphm/identity.bin scripts/evaluate_demo.sh "$work/heldout" "$work/eval-nphm"
+scripts/evaluate_demo.sh "$work/heldout" "$work/eval-parametric"
 log "done in $(( ($(date +%s) - start) / 60 )) min"
