@@ -256,3 +256,25 @@ fn an_unknown_voice_is_named() {
     assert!(err.contains("no voice `en-zz`"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 }
+
+#[test]
+fn scan_noise_and_outliers_out_of_range_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("corpus.toml");
+    std::fs::write(&spec, CORPUS).unwrap();
+    for (flag, says) in [
+        ("--noise-mm=-1", "--noise-mm"),
+        ("--outliers=1.5", "--outliers must be a fraction"),
+    ] {
+        let run = facetalk(&[
+            "synth",
+            spec.to_str().unwrap(),
+            "-o",
+            dir.path().join("d").to_str().unwrap(),
+            flag,
+        ]);
+        assert!(!run.status.success());
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(err.contains(says), "{err}");
+    }
+}

@@ -42,6 +42,12 @@ pub struct Args {
     /// Noise of the detected landmarks, per coordinate (mm).
     #[arg(long, default_value_t = CaptureConfig::default().landmark_noise_mm)]
     pub landmark_noise_mm: f32,
+    /// Noise of the scan points along the surface normal (mm; 0: exact surface points).
+    #[arg(long, default_value_t = CaptureConfig::default().noise_mm)]
+    pub noise_mm: f32,
+    /// Fraction of each scan's points replaced by outliers near the head.
+    #[arg(long, default_value_t = CaptureConfig::default().outliers)]
+    pub outliers: f32,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -61,10 +67,18 @@ pub fn run(args: Args) -> Result<()> {
     if !(args.landmark_noise_mm.is_finite() && args.landmark_noise_mm >= 0.0) {
         bail!("--landmark-noise-mm must be finite and >= 0");
     }
+    if !(args.noise_mm >= 0.0 && args.landmark_noise_mm >= 0.0) {
+        bail!("--noise-mm and --landmark-noise-mm must be 0 or more");
+    }
+    if !(0.0..1.0).contains(&args.outliers) {
+        bail!("--outliers must be a fraction in 0..1");
+    }
     let capture = CaptureConfig {
         points: args.points,
         resolution: args.resolution,
         landmark_noise_mm: args.landmark_noise_mm,
+        noise_mm: args.noise_mm,
+        outliers: args.outliers,
         ..CaptureConfig::default()
     };
     // Everything a sequence depends on; the subject count is left out: each subject's data
