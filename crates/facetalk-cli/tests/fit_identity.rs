@@ -6,13 +6,6 @@ mod common;
 
 use common::{facetalk, ok};
 
-const CORPUS: &str = r#"
-generated = 0
-sentences = ["Bob may pay a bee by the map."]
-voices = ["en-us+m3"]
-per_subject = 1
-"#;
-
 const CONFIG: &str = r#"
 iterations = 150
 points = 512
@@ -32,7 +25,7 @@ fn read_f32(path: &str) -> Vec<f32> {
 fn fits_a_synthetic_subject_from_two_expressive_scans() {
     let dir = tempfile::tempdir().unwrap();
     let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
-    std::fs::write(p("corpus.toml"), CORPUS).unwrap();
+    std::fs::write(p("corpus.toml"), common::ONE_SENTENCE_CORPUS).unwrap();
     std::fs::write(p("fit.toml"), CONFIG).unwrap();
     ok(&facetalk(&[
         "synth",

@@ -10,13 +10,6 @@ use std::path::Path;
 use common::{facetalk, ok, root};
 use facetalk_tensor::TensorFile;
 
-const CORPUS: &str = r#"
-generated = 0
-sentences = ["Bob may pay a bee by the map."]
-voices = ["en-us+m3"]
-per_subject = 1
-"#;
-
 const CONFIG: &str = r#"
 [model]
 lat_glob = 8
@@ -48,7 +41,7 @@ checkpoint_every = 3
 /// the tiny NPHM on them into `dir/nphm` (a rerun resumes).
 fn synth(dir: &Path, points: &str) {
     let p = |name: &str| dir.join(name).to_str().unwrap().to_string();
-    std::fs::write(p("corpus.toml"), CORPUS).unwrap();
+    std::fs::write(p("corpus.toml"), common::ONE_SENTENCE_CORPUS).unwrap();
     std::fs::write(p("nphm.toml"), CONFIG).unwrap();
     ok(&facetalk(&[
         "synth",

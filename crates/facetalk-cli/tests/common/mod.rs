@@ -43,3 +43,12 @@ pub fn ok(o: &Output) -> String {
     assert!(o.status.success(), "facetalk failed:\n{err}");
     err
 }
+
+/// A corpus spec of one bilabial-rich sentence in one voice, one sentence a subject: the
+/// smallest `synth` dataset the head-model tests train and fit on.
+pub const ONE_SENTENCE_CORPUS: &str = r#"
+generated = 0
+sentences = ["Bob may pay a bee by the map."]
+voices = ["en-us+m3"]
+per_subject = 1
+"#;
